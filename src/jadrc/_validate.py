@@ -1,0 +1,75 @@
+"""Construction-time checks: clear ``ValueError`` messages naming the parameter and what is allowed.
+
+Checks run only on concrete values; traced values (inside jit / vmap / grad) pass through, so the
+same constructors are usable inside transformed functions.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def is_concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+def as_param(name: str, value, *, positive=False, nonzero=False, finite=True, allow_inf=False):
+    """Convert ``value`` to a float array leaf, checking it when it is concrete."""
+    if isinstance(value, (str, bytes)) or value is None or isinstance(value, bool):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    if is_concrete(value):
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be a number, got {value!r}") from None
+        if np.isnan(arr).any():
+            raise ValueError(f"{name} must not be NaN, got {value!r}")
+        if finite and not allow_inf and not np.isfinite(arr).all():
+            raise ValueError(f"{name} must be finite, got {value!r}")
+        if positive and not (arr > 0).all():
+            raise ValueError(f"{name} must be > 0, got {_show(value)}")
+        if nonzero and (arr == 0).any():
+            raise ValueError(f"{name} must be nonzero, got {_show(value)}")
+    out = jnp.asarray(value)
+    if not jnp.issubdtype(out.dtype, jnp.floating):
+        out = out.astype(jnp.result_type(float))
+    return out
+
+
+def _show(value):
+    try:
+        arr = np.asarray(value, dtype=float)
+        return repr(float(arr)) if arr.ndim == 0 else f"an array with values in [{arr.min()}, {arr.max()}]"
+    except Exception:  # pragma: no cover - defensive
+        return repr(value)
+
+
+def check_order(name: str, order) -> int:
+    if isinstance(order, bool) or not isinstance(order, (int, np.integer)):
+        raise ValueError(f"{name} must be an integer >= 1, got {order!r}")
+    if order < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {order}")
+    return int(order)
+
+
+def check_dt(name: str, dt, *, allow_none=True):
+    if dt is None:
+        if allow_none:
+            return None
+        raise ValueError(f"{name} is required: a positive sample time in seconds")
+    if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating, np.integer)):
+        raise ValueError(f"{name} must be a positive number of seconds, got {dt!r}")
+    dt = float(dt)
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"{name} must be a positive number of seconds, got {dt}")
+    return dt
+
+
+def check_choice(name: str, value, allowed):
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {', '.join(map(repr, allowed))}, got {value!r}")
+    return value

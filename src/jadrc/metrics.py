@@ -1,0 +1,111 @@
+"""Closed-loop metrics that accumulate online in the scan carry (memory O(1) in the horizon).
+
+With ``e = r - y`` (the true output, not the measured one) per output and ``u`` per input, sampled
+at the controller instants ``t_k`` and weighted by the sample time ``dt`` (rectangle rule):
+
+* ``ise = sum e^2 dt``, ``iae = sum |e| dt``, ``itae = sum t |e| dt``, ``max_abs_error``;
+* ``overshoot``: ``max_k (y_k - r_end) sgn(r_end - y_0) / |r_end - y_0|`` clipped at 0, with
+  ``r_end`` the reference at the end of the run (a fraction: 0.1 is 10 %);
+* ``settling_time``: the last ``t_k`` with ``|y_k - r_end| > band |r_end - y_0|`` (0 if never);
+* ``effort = sum u^2 dt``, ``total_variation = sum |u_k - u_(k-1)|``, ``peak_u = max |u|``,
+  ``time_saturated`` (time with ``u`` at a limit), ``u_var`` (sample variance of ``u``, Welford);
+* ``diverged`` and ``t_diverged``: the run left the plant's ``divergence_bound`` or produced a
+  non-finite value; from then on the state is frozen and nothing more accumulates.
+
+``window = (t_start, t_end)`` restricts the integral and control measures (not overshoot or
+settling) to ``t_start <= t_k < t_end``.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+__all__ = ["Metrics"]
+
+
+class Metrics(eqx.Module):
+    ise: jax.Array
+    iae: jax.Array
+    itae: jax.Array
+    max_abs_error: jax.Array
+    overshoot: jax.Array
+    settling_time: jax.Array
+    effort: jax.Array
+    total_variation: jax.Array
+    peak_u: jax.Array
+    time_saturated: jax.Array
+    u_var: jax.Array
+    diverged: jax.Array
+    t_diverged: jax.Array
+
+
+class _Acc(eqx.Module):
+    ise: jax.Array
+    iae: jax.Array
+    itae: jax.Array
+    max_abs_error: jax.Array
+    peak_dev: jax.Array
+    last_out: jax.Array
+    effort: jax.Array
+    total_variation: jax.Array
+    peak_u: jax.Array
+    time_saturated: jax.Array
+    u_count: jax.Array
+    u_mean: jax.Array
+    u_m2: jax.Array
+    u_prev: jax.Array
+
+
+def init_acc(m, p, u0, dtype):
+    zm = jnp.zeros((m,), dtype)
+    zp = jnp.zeros((p,), dtype)
+    return _Acc(ise=zm, iae=zm, itae=zm, max_abs_error=zm, peak_dev=jnp.full((m,), -jnp.inf, dtype),
+                last_out=zm, effort=zp, total_variation=zp, peak_u=zp, time_saturated=zp,
+                u_count=jnp.zeros((), dtype), u_mean=zp, u_m2=zp,
+                u_prev=jnp.broadcast_to(jnp.asarray(u0, dtype), (p,)))
+
+
+def update_acc(acc: _Acc, *, t, dt, y, r, u, saturated, active, in_window, r_end, y0, band):
+    """One sample.  ``active``: the step is real and not diverged; ``in_window``: inside window."""
+    a = active.astype(y.dtype)
+    wgt = a * in_window.astype(y.dtype)
+    e = r - y
+    ae = jnp.abs(e)
+    span = r_end - y0
+    dev = (y - r_end) * jnp.sign(span)
+    outside = jnp.abs(y - r_end) > band * jnp.abs(span)
+    count = acc.u_count + wgt
+    delta = u - acc.u_mean
+    mean = acc.u_mean + jnp.where(count > 0, wgt * delta / jnp.maximum(count, 1.0), 0.0)
+    return _Acc(
+        ise=acc.ise + wgt * e**2 * dt,
+        iae=acc.iae + wgt * ae * dt,
+        itae=acc.itae + wgt * t * ae * dt,
+        max_abs_error=jnp.maximum(acc.max_abs_error, wgt * ae),
+        peak_dev=jnp.where(active, jnp.maximum(acc.peak_dev, dev), acc.peak_dev),
+        last_out=jnp.where(active & outside, t, acc.last_out),
+        effort=acc.effort + wgt * u**2 * dt,
+        total_variation=acc.total_variation + wgt * jnp.abs(u - acc.u_prev),
+        peak_u=jnp.maximum(acc.peak_u, wgt * jnp.abs(u)),
+        time_saturated=acc.time_saturated + wgt * saturated.astype(y.dtype) * dt,
+        u_count=count,
+        u_mean=mean,
+        u_m2=acc.u_m2 + wgt * delta * (u - mean),
+        u_prev=jnp.where(active, u, acc.u_prev),
+    )
+
+
+def finalize(acc: _Acc, *, r_end, y0, diverged, t_diverged) -> Metrics:
+    span = jnp.abs(r_end - y0)
+    safe = jnp.where(span > 0, span, 1.0)
+    overshoot = jnp.where(span > 0, jnp.maximum(acc.peak_dev, 0.0) / safe, 0.0)
+    return Metrics(
+        ise=acc.ise, iae=acc.iae, itae=acc.itae, max_abs_error=acc.max_abs_error,
+        overshoot=overshoot, settling_time=acc.last_out, effort=acc.effort,
+        total_variation=acc.total_variation, peak_u=acc.peak_u,
+        time_saturated=acc.time_saturated,
+        u_var=acc.u_m2 / jnp.maximum(acc.u_count, 1.0),
+        diverged=diverged, t_diverged=t_diverged,
+    )

@@ -1,0 +1,274 @@
+"""The closed loop as one jitted ``lax.scan`` over controller samples.
+
+Per sample ``k`` (``t_k = k dt``):
+
+1. measure ``y_k = output(x_k) + noise_k``;
+2. controller step ``u_k, state = ctrl.step(state, y_k, [r, r', ..., r^(n)](t_k))`` (the
+   controller clips ``u`` and feeds the clipped value to its ESO);
+3. the plant (its own actuator nonlinearities, e.g. a dead zone, included) is integrated over
+   ``[t_k, t_k + dt]`` by fixed-step RK4 with ``substeps`` substeps, ``u_k`` held (ZOH) and the
+   disturbance ``w(t)`` evaluated at the RK4 stage times.
+
+A continuous-time controller (``dt=None``) is integrated jointly with the plant by the same RK4,
+with ``u`` a continuous function of its state and the measurement held over each step.
+
+A run whose state leaves the plant's ``divergence_bound`` (or turns non-finite) is flagged
+``metrics.diverged`` and frozen from then on, so a batch or an optimizer never sees a NaN.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from . import metrics as _metrics
+from ._validate import check_choice, check_dt
+from .signals import Constant, Signal, WhiteNoise
+
+__all__ = ["simulate", "SimResult"]
+
+SAVE_MODES = ("full", "metrics")
+
+
+class SimResult(eqx.Module):
+    """Trajectories (``None`` with ``save="metrics"``) and online metrics of one run.
+
+    Shapes (T samples, m outputs, p inputs, q disturbances): ``t`` (T,), ``y`` and ``y_meas``
+    (T, m), ``r`` (T, m) reference values, ``u`` (T, p), ``x`` (T, n_states) plant state at
+    ``t_k``, ``xhat`` (T, n_est) the estimate the controller used at ``t_k``, ``f`` (T, m) the
+    true total disturbance ``y^(n) - b0 u`` at ``t_k``, ``w`` (T, q) the disturbance.
+    """
+
+    t: jax.Array | None
+    y: jax.Array | None
+    y_meas: jax.Array | None
+    u: jax.Array | None
+    r: jax.Array | None
+    x: jax.Array | None
+    xhat: jax.Array | None
+    f: jax.Array | None
+    w: jax.Array | None
+    metrics: _metrics.Metrics
+
+
+def _as_signal(name, s):
+    if s is None:
+        return None
+    if isinstance(s, Signal):
+        return s
+    if isinstance(s, (int, float)) or hasattr(s, "shape"):
+        return Constant(s)
+    raise ValueError(f"{name} must be a jadrc.signals.Signal or a number, got {s!r}")
+
+
+def simulate(plant, controller, *, t_final, reference=0.0, disturbance=None, noise=None,
+             key=None, dt=None, substeps=1, x0=None, save="full", save_every=1,
+             checkpoint=False, divergence_bound=None, settle_band=0.02, window=None):
+    """Simulate the closed loop ``plant`` + ``controller`` over ``[0, t_final)``.
+
+    Keyword-only options:
+
+    * ``reference``: a :class:`~jadrc.signals.Signal` (vector-valued via ``Stack`` for several
+      outputs) or a number; its derivatives up to the controller's order feed the feedforward.
+    * ``disturbance``: a Signal for the plant's disturbance input(s) ``w``, or None.
+    * ``noise``: a :class:`~jadrc.signals.WhiteNoise` added to the measured output, with PRNG
+      ``key`` (default ``PRNGKey(0)``); the same key gives the same noise.
+    * ``dt``: the sample time; defaults to ``controller.dt`` (required for a continuous
+      controller, where it is the integration step).
+    * ``substeps``: RK4 substeps of the plant per sample.
+    * ``x0``: initial plant state (default: the plant's rest state).
+    * ``save``: ``"full"`` (trajectories) or ``"metrics"`` (online metrics only, O(1) memory).
+    * ``save_every``: keep every k-th sample of the trajectories.
+    * ``checkpoint``: rematerialize blocks of ~sqrt(T) steps under reverse-mode autodiff
+      (``jax.checkpoint``): memory O(sqrt(T)) instead of O(T).
+    * ``divergence_bound``: overrides the plant's bound on |x| and |y|.
+    * ``settle_band``, ``window``: see :mod:`jadrc.metrics`.
+
+    Works under ``jit``, ``vmap``, ``grad`` and ``jacfwd`` in float32 and float64.
+    """
+    t_final = check_dt("t_final", t_final, allow_none=False)
+    cdt = controller.dt
+    if cdt is None:
+        dt = check_dt("dt", dt, allow_none=False)
+    elif dt is not None and abs(check_dt("dt", dt) - cdt) > 1e-12 * cdt:
+        raise ValueError(f"dt={dt} differs from the controller's sample time {cdt}; leave dt unset")
+    else:
+        dt = cdt
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+        raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+    if isinstance(save_every, bool) or not isinstance(save_every, int) or save_every < 1:
+        raise ValueError(f"save_every must be an integer >= 1, got {save_every!r}")
+    check_choice("save", save, SAVE_MODES)
+    if noise is not None and not isinstance(noise, WhiteNoise):
+        raise ValueError(f"noise must be a jadrc.signals.WhiteNoise or None, got {noise!r}")
+    if controller.n_outputs != plant.n_outputs or controller.n_inputs != plant.n_inputs:
+        raise ValueError(
+            f"controller is {controller.n_outputs}-output/{controller.n_inputs}-input but the "
+            f"plant is {plant.n_outputs}-output/{plant.n_inputs}-input")
+    steps = int(round(t_final / dt))
+    if steps < 1:
+        raise ValueError(f"t_final={t_final} is shorter than one sample (dt={dt})")
+    reference = _as_signal("reference", reference)
+    disturbance = _as_signal("disturbance", disturbance)
+    if key is None:
+        key = jax.random.PRNGKey(0)
+    bound = plant.divergence_bound if divergence_bound is None else float(divergence_bound)
+    if window is None:
+        window = (-jnp.inf, jnp.inf)
+    window = tuple(jnp.asarray(v, jnp.result_type(float)) for v in window)
+    if len(window) != 2:
+        raise ValueError("window must be a pair (t_start, t_end)")
+    return _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
+                     jnp.asarray(settle_band, jnp.result_type(float)),
+                     dt=dt, steps=steps, substeps=substeps, save=save, save_every=save_every,
+                     checkpoint=bool(checkpoint), bound=float(bound))
+
+
+def _rk4_tree(fn, z, t, h):
+    def axpy(a, x, y):
+        return jax.tree.map(lambda xi, yi: xi + a * yi, x, y)
+
+    k1 = fn(t, z)
+    k2 = fn(t + 0.5 * h, axpy(0.5 * h, z, k1))
+    k3 = fn(t + 0.5 * h, axpy(0.5 * h, z, k2))
+    k4 = fn(t + h, axpy(h, z, k3))
+    return jax.tree.map(lambda zi, a, b, c, d: zi + (h / 6.0) * (a + 2 * b + 2 * c + d),
+                        z, k1, k2, k3, k4)
+
+
+def _tree_ok(tree):
+    leaves = [jnp.asarray(v) for v in jax.tree.leaves(tree)
+              if jnp.issubdtype(jnp.asarray(v).dtype, jnp.floating)]
+    ok = jnp.array(True)
+    for v in leaves:
+        ok = ok & jnp.all(jnp.isfinite(v))
+    return ok
+
+
+@eqx.filter_jit
+def _simulate(plant, controller, reference, disturbance, noise, key, x0, window, band, *, dt,
+              steps, substeps, save, save_every, checkpoint, bound):
+    dtype = jnp.result_type(float)
+    m, p, q = plant.n_outputs, plant.n_inputs, plant.n_disturbances
+    R = controller.reference_order
+    continuous = controller.dt is None
+
+    if x0 is None:
+        x0 = plant.initial_state()
+    x0 = jnp.asarray(x0, dtype).reshape((plant.n_states,))
+    y0 = plant.output(x0)
+    cstate0 = controller.init(y0[0] if m == 1 else y0)
+    t_end = (steps - 1) * dt
+
+    def w_at(t):
+        if disturbance is None:
+            return jnp.zeros((q,), dtype)
+        return jnp.broadcast_to(jnp.asarray(disturbance(t), dtype), (q,))
+
+    def r_at(t):
+        d = jnp.asarray(reference.derivatives(t, R), dtype)  # (R+1,) or (R+1, m)
+        d = d.reshape((R + 1, -1))
+        return jnp.broadcast_to(d, (R + 1, m)).T  # (m, R+1)
+
+    r_end = r_at(jnp.asarray(t_end, dtype))[:, 0]
+    umin, umax = controller.limits()
+    h = dt / substeps
+
+    def plant_step(x, u, t):
+        def body(i, xx):
+            ti = t + i * h
+            return _rk4_tree(lambda s, z: plant.dynamics(s, z, u, w_at(s)), xx, ti, h)
+
+        return jax.lax.fori_loop(0, substeps, body, x)
+
+    def step(carry, k):
+        x, cs, acc, diverged, t_div = carry
+        t = k.astype(dtype) * dt
+        valid = k < steps
+        y_true = plant.output(x)
+        y_meas = y_true
+        if noise is not None:
+            y_meas = y_true + noise.sample(key, k, dt, (m,)).astype(dtype)
+        rk = r_at(t)
+        if continuous:
+            u = controller.sim_output(cs, rk)
+
+            def joint(s, z):
+                xx, cc = z
+                uu = controller.sim_output(cc, r_at(s))
+                return (plant.dynamics(s, xx, uu, w_at(s)),
+                        controller.sim_derivative(cc, y_meas, uu, s))
+
+            def body(i, z):
+                return _rk4_tree(joint, z, t + i * h, h)
+
+            x_new, cs_new = jax.lax.fori_loop(0, substeps, body, (x, cs))
+            xhat = controller.estimate(cs)
+        else:
+            u, cs_new = controller.sim_step(cs, y_meas, rk)
+            x_new = plant_step(x, u, t)
+            xhat = controller.aligned_estimate(cs, cs_new)
+        ok = (_tree_ok((x_new, cs_new, u))
+              & jnp.all(jnp.abs(x_new) <= bound) & jnp.all(jnp.abs(plant.output(x_new)) <= bound))
+        active = valid & ~diverged
+        newly = active & ~ok
+        keep = active & ok
+        x_next = jnp.where(keep, x_new, x)
+        cs_next = jax.tree.map(lambda a, b: jnp.where(keep, a, b), cs_new, cs)
+        diverged_next = diverged | newly
+        t_div_next = jnp.where(newly, t, t_div)
+        saturated = (u >= umax) | (u <= umin)
+        in_window = (t >= window[0]) & (t < window[1])
+        acc = _metrics.update_acc(acc, t=t, dt=dt, y=y_true, r=rk[:, 0], u=u,
+                                  saturated=saturated, active=active, in_window=in_window,
+                                  r_end=r_end, y0=y0, band=band)
+        out = None
+        if save == "full":
+            wk = w_at(t)
+            ydn = plant.output_derivatives(t, x, u, wk, R)
+            f = controller.total_disturbance(ydn, u)
+            out = dict(t=t, y=y_true, y_meas=y_meas, u=u, r=rk[:, 0], x=x, xhat=xhat, f=f, w=wk)
+        return (x_next, cs_next, acc, diverged_next, t_div_next), out
+
+    if save_every > 1:
+        block = save_every
+    elif checkpoint:
+        block = max(1, int(math.ceil(math.sqrt(steps))))
+    else:
+        block = steps
+    n_blocks = -(-steps // block)
+    ks = jnp.arange(n_blocks * block).reshape((n_blocks, block))
+
+    def run_block(carry, kb):
+        return jax.lax.scan(step, carry, kb)
+
+    if checkpoint:
+        run_block = jax.checkpoint(run_block)
+
+    def outer(carry, kb):
+        carry, outs = run_block(carry, kb)
+        if outs is not None and save_every > 1:
+            outs = jax.tree.map(lambda a: a[0], outs)
+        return carry, outs
+
+    acc0 = _metrics.init_acc(m, p, cstate0_u(cstate0, p, dtype), dtype)
+    carry0 = (x0, cstate0, acc0, jnp.array(False), jnp.asarray(jnp.nan, dtype))
+    (xT, csT, accT, divT, tdivT), outs = jax.lax.scan(outer, carry0, ks)
+    metrics = _metrics.finalize(accT, r_end=r_end, y0=y0, diverged=divT, t_diverged=tdivT)
+    if outs is None:
+        return SimResult(None, None, None, None, None, None, None, None, None, metrics)
+    n_keep = steps if save_every == 1 else n_blocks
+    outs = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:])[:n_keep] if save_every == 1
+                        else a, outs)
+    return SimResult(t=outs["t"], y=outs["y"], y_meas=outs["y_meas"], u=outs["u"], r=outs["r"],
+                     x=outs["x"], xhat=outs["xhat"], f=outs["f"], w=outs["w"], metrics=metrics)
+
+
+def cstate0_u(cstate, p, dtype):
+    u = getattr(cstate, "u", None)
+    if u is None:
+        return jnp.zeros((p,), dtype)
+    return jnp.broadcast_to(jnp.asarray(u, dtype), (p,))
