@@ -43,7 +43,9 @@ def as_param(name: str, value, *, positive=False, nonzero=False, finite=True, al
 def _show(value):
     try:
         arr = np.asarray(value, dtype=float)
-        return repr(float(arr)) if arr.ndim == 0 else f"an array with values in [{arr.min()}, {arr.max()}]"
+        if arr.ndim == 0:
+            return repr(float(arr))
+        return f"an array with values in [{arr.min()}, {arr.max()}]"
     except Exception:  # pragma: no cover - defensive
         return repr(value)
 

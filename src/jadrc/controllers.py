@@ -24,6 +24,7 @@ from collections.abc import Callable
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from . import gains as _gains
 from ._validate import as_param, check_choice, check_dt, check_order, is_concrete
@@ -77,7 +78,7 @@ class LADRC(eqx.Module):
     u_max: jax.Array
     dt: float | None = eqx.field(static=True)
     discretization: str = eqx.field(static=True)
-    model: Callable | None = eqx.field(static=True)
+    model: Callable | None  # a plain function or an eqx.Module (its arrays are leaves)
 
     def __init__(self, order, b0, wc, wo, dt=None, discretization="zoh", u_min=-jnp.inf,
                  u_max=jnp.inf, model=None):
@@ -88,7 +89,7 @@ class LADRC(eqx.Module):
         self.u_min = as_param("u_min", u_min, allow_inf=True)
         self.u_max = as_param("u_max", u_max, allow_inf=True)
         if is_concrete(u_min) and is_concrete(u_max) and bool(
-                jnp.any(self.u_min >= self.u_max)):
+                np.any(np.asarray(u_min, dtype=float) >= np.asarray(u_max, dtype=float))):
             raise ValueError(f"u_min must be < u_max, got u_min={u_min!r}, u_max={u_max!r}")
         self.dt = check_dt("dt", dt)
         self.discretization = check_choice("discretization", discretization, DISCRETIZATIONS)

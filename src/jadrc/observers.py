@@ -50,7 +50,7 @@ class ESO(eqx.Module):
     b0: jax.Array
     dt: float | None = eqx.field(static=True)
     discretization: str = eqx.field(static=True)
-    model: Callable | None = eqx.field(static=True)
+    model: Callable | None  # a plain function or an eqx.Module (its arrays are leaves)
 
     def __init__(self, order, wo, b0, dt=None, discretization="zoh", model=None):
         self.order = check_order("order", order)

@@ -189,9 +189,10 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
         t = k.astype(dtype) * dt
         valid = k < steps
         y_true = plant.output(x)
-        y_meas = y_true
+        v = jnp.zeros((m,), dtype)
         if noise is not None:
-            y_meas = y_true + noise.sample(key, k, dt, (m,)).astype(dtype)
+            v = noise.sample(key, k, dt, (m,)).astype(dtype)
+        y_meas = y_true + v
         rk = r_at(t)
         if continuous:
             u = controller.sim_output(cs, rk)
@@ -199,8 +200,9 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
             def joint(s, z):
                 xx, cc = z
                 uu = controller.sim_output(cc, r_at(s))
+                # the ESO sees the continuous output; the noise sample is held over the step
                 return (plant.dynamics(s, xx, uu, w_at(s)),
-                        controller.sim_derivative(cc, y_meas, uu, s))
+                        controller.sim_derivative(cc, plant.output(xx) + v, uu, s))
 
             def body(i, z):
                 return _rk4_tree(joint, z, t + i * h, h)
