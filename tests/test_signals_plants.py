@@ -110,9 +110,10 @@ def test_lti_mimo_and_chain_plant():
     assert (plant.n_outputs, plant.n_inputs, plant.n_states) == (2, 2, 4)
     x = jnp.ones(4)
     u = jnp.array([1.0, -1.0])
-    # DC gains K_ij = -C A^-1 B: [[1/1, 2/1], [0.5/1, 1/1]]
+    # DC gains K_ij = -C A^-1 B = num(0)/den(0)
     A, B, C = (np.asarray(m) for m in (plant.A, plant.B, plant.C))
-    np.testing.assert_allclose(-C @ np.linalg.solve(A, B), [[1.0, 2.0], [0.5, 1.0]], rtol=1e-12)
+    np.testing.assert_allclose(-C @ np.linalg.solve(A, B), [[1.0, 2.0], [0.5 / 3.0, 1.0]],
+                               rtol=1e-12)
     assert plant.dynamics(0.0, x, u, jnp.zeros(2)).shape == (4,)
     assert plant.output(x).shape == (2,)
     cp = ChainPlant(3, lambda x, w, t, p: -p["a"] * x[2] + w[0], b=2.0, params={"a": 0.5})
