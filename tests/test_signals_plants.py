@@ -5,8 +5,17 @@ import pytest
 
 import jadrc
 from jadrc.plants import ChainPlant, LTIPlant, MotionStage, Nonlinear37
-from jadrc.signals import (Constant, PulseTrain, Ramp, Sine, SmoothStep, Stack, Step, Steps,
-                           WhiteNoise)
+from jadrc.signals import (
+    Constant,
+    PulseTrain,
+    Ramp,
+    Sine,
+    SmoothStep,
+    Stack,
+    Step,
+    Steps,
+    WhiteNoise,
+)
 
 
 def test_smoothstep_derivatives_are_exact_and_smooth():

@@ -202,6 +202,11 @@ class LADRC(eqx.Module):
         """True total disturbance ``f = y^(n) - b0 u`` given ``ydn[k] = y^(k)`` (each (1,))."""
         return ydn[self.order] - self.b0 * u
 
+    def true_extended_state(self, ydn, u):
+        """The true ``[y, y', ..., y^(n-1), f]`` that the ESO estimates."""
+        return jnp.concatenate([jnp.concatenate(ydn[: self.order]),
+                                self.total_disturbance(ydn, u)])
+
 
 def _rk4(fn, x, h):
     k1 = fn(x, 0.0)

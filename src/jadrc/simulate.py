@@ -39,7 +39,8 @@ class SimResult(eqx.Module):
     Shapes (T samples, m outputs, p inputs, q disturbances): ``t`` (T,), ``y`` and ``y_meas``
     (T, m), ``r`` (T, m) reference values, ``u`` (T, p), ``x`` (T, n_states) plant state at
     ``t_k``, ``xhat`` (T, n_est) the estimate the controller used at ``t_k``, ``f`` (T, m) the
-    true total disturbance ``y^(n) - b0 u`` at ``t_k``, ``w`` (T, q) the disturbance.
+    true total disturbance ``y^(n) - b0 u`` at ``t_k``, ``ext`` (T, n_est) the true extended
+    state ``[y, y', ..., y^(n-1), f]`` that ``xhat`` estimates, ``w`` (T, q) the disturbance.
     """
 
     t: jax.Array | None
@@ -50,6 +51,7 @@ class SimResult(eqx.Module):
     x: jax.Array | None
     xhat: jax.Array | None
     f: jax.Array | None
+    ext: jax.Array | None
     w: jax.Array | None
     metrics: _metrics.Metrics
 
@@ -232,7 +234,9 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
             wk = w_at(t)
             ydn = plant.output_derivatives(t, x, u, wk, R)
             f = controller.total_disturbance(ydn, u)
-            out = dict(t=t, y=y_true, y_meas=y_meas, u=u, r=rk[:, 0], x=x, xhat=xhat, f=f, w=wk)
+            ext = controller.true_extended_state(ydn, u)
+            out = dict(t=t, y=y_true, y_meas=y_meas, u=u, r=rk[:, 0], x=x, xhat=xhat, f=f,
+                       ext=ext, w=wk)
         return (x_next, cs_next, acc, diverged_next, t_div_next), out
 
     if save_every > 1:
@@ -261,12 +265,13 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
     (xT, csT, accT, divT, tdivT), outs = jax.lax.scan(outer, carry0, ks)
     metrics = _metrics.finalize(accT, r_end=r_end, y0=y0, diverged=divT, t_diverged=tdivT)
     if outs is None:
-        return SimResult(None, None, None, None, None, None, None, None, None, metrics)
+        return SimResult(None, None, None, None, None, None, None, None, None, None, metrics)
     n_keep = steps if save_every == 1 else n_blocks
     outs = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:])[:n_keep] if save_every == 1
                         else a, outs)
     return SimResult(t=outs["t"], y=outs["y"], y_meas=outs["y_meas"], u=outs["u"], r=outs["r"],
-                     x=outs["x"], xhat=outs["xhat"], f=outs["f"], w=outs["w"], metrics=metrics)
+                     x=outs["x"], xhat=outs["xhat"], f=outs["f"], ext=outs["ext"], w=outs["w"],
+                     metrics=metrics)
 
 
 def cstate0_u(cstate, p, dtype):

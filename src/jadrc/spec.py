@@ -1,0 +1,333 @@
+"""TOML spec -> validated objects, with clear errors naming the key path.
+
+A spec has three tables (see ``jadrc show-spec`` for the embedded default)::
+
+    [plant]        type = "nonlinear37" | "motion_stage" | "lti", plus that type's parameters
+    [controller]   order, b0, wc, wo, dt, discretization, u_min, u_max, model_info
+    [scenario]     t_final, substeps, seed, x0, and sub-tables reference, disturbance, noise
+
+Every key, its type, default and allowed range is in :data:`SCHEMA` (also printed by
+``jadrc simulate --help``).  Unknown keys, wrong types and out-of-range values raise
+:class:`SpecError` (a ``ValueError``) whose message starts with the key path.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import jax
+
+from . import signals as _signals
+from .controllers import LADRC
+from .plants import LTIPlant, MotionStage, Nonlinear37
+
+__all__ = ["SpecError", "Spec", "load_spec", "parse_spec", "default_spec_text", "SCHEMA",
+           "describe_schema"]
+
+
+class SpecError(ValueError):
+    """A spec problem; the message names the key path and what is allowed."""
+
+
+NUM = "number"
+POS = "number > 0"
+INT1 = "integer >= 1"
+BOOL = "boolean"
+NUMLIST = "list of numbers"
+MATRIX = "list of lists of numbers"
+
+# key -> (kind, default, help); default None means optional / not set
+PLANT_KEYS = {
+    "nonlinear37": {
+        "a3": (NUM, 1.0, "coefficient of y'^3 in y'' = a3 y'^3 + a1 y + w + b u (eq. 3.7)"),
+        "a1": (NUM, 1.0, "coefficient of y"),
+        "b": (NUM, 1.0, "true input gain"),
+    },
+    "motion_stage": {
+        "inertia_scale": (POS, 1.0, "inertia multiplier (Fig. 5 uses 2)"),
+        "J0": (POS, 0.02, "nominal inertia, kg m^2"),
+        "Ku": (NUM, 0.5, "torque constant, N m / V"),
+        "viscous": (NUM, 0.01, "viscous friction, N m s / rad"),
+        "coulomb": (NUM, 0.02, "Coulomb friction, N m"),
+        "coulomb_velocity": (POS, 0.01, "tanh smoothing velocity of Coulomb friction, rad/s"),
+        "dead_zone": (NUM, 0.5, "drive dead zone half-width, V"),
+    },
+    "lti": {
+        "num": (NUMLIST, None, "SISO transfer function numerator, highest power first"),
+        "den": (NUMLIST, None, "SISO transfer function denominator, highest power first"),
+        "A": (MATRIX, None, "state matrix (instead of num/den)"),
+        "B": (MATRIX, None, "input matrix"),
+        "C": (MATRIX, None, "output matrix"),
+        "E": (MATRIX, None, "disturbance matrix (default B: input disturbance)"),
+    },
+}
+
+CONTROLLER_KEYS = {
+    "order": (INT1, 2, "plant order n (the ESO has n + 1 states)"),
+    "b0": (NUM, 1.0, "input gain estimate, nonzero"),
+    "wc": (POS, None, "controller bandwidth, rad/s (required)"),
+    "wo": (POS, None, "observer bandwidth, rad/s (required)"),
+    "dt": (POS, 0.001, "sample time, s; set continuous = true for a continuous controller"),
+    "continuous": (BOOL, False, "continuous-time controller, integrated with the plant"),
+    "discretization": ("'zoh' | 'euler'", "zoh", "discrete ESO: ZOH current observer or Euler"),
+    "u_min": (NUM, -math.inf, "lower control limit (may be -inf)"),
+    "u_max": (NUM, math.inf, "upper control limit (may be inf)"),
+    "model_info": ("'none' | 'partial' | 'complete'", "none",
+                   "known model information in the ESO (nonlinear37: ESO1/ESO2/ESO3)"),
+}
+
+SCENARIO_KEYS = {
+    "t_final": (POS, 8.0, "horizon, s"),
+    "dt": (POS, 0.001, "integration step for a continuous controller, s"),
+    "substeps": (INT1, 1, "RK4 substeps of the plant per sample"),
+    "seed": ("integer >= 0", 0, "PRNG seed of the measurement noise"),
+    "x0": (NUMLIST, None, "initial plant state (default: at rest)"),
+    "settle_band": (POS, 0.02, "settling band, fraction of the step"),
+    "window": (NUMLIST, None, "[t_start, t_end] of the integral metrics"),
+}
+
+SIGNAL_KEYS = {
+    "constant": {"value": (NUM, 0.0, "")},
+    "step": {"t0": (NUM, 0.0, "step time"), "amplitude": (NUM, 1.0, ""),
+             "initial": (NUM, 0.0, "")},
+    "steps": {"times": (NUMLIST, None, "switch times"), "values": (NUMLIST, None, "levels"),
+              "initial": (NUM, 0.0, "")},
+    "ramp": {"t0": (NUM, 0.0, ""), "slope": (NUM, 1.0, ""), "initial": (NUM, 0.0, "")},
+    "smooth_step": {"t0": (NUM, 0.0, ""), "duration": (POS, 1.0, ""),
+                    "amplitude": (NUM, 1.0, ""), "initial": (NUM, 0.0, ""),
+                    "smoothness": ("integer >= 0", 4, "continuous derivatives")},
+    "pulse": {"amplitude": (NUM, 1.0, ""), "period": (POS, 1.0, "s"),
+              "width": (POS, 0.5, "fraction of the period, (0, 1]"),
+              "delay": (NUM, 0.0, "s"), "bipolar": (BOOL, False, "alternate signs")},
+    "sine": {"amplitude": (NUM, 1.0, ""), "omega": (NUM, 1.0, "rad/s"), "phase": (NUM, 0.0, ""),
+             "offset": (NUM, 0.0, ""), "t0": (NUM, -math.inf, "start time")},
+}
+_SIGNAL_CLASSES = {"constant": _signals.Constant, "step": _signals.Step,
+                   "steps": _signals.Steps, "ramp": _signals.Ramp,
+                   "smooth_step": _signals.SmoothStep, "pulse": _signals.PulseTrain,
+                   "sine": _signals.Sine}
+NOISE_KEYS = {"std": (NUM, None, "per-sample standard deviation (>= 0)"),
+              "psd": (NUM, None, "two-sided PSD, units^2/Hz; variance psd/dt per sample")}
+
+SCHEMA = {"plant": PLANT_KEYS, "controller": CONTROLLER_KEYS, "scenario": SCENARIO_KEYS,
+          "scenario.reference / scenario.disturbance": SIGNAL_KEYS, "scenario.noise": NOISE_KEYS}
+
+
+@dataclass
+class Spec:
+    """A validated spec: the objects and the keyword arguments of :func:`jadrc.simulate`."""
+
+    plant: Any
+    controller: Any
+    sim_kwargs: dict
+    raw: dict = field(repr=False)
+    source: str = "<spec>"
+
+
+def _check_value(path, kind, value):
+    def bad(allowed):
+        raise SpecError(f"{path}: must be {allowed}, got {value!r}")
+
+    isnum = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if kind in (NUM, POS):
+        if not isnum or math.isnan(value):
+            bad("a number")
+        if kind == POS and not (value > 0 and math.isfinite(value)):
+            bad("a finite number > 0")
+        return float(value)
+    if kind == INT1:
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            bad("an integer >= 1")
+        return value
+    if kind == "integer >= 0":
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            bad("an integer >= 0")
+        return value
+    if kind == BOOL:
+        if not isinstance(value, bool):
+            bad("true or false")
+        return value
+    if kind == NUMLIST:
+        if not isinstance(value, list) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            bad("a list of numbers")
+        return [float(v) for v in value]
+    if kind == MATRIX:
+        if not isinstance(value, list) or not value or not all(
+                isinstance(r, list) and all(isinstance(v, (int, float))
+                                            and not isinstance(v, bool) for v in r)
+                for r in value):
+            bad("a list of lists of numbers")
+        return [[float(v) for v in r] for r in value]
+    if kind.startswith("'"):
+        allowed = [a.strip().strip("'") for a in kind.split("|")]
+        if value not in allowed:
+            bad("one of " + ", ".join(repr(a) for a in allowed))
+        return value
+    raise AssertionError(kind)  # pragma: no cover
+
+
+def _table(path, data, keys, *, extra=()):
+    if not isinstance(data, dict):
+        raise SpecError(f"{path}: must be a table, got {type(data).__name__}")
+    unknown = sorted(set(data) - set(keys) - set(extra))
+    if unknown:
+        raise SpecError(f"{path}.{unknown[0]}: unknown key; allowed: "
+                        f"{', '.join(sorted(set(keys) | set(extra)))}")
+    out = {}
+    for k, (kind, default, _) in keys.items():
+        if k in data:
+            out[k] = _check_value(f"{path}.{k}", kind, data[k])
+        elif default is not None:
+            out[k] = default
+    return out
+
+
+def _construct(path, fn, **kw):
+    try:
+        return fn(**kw)
+    except SpecError:
+        raise
+    except (ValueError, TypeError) as e:
+        raise SpecError(f"{path}: {e}") from None
+
+
+def _signal(path, data):
+    if not isinstance(data, dict):
+        raise SpecError(f"{path}: must be a table with a 'type' key")
+    kind = data.get("type")
+    if kind not in SIGNAL_KEYS:
+        raise SpecError(f"{path}.type: must be one of {', '.join(map(repr, SIGNAL_KEYS))}, "
+                        f"got {kind!r}")
+    kw = _table(path, data, SIGNAL_KEYS[kind], extra=("type",))
+    if kind == "steps" and ("times" not in kw or "values" not in kw):
+        raise SpecError(f"{path}: type 'steps' needs 'times' and 'values'")
+    if kind == "pulse" and kw["width"] > 1:
+        raise SpecError(f"{path}.width: must be a fraction of the period in (0, 1], "
+                        f"got {kw['width']}")
+    return _construct(path, _SIGNAL_CLASSES[kind], **kw)
+
+
+def _plant(data):
+    if not isinstance(data, dict):
+        raise SpecError("plant: must be a table with a 'type' key")
+    kind = data.get("type")
+    if kind not in PLANT_KEYS:
+        raise SpecError(f"plant.type: must be one of {', '.join(map(repr, PLANT_KEYS))}, "
+                        f"got {kind!r}")
+    kw = _table("plant", data, PLANT_KEYS[kind], extra=("type",))
+    if kind == "nonlinear37":
+        return _construct("plant", Nonlinear37, **kw)
+    if kind == "motion_stage":
+        return _construct("plant", MotionStage, **kw)
+    if "num" in kw or "den" in kw:
+        if "num" not in kw or "den" not in kw or any(k in kw for k in "ABCE"):
+            raise SpecError("plant: an 'lti' plant takes either num and den, or A, B, C (and E)")
+        return _construct("plant", LTIPlant.from_tf, num=kw["num"], den=kw["den"])
+    if not all(k in kw for k in "ABC"):
+        raise SpecError("plant: an 'lti' plant needs num and den, or A, B and C")
+    return _construct("plant", LTIPlant, A=kw["A"], B=kw["B"], C=kw["C"], E=kw.get("E"))
+
+
+def parse_spec(data: dict, source: str = "<spec>") -> Spec:
+    """Validate a parsed TOML document and build ``(plant, controller, simulate kwargs)``."""
+    if not isinstance(data, dict):
+        raise SpecError("spec: must be a TOML document with [plant], [controller], [scenario]")
+    unknown = sorted(set(data) - {"plant", "controller", "scenario", "tune", "description"})
+    if unknown:
+        raise SpecError(f"{unknown[0]}: unknown table; allowed: plant, controller, scenario")
+    for t in ("plant", "controller"):
+        if t not in data:
+            raise SpecError(f"{t}: missing table [{t}]")
+    plant = _plant(data["plant"])
+    c = _table("controller", data["controller"], CONTROLLER_KEYS)
+    for req in ("wc", "wo"):
+        if req not in c:
+            raise SpecError(f"controller.{req}: required ({CONTROLLER_KEYS[req][2]})")
+    model = None
+    level = c.pop("model_info")
+    if level != "none":
+        if not hasattr(plant, "eso_model"):
+            raise SpecError(f"controller.model_info: plant type {data['plant']['type']!r} "
+                            f"provides no model information; use 'none'")
+        model = plant.eso_model(level, b0=c["b0"])
+    dt = None if c.pop("continuous") else c["dt"]
+    c.pop("dt")
+    controller = _construct("controller", LADRC, dt=dt, model=model, **c)
+
+    sc = data.get("scenario", {})
+    s = _table("scenario", sc, SCENARIO_KEYS, extra=("reference", "disturbance", "noise"))
+    kw = dict(t_final=s["t_final"], substeps=s["substeps"], settle_band=s["settle_band"])
+    if dt is None:
+        kw["dt"] = s["dt"]
+    if "x0" in s:
+        if len(s["x0"]) != plant.n_states:
+            raise SpecError(f"scenario.x0: must have {plant.n_states} values (the plant's "
+                            f"states), got {len(s['x0'])}")
+        kw["x0"] = s["x0"]
+    if "window" in s:
+        if len(s["window"]) != 2 or s["window"][0] >= s["window"][1]:
+            raise SpecError(f"scenario.window: must be [t_start, t_end] with t_start < t_end, "
+                            f"got {s['window']}")
+        kw["window"] = tuple(s["window"])
+    kw["reference"] = _signal("scenario.reference", sc["reference"]) if "reference" in sc \
+        else _signals.Constant(0.0)
+    if "disturbance" in sc:
+        kw["disturbance"] = _signal("scenario.disturbance", sc["disturbance"])
+    if "noise" in sc:
+        n = _table("scenario.noise", sc["noise"], NOISE_KEYS)
+        if len(n) != 1:
+            raise SpecError("scenario.noise: give exactly one of std or psd")
+        (name, val), = n.items()
+        if val < 0:
+            raise SpecError(f"scenario.noise.{name}: must be >= 0, got {val}")
+        kw["noise"] = _signals.WhiteNoise(**n)
+    kw["key"] = jax.random.PRNGKey(s["seed"])
+    if kw["t_final"] < (dt or kw.get("dt")):
+        raise SpecError(f"scenario.t_final: must be at least one sample ({dt or kw.get('dt')} s)")
+    return Spec(plant=plant, controller=controller, sim_kwargs=kw, raw=data, source=source)
+
+
+def default_spec_text() -> str:
+    return resources.files("jadrc").joinpath("specs/default.toml").read_text()
+
+
+def load_spec(path: str | Path | None = None) -> Spec:
+    """Load and validate a TOML spec file (``None``: the embedded default)."""
+    if path is None:
+        text, source = default_spec_text(), "<embedded default>"
+    else:
+        p = Path(path)
+        if not p.is_file():
+            raise SpecError(f"spec: no such file: {p}")
+        text, source = p.read_text(), str(p)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SpecError(f"spec: {source} is not valid TOML: {e}") from None
+    return parse_spec(data, source)
+
+
+def describe_schema() -> str:
+    """Every spec key with its type, default and meaning (for ``--help``)."""
+    lines = []
+
+    def dump(header, keys):
+        lines.append(header)
+        for k, (kind, default, help_) in keys.items():
+            d = "" if default is None else f" (default {default})"
+            lines.append(f"  {k:<17} {kind}{d}  {help_}".rstrip())
+
+    for kind, keys in PLANT_KEYS.items():
+        dump(f'[plant] type = "{kind}"', keys)
+    dump("[controller]", CONTROLLER_KEYS)
+    dump("[scenario]", SCENARIO_KEYS)
+    for kind, keys in SIGNAL_KEYS.items():
+        dump(f'[scenario.reference] or [scenario.disturbance] type = "{kind}"', keys)
+    dump("[scenario.noise] (exactly one key)", NOISE_KEYS)
+    return "\n".join(lines)
