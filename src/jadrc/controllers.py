@@ -120,7 +120,7 @@ class LADRC(eqx.Module):
         """Unclipped control law (4.27) from the estimate ``xhat`` and ``r = [r, ..., r^(n)]``."""
         n = self.order
         k = self.controller_gains().astype(xhat.dtype)
-        u0 = jnp.sum(k * (r[:n] - xhat[:n])) - xhat[n] + r[n]
+        u0 = sum(k[i] * (r[i] - xhat[i]) for i in range(n)) - xhat[n] + r[n]
         return u0 / self.b0
 
     def _clip(self, u):

@@ -93,7 +93,12 @@ class ESO(eqx.Module):
         """ZOH predictor ``Ad xhat + Bd b0 u + Ed h(xhat, u, t)`` over one sample."""
         Ad, Bd, Ed = _gains.zoh_extended_model(self.order, self.dt)
         dtype = xhat.dtype
-        xbar = jnp.asarray(Ad, dtype) @ xhat + jnp.asarray(Bd, dtype) * (self.b0 * u)
+        # Ad is upper triangular with constant entries: unrolled multiply-adds (elementwise ops
+        # fuse under vmap; a batched 3x3 dot does not)
+        N = self.n_states
+        bu = self.b0 * u
+        xbar = jnp.stack([sum(float(Ad[i, j]) * xhat[j] for j in range(i, N))
+                          + float(Bd[i]) * bu for i in range(N)])
         if self.model is not None:
             xbar = xbar + jnp.asarray(Ed, dtype) * self._h(xhat, u, t)
         return xbar

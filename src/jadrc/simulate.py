@@ -141,12 +141,26 @@ def _rk4_tree(fn, z, t, h):
                         z, k1, k2, k3, k4)
 
 
-def _tree_ok(tree):
-    leaves = [jnp.asarray(v) for v in jax.tree.leaves(tree)
-              if jnp.issubdtype(jnp.asarray(v).dtype, jnp.floating)]
+def _all(pred):
+    """``all`` over a small 0-/1-D array as unrolled ``&`` (fuses under vmap; a reduction
+    kernel per sample does not)."""
+    pred = jnp.atleast_1d(pred)
+    out = pred[0]
+    for i in range(1, pred.shape[0]):
+        out = out & pred[i]
+    return out
+
+
+def _tree_ok(tree, bound=None):
+    """Every floating leaf finite and, with ``bound``, within it in magnitude (``|v| <= bound``
+    is False for NaN and inf, so one test covers both)."""
     ok = jnp.array(True)
-    for v in leaves:
-        ok = ok & jnp.all(jnp.isfinite(v))
+    for v in jax.tree.leaves(tree):
+        v = jnp.asarray(v)
+        if not jnp.issubdtype(v.dtype, jnp.floating):
+            continue
+        pred = jnp.isfinite(v) if bound is None else jnp.abs(v) <= bound
+        ok = ok & (_all(pred) if v.ndim <= 1 else jnp.all(pred))
     return ok
 
 
@@ -179,12 +193,20 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
     umin, umax = controller.limits()
     h = dt / substeps
 
+    def substep_loop(body, z):
+        # a handful of substeps is unrolled (a while loop per sample costs more than it saves)
+        if substeps <= 8:
+            for i in range(substeps):
+                z = body(i, z)
+            return z
+        return jax.lax.fori_loop(0, substeps, body, z)
+
     def plant_step(x, u, t):
         def body(i, xx):
             ti = t + i * h
             return _rk4_tree(lambda s, z: plant.dynamics(s, z, u, w_at(s)), xx, ti, h)
 
-        return jax.lax.fori_loop(0, substeps, body, x)
+        return substep_loop(body, x)
 
     def step(carry, k):
         x, cs, acc, diverged, t_div = carry
@@ -209,14 +231,14 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
             def body(i, z):
                 return _rk4_tree(joint, z, t + i * h, h)
 
-            x_new, cs_new = jax.lax.fori_loop(0, substeps, body, (x, cs))
+            x_new, cs_new = substep_loop(body, (x, cs))
             xhat = controller.estimate(cs)
         else:
             u, cs_new = controller.sim_step(cs, y_meas, rk)
             x_new = plant_step(x, u, t)
             xhat = controller.aligned_estimate(cs, cs_new)
-        ok = (_tree_ok((x_new, cs_new, u))
-              & jnp.all(jnp.abs(x_new) <= bound) & jnp.all(jnp.abs(plant.output(x_new)) <= bound))
+        ok = (_tree_ok(x_new, bound) & _tree_ok(plant.output(x_new), bound)
+              & _tree_ok((cs_new, u)))
         active = valid & ~diverged
         newly = active & ~ok
         keep = active & ok

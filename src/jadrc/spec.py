@@ -136,7 +136,7 @@ def _check_value(path, kind, value):
     isnum = isinstance(value, (int, float)) and not isinstance(value, bool)
     if kind in (NUM, POS):
         if not isnum or math.isnan(value):
-            bad("a number")
+            bad("a finite number > 0" if kind == POS else "a number")
         if kind == POS and not (value > 0 and math.isfinite(value)):
             bad("a finite number > 0")
         return float(value)
@@ -241,10 +241,11 @@ def parse_spec(data: dict, source: str = "<spec>") -> Spec:
     unknown = sorted(set(data) - {"plant", "controller", "scenario", "tune", "description"})
     if unknown:
         raise SpecError(f"{unknown[0]}: unknown table; allowed: plant, controller, scenario")
-    for t in ("plant", "controller"):
-        if t not in data:
-            raise SpecError(f"{t}: missing table [{t}]")
+    if "plant" not in data:
+        raise SpecError("plant: missing table [plant]")
     plant = _plant(data["plant"])
+    if "controller" not in data:
+        raise SpecError("controller: missing table [controller]")
     c = _table("controller", data["controller"], CONTROLLER_KEYS)
     for req in ("wc", "wo"):
         if req not in c:
