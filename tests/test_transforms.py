@@ -171,3 +171,39 @@ def test_float32_path():
                          reference=Step(1.0), disturbance=PulseTrain(20.0, 4.0, 0.05, 4.0))
     assert ref.y.dtype == jnp.float64
     np.testing.assert_allclose(y32, ref.y[:, 0], atol=2e-4)
+
+
+def test_noise_twin_equals_two_separate_runs():
+    plant = Nonlinear37()
+    ctrl = jadrc.LADRC(2, 1.0, 4.5, 25.0, dt=1e-3)
+    kw = dict(t_final=3.0, reference=Step(1.0), key=jax.random.PRNGKey(2))
+    noise = WhiteNoise(std=2e-3)
+    twin = jadrc.simulate(plant, ctrl, noise=noise, noise_twin=True, **kw)
+    clean = jadrc.simulate(plant, ctrl, **kw)
+    noisy = jadrc.simulate(plant, ctrl, noise=noise, **kw)
+    np.testing.assert_allclose(twin.y, clean.y, rtol=1e-12)  # the main run is noise-free
+    np.testing.assert_allclose(twin.metrics.ise, clean.metrics.ise, rtol=1e-12)
+    du = np.asarray(noisy.u[:, 0] - clean.u[:, 0])
+    np.testing.assert_allclose(twin.metrics.u_noise_var[0], np.var(du), rtol=1e-8)
+    np.testing.assert_allclose(twin.metrics.u_noise_tv[0],
+                               np.sum(np.abs(np.diff(du))) + abs(du[0]), rtol=1e-8)
+    assert float(clean.metrics.u_noise_var[0]) == 0.0
+
+
+@pytest.mark.parametrize("n", [1, 2, 3])
+def test_analytic_noise_to_control_variance_matches_simulation(n):
+    from jadrc.analysis import noise_to_control_variance
+    from jadrc.plants import ChainPlant
+
+    b0, wc, wo, std = 2.0, 3.0, 15.0, 1e-3
+    ctrl = jadrc.LADRC(n, b0, wc, wo, dt=1e-3)
+    plant = ChainPlant(n, lambda x, w, t, p: 0.0 * x[0], b=b0)
+    res = jadrc.simulate(plant, ctrl, t_final=120.0, noise=WhiteNoise(std=std), noise_twin=True,
+                         window=(5.0, 120.0), save="metrics", key=jax.random.PRNGKey(0))
+    sim = float(res.metrics.u_noise_var[0]) / std**2
+    ana = float(noise_to_control_variance(ctrl))
+    assert sim == pytest.approx(ana, rel=0.03)
+    # differentiable and increasing in both bandwidths
+    g = jax.grad(lambda v: noise_to_control_variance(jadrc.LADRC(n, b0, v[0], v[1], dt=1e-3)))(
+        jnp.array([wc, wo]))
+    assert np.all(np.asarray(g) > 0)

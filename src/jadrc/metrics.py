@@ -9,6 +9,8 @@ at the controller instants ``t_k`` and weighted by the sample time ``dt`` (recta
 * ``settling_time``: the last ``t_k`` with ``|y_k - r_end| > band |r_end - y_0|`` (0 if never);
 * ``effort = sum u^2 dt``, ``total_variation = sum |u_k - u_(k-1)|``, ``peak_u = max |u|``,
   ``time_saturated`` (time with ``u`` at a limit), ``u_var`` (sample variance of ``u``, Welford);
+* ``u_noise_var`` and ``u_noise_tv`` (with ``simulate(..., noise_twin=True)``): variance and
+  total variation of the noise-induced control ``u_noisy - u_clean`` (zero otherwise);
 * ``diverged`` and ``t_diverged``: the run left the plant's ``divergence_bound`` or produced a
   non-finite value; from then on the state is frozen and nothing more accumulates.
 
@@ -37,8 +39,34 @@ class Metrics(eqx.Module):
     peak_u: jax.Array
     time_saturated: jax.Array
     u_var: jax.Array
+    u_noise_var: jax.Array
+    u_noise_tv: jax.Array
     diverged: jax.Array
     t_diverged: jax.Array
+
+
+class _NoiseAcc(eqx.Module):
+    count: jax.Array
+    mean: jax.Array
+    m2: jax.Array
+    tv: jax.Array
+    prev: jax.Array
+
+
+def init_noise_acc(p, dtype):
+    zp = jnp.zeros((p,), dtype)
+    return _NoiseAcc(count=jnp.zeros((), dtype), mean=zp, m2=zp, tv=zp, prev=zp)
+
+
+def update_noise_acc(acc: _NoiseAcc, *, du, active, in_window):
+    """Welford variance and total variation of the noise-induced control ``du``."""
+    wgt = (active & in_window).astype(du.dtype)
+    count = acc.count + wgt
+    delta = du - acc.mean
+    mean = acc.mean + jnp.where(count > 0, wgt * delta / jnp.maximum(count, 1.0), 0.0)
+    return _NoiseAcc(count=count, mean=mean, m2=acc.m2 + wgt * delta * (du - mean),
+                     tv=acc.tv + wgt * jnp.abs(du - acc.prev),
+                     prev=jnp.where(active, du, acc.prev))
 
 
 class _Acc(eqx.Module):
@@ -97,7 +125,7 @@ def update_acc(acc: _Acc, *, t, dt, y, r, u, saturated, active, in_window, r_end
     )
 
 
-def finalize(acc: _Acc, *, r_end, y0, diverged, t_diverged) -> Metrics:
+def finalize(acc: _Acc, *, r_end, y0, diverged, t_diverged, noise_acc=None) -> Metrics:
     span = jnp.abs(r_end - y0)
     safe = jnp.where(span > 0, span, 1.0)
     overshoot = jnp.where(span > 0, jnp.maximum(acc.peak_dev, 0.0) / safe, 0.0)
@@ -107,5 +135,8 @@ def finalize(acc: _Acc, *, r_end, y0, diverged, t_diverged) -> Metrics:
         total_variation=acc.total_variation, peak_u=acc.peak_u,
         time_saturated=acc.time_saturated,
         u_var=acc.u_m2 / jnp.maximum(acc.u_count, 1.0),
+        u_noise_var=(jnp.zeros_like(acc.u_m2) if noise_acc is None
+                     else noise_acc.m2 / jnp.maximum(noise_acc.count, 1.0)),
+        u_noise_tv=jnp.zeros_like(acc.u_m2) if noise_acc is None else noise_acc.tv,
         diverged=diverged, t_diverged=t_diverged,
     )

@@ -68,7 +68,8 @@ def _as_signal(name, s):
 
 def simulate(plant, controller, *, t_final, reference=0.0, disturbance=None, noise=None,
              key=None, dt=None, substeps=1, x0=None, save="full", save_every=1,
-             checkpoint=False, divergence_bound=None, settle_band=0.02, window=None):
+             checkpoint=False, divergence_bound=None, settle_band=0.02, window=None,
+             noise_twin=False):
     """Simulate the closed loop ``plant`` + ``controller`` over ``[0, t_final)``.
 
     Keyword-only options:
@@ -88,6 +89,10 @@ def simulate(plant, controller, *, t_final, reference=0.0, disturbance=None, noi
       (``jax.checkpoint``): memory O(sqrt(T)) instead of O(T).
     * ``divergence_bound``: overrides the plant's bound on |x| and |y|.
     * ``settle_band``, ``window``: see :mod:`jadrc.metrics`.
+    * ``noise_twin``: run a noise-free loop and, in lockstep, the same loop with the ``noise``
+      (common random numbers).  Trajectories and metrics are then those of the noise-free run;
+      ``metrics.u_noise_var`` / ``u_noise_tv`` measure the noise-induced control
+      ``du = u_noisy - u_clean``, and a divergence of either run is flagged.
 
     Works under ``jit``, ``vmap``, ``grad`` and ``jacfwd`` in float32 and float64.
     """
@@ -106,6 +111,8 @@ def simulate(plant, controller, *, t_final, reference=0.0, disturbance=None, noi
     check_choice("save", save, SAVE_MODES)
     if noise is not None and not isinstance(noise, WhiteNoise):
         raise ValueError(f"noise must be a jadrc.signals.WhiteNoise or None, got {noise!r}")
+    if noise_twin and noise is None:
+        raise ValueError("noise_twin=True needs noise (a jadrc.signals.WhiteNoise)")
     if controller.n_outputs != plant.n_outputs or controller.n_inputs != plant.n_inputs:
         raise ValueError(
             f"controller is {controller.n_outputs}-output/{controller.n_inputs}-input but the "
@@ -126,7 +133,8 @@ def simulate(plant, controller, *, t_final, reference=0.0, disturbance=None, noi
     return _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
                      jnp.asarray(settle_band, jnp.result_type(float)),
                      dt=dt, steps=steps, substeps=substeps, save=save, save_every=save_every,
-                     checkpoint=bool(checkpoint), bound=float(bound))
+                     checkpoint=bool(checkpoint), bound=float(bound),
+                     noise_twin=bool(noise_twin))
 
 
 def _rk4_tree(fn, z, t, h):
@@ -166,7 +174,7 @@ def _tree_ok(tree, bound=None):
 
 @eqx.filter_jit
 def _simulate(plant, controller, reference, disturbance, noise, key, x0, window, band, *, dt,
-              steps, substeps, save, save_every, checkpoint, bound):
+              steps, substeps, save, save_every, checkpoint, bound, noise_twin):
     dtype = jnp.result_type(float)
     m, p, q = plant.n_outputs, plant.n_inputs, plant.n_disturbances
     R = controller.reference_order
@@ -208,16 +216,9 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
 
         return substep_loop(body, x)
 
-    def step(carry, k):
-        x, cs, acc, diverged, t_div = carry
-        t = k.astype(dtype) * dt
-        valid = k < steps
-        y_true = plant.output(x)
-        v = jnp.zeros((m,), dtype)
-        if noise is not None:
-            v = noise.sample(key, k, dt, (m,)).astype(dtype)
-        y_meas = y_true + v
-        rk = r_at(t)
+    def advance(x, cs, v, t, rk):
+        """One sample of the loop from (x, cs) with measurement noise v."""
+        y_meas = plant.output(x) + v
         if continuous:
             u = controller.sim_output(cs, rk)
 
@@ -239,11 +240,37 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
             xhat = controller.aligned_estimate(cs, cs_new)
         ok = (_tree_ok(x_new, bound) & _tree_ok(plant.output(x_new), bound)
               & _tree_ok((cs_new, u)))
+        return y_meas, u, x_new, cs_new, xhat, ok
+
+    def freeze(keep, new, old):
+        return jax.tree.map(lambda a, b: jnp.where(keep, a, b), new, old)
+
+    def step(carry, k):
+        x, cs, twin, acc, diverged, t_div = carry
+        t = k.astype(dtype) * dt
+        valid = k < steps
+        y_true = plant.output(x)
+        v = jnp.zeros((m,), dtype)
+        if noise is not None:
+            v = noise.sample(key, k, dt, (m,)).astype(dtype)
+        rk = r_at(t)
         active = valid & ~diverged
+        if noise_twin:
+            # the main run is noise-free; the twin gets the noise: du = u_noisy - u_clean
+            y_meas, u, x_new, cs_new, xhat, ok = advance(x, cs, jnp.zeros_like(v), t, rk)
+            xn, csn, nacc = twin
+            _, un, xn_new, csn_new, _, okn = advance(xn, csn, v, t, rk)
+            ok = ok & okn
+            keep = active & ok
+            twin = (freeze(keep, xn_new, xn), freeze(keep, csn_new, csn),
+                    _metrics.update_noise_acc(nacc, du=un - u, active=active,
+                                              in_window=(t >= window[0]) & (t < window[1])))
+        else:
+            y_meas, u, x_new, cs_new, xhat, ok = advance(x, cs, v, t, rk)
+            keep = active & ok
         newly = active & ~ok
-        keep = active & ok
-        x_next = jnp.where(keep, x_new, x)
-        cs_next = jax.tree.map(lambda a, b: jnp.where(keep, a, b), cs_new, cs)
+        x_next = freeze(keep, x_new, x)
+        cs_next = freeze(keep, cs_new, cs)
         diverged_next = diverged | newly
         t_div_next = jnp.where(newly, t, t_div)
         saturated = (u >= umax) | (u <= umin)
@@ -259,7 +286,7 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
             ext = controller.true_extended_state(ydn, u)
             out = dict(t=t, y=y_true, y_meas=y_meas, u=u, r=rk[:, 0], x=x, xhat=xhat, f=f,
                        ext=ext, w=wk)
-        return (x_next, cs_next, acc, diverged_next, t_div_next), out
+        return (x_next, cs_next, twin, acc, diverged_next, t_div_next), out
 
     if save_every > 1:
         block = save_every
@@ -283,9 +310,11 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
         return carry, outs
 
     acc0 = _metrics.init_acc(m, p, cstate0_u(cstate0, p, dtype), dtype)
-    carry0 = (x0, cstate0, acc0, jnp.array(False), jnp.asarray(jnp.nan, dtype))
-    (xT, csT, accT, divT, tdivT), outs = jax.lax.scan(outer, carry0, ks)
-    metrics = _metrics.finalize(accT, r_end=r_end, y0=y0, diverged=divT, t_diverged=tdivT)
+    twin0 = (x0, cstate0, _metrics.init_noise_acc(p, dtype)) if noise_twin else None
+    carry0 = (x0, cstate0, twin0, acc0, jnp.array(False), jnp.asarray(jnp.nan, dtype))
+    (xT, csT, twinT, accT, divT, tdivT), outs = jax.lax.scan(outer, carry0, ks)
+    metrics = _metrics.finalize(accT, r_end=r_end, y0=y0, diverged=divT, t_diverged=tdivT,
+                                noise_acc=None if twinT is None else twinT[2])
     if outs is None:
         return SimResult(None, None, None, None, None, None, None, None, None, None, metrics)
     n_keep = steps if save_every == 1 else n_blocks
