@@ -66,6 +66,94 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def _report_md(spec, res, problem) -> str:
+    names = res.names
+    rows = [("final (gradient, " + problem.cfg.optimizer + ")", res.final, res.simulations),
+            ("initial", res.initial, problem.sims_per_eval)]
+    rows += [(k, v, v.get("simulations", "")) for k, v in res.baselines.items()
+             if k != "initial"]
+    lines = [f"# jadrc autotune report: {spec.source}", "",
+             f"Objective: {problem.cfg.cost.tracking.upper()} of the noise-free loop x "
+             f"{problem.cfg.cost.tracking_weight:g} + noise-induced control "
+             f"{problem.cfg.cost.noise_measure} x {problem.cfg.cost.noise_weight:g} + effort x "
+             f"{problem.cfg.cost.effort_weight:g}; aggregate {problem.cfg.robust.aggregate} over "
+             f"{problem.S} plant(s); diverged runs cost {problem.cfg.cost.diverged_penalty:g}.",
+             f"Gradient mode: {res.mode}; wall time {res.wall_s:.1f} s; "
+             f"{'INTERRUPTED, best so far; ' if res.interrupted else ''}"
+             f"{len(res.history)} iterations.", "",
+             "| method | " + " | ".join(names) + " | objective | tracking | noise | diverged runs "
+             "| simulations |",
+             "|---" * (len(names) + 6) + "|"]
+    for name, d, n in rows:
+        vals = " | ".join(f"{d['params'][k]:.4g}" for k in names)
+        lines.append(f"| {name} | {vals} | {d['cost']:.6g} | {d['tracking']:.5g} | "
+                     f"{d['noise']:.4g} | {d['diverged_runs']} | {n} |")
+    best_base = min((v["cost"] for k, v in res.baselines.items()), default=float("inf"))
+    verdict = ("the gradient run is best" if res.final["cost"] < best_base
+               else "a baseline is as good or better")
+    lines += ["", f"Final objective {res.final['cost']:.6g}; best baseline {best_base:.6g}: "
+              f"{verdict}."]
+    if "hand_tuned" in res.baselines:
+        h = res.baselines["hand_tuned"]
+        better = (res.final["tracking"] < h["tracking"]) and (res.final["noise"] <= h["noise"])
+        verdict = "lower tracking error at lower noise" if better else "not dominating"
+        lines.append(f"Against the hand tuning: tracking {res.final['tracking']:.5g} vs "
+                     f"{h['tracking']:.5g}, noise-induced control {res.final['noise']:.4g} vs "
+                     f"{h['noise']:.4g}: {verdict}.")
+    lines += ["", "Figures: loss.png, responses.png, tradeoff.png.", ""]
+    return "\n".join(lines)
+
+
+def cmd_autotune(args) -> int:
+    import numpy as np
+
+    from . import _io, plotting
+    from .simulate import simulate
+    from .spec import load_spec
+    from .tuning import Problem, autotune
+
+    spec = load_spec(args.spec)
+    if spec.tune is None:
+        raise ValueError(f"spec: {spec.source} has no [tune] table (see jadrc autotune --help)")
+    if args.iterations is not None:
+        spec.tune.iterations = args.iterations
+    if args.seed is not None:
+        spec.tune.seed = args.seed
+    res = autotune(spec, progress=not args.quiet, baselines=not args.no_baselines)
+    problem = Problem(spec)
+    out = Path(args.out)
+    _io.atomic_write_json(out / "result.json", res.as_json())
+    if not args.no_figures:
+        fig = plotting.plot_loss(res)
+        _io.atomic_savefig(fig, out / "loss.png", dpi=110)
+        plotting.close(fig)
+        fig = plotting.plot_tradeoff(res, skip_cost=problem.cfg.cost.diverged_penalty)
+        _io.atomic_savefig(fig, out / "tradeoff.png", dpi=110)
+        plotting.close(fig)
+        runs = {"initial": res.initial["params"], "final": res.final["params"]}
+        for k, v in res.baselines.items():
+            if k != "initial" and v["diverged_runs"] == 0 and (
+                    k == "hand_tuned" or k.startswith("rule") or k == "nelder_mead"):
+                runs[k] = v["params"]
+        sims = {}
+        for name, params in runs.items():
+            theta = np.asarray(problem.z_of(params))
+            ctrl = problem.controller(np.exp(theta))
+            sims[name] = simulate(spec.plant, ctrl, **spec.sim_kwargs)
+        fig = plotting.plot_response(sims, title="nominal plant, scenario noise on")
+        _io.atomic_savefig(fig, out / "responses.png", dpi=110)
+        plotting.close(fig)
+    _io.atomic_write_text(out / "report.md", _report_md(spec, res, problem))
+    f, i = res.final, res.initial
+    print(f"jadrc autotune: {spec.source}: objective {i['cost']:.6g} -> {f['cost']:.6g} with "
+          f"{', '.join(f'{k}={v:.4g}' for k, v in f['params'].items())} "
+          f"({res.simulations} simulations, {res.wall_s:.1f} s)"
+          f"{' [interrupted]' if res.interrupted else ''}; wrote {out}/")
+    for k, b in res.baselines.items():
+        print(f"  baseline {k:<16} objective {b['cost']:.6g}  ({b.get('simulations', '')} sims)")
+    return 130 if res.interrupted else 0
+
+
 def cmd_show_spec(args) -> int:
     from .spec import default_spec_text
 
@@ -90,6 +178,40 @@ def build_parser():
     s.add_argument("--out", default="out", help="output directory (default: ./out)")
     s.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     s.set_defaults(func=cmd_simulate)
+    from .tuning import BASELINE_KEYS, COST_KEYS, ROBUST_KEYS, TUNE_KEYS, VARY_KEYS
+
+    def keys_text(title, keys):
+        rows = [title]
+        for k, (kind, default, help_) in keys.items():
+            d = "" if default is None else f" (default {default})"
+            rows.append(f"  {k:<17} {kind}{d}  {help_}".rstrip())
+        return "\n".join(rows)
+
+    tune_help = "\n".join([
+        "The spec is a `jadrc simulate` spec plus a [tune] table (see `jadrc show-spec`).",
+        keys_text("[tune]", TUNE_KEYS),
+        "[tune.bounds]       name = [low, high] per tuned parameter (default: init/10..init*10)",
+        "[tune.init]         name = value (default: the [controller] value)",
+        "[[tune.constraints]] num = \"wo\", den = \"wc\", min_ratio = 3.0   (num >= min_ratio den)",
+        keys_text("[tune.cost]", COST_KEYS),
+        keys_text("[tune.robust]", ROBUST_KEYS),
+        keys_text("[tune.robust.vary.<plant parameter>]", VARY_KEYS),
+        keys_text("[tune.baselines]", BASELINE_KEYS),
+        "Outputs in --out: result.json, report.md, loss.png, responses.png, tradeoff.png.",
+        "Exit codes: 0 ok, 2 bad input, 130 interrupted (best result so far written)."])
+    a = sub.add_parser(
+        "autotune", help="tune ADRC parameters by gradients through the closed loop",
+        description="Tune the controller of a TOML spec (default: the embedded spec) by "
+        "gradients of the objective through the simulated closed loop, with baselines on the "
+        "same objective.", epilog=tune_help, formatter_class=argparse.RawTextHelpFormatter)
+    a.add_argument("spec", nargs="?", default=None, help="TOML spec (default: embedded)")
+    a.add_argument("--out", default="out", help="output directory (default: ./out)")
+    a.add_argument("--iterations", type=int, default=None, help="override tune.iterations")
+    a.add_argument("--seed", type=int, default=None, help="override tune.seed")
+    a.add_argument("--no-baselines", action="store_true", help="skip the baselines")
+    a.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    a.add_argument("--quiet", action="store_true", help="no progress bar")
+    a.set_defaults(func=cmd_autotune)
     sp = sub.add_parser("show-spec", help="print the embedded default spec")
     sp.set_defaults(func=cmd_show_spec)
     return p

@@ -58,3 +58,52 @@ def plot_estimation_errors(results: dict, title: str = ""):
 
 def close(fig):
     plt.close(fig)
+
+
+def plot_loss(result):
+    """Cost per gradient iteration, best so far, and the baselines' costs."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    its = [h["iteration"] for h in result.history]
+    costs = np.array([h["cost"] for h in result.history])
+    ax.plot(its, costs, ".-", label="gradient run")
+    if len(costs):
+        ax.plot(its, np.minimum.accumulate(costs), "k-", lw=1, label="best so far")
+    for i, (name, b) in enumerate(result.baselines.items()):
+        if np.isfinite(b["cost"]):
+            ax.axhline(b["cost"], ls="--", lw=1, color=f"C{(i + 1) % 10}", label=name)
+    ax.set_yscale("log")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("objective")
+    ax.legend(fontsize=7, ncol=2)
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    return fig
+
+
+def plot_tradeoff(result, skip_cost=None):
+    """Tracking cost against noise-induced control measure of every evaluated candidate
+    (candidates costing ``skip_cost`` or more, e.g. the divergence penalty, are left out)."""
+    fig, ax = plt.subplots(figsize=(6.5, 5))
+    styles = {"gradient": ("C0", "o"), "random": ("C7", "."), "rule": ("C2", "^"),
+              "nelder_mead": ("C3", "s"), "hand": ("C1", "*")}
+    seen = set()
+    for method, _params, cost, tracking, noise in result.evaluated:
+        if not (np.isfinite(tracking) and np.isfinite(noise)) or (
+                skip_cost is not None and cost >= skip_cost):
+            continue
+        color, marker = styles.get(method, ("C9", "x"))
+        ax.scatter(noise, tracking, c=color, marker=marker, s=14 if marker == "." else 28,
+                   alpha=0.7, label=None if method in seen else method)
+        seen.add(method)
+    for name, d, marker in (("initial", result.initial, "P"), ("final", result.final, "D")):
+        ax.scatter(d["noise"], d["tracking"], c="k", marker=marker, s=70, label=name)
+    if "hand_tuned" in result.baselines:
+        h = result.baselines["hand_tuned"]
+        ax.scatter(h["noise"], h["tracking"], c="C1", marker="*", s=160, label="hand tuned")
+    ax.set_xscale("symlog", linthresh=1e-4)
+    ax.set_xlabel("noise-induced control measure")
+    ax.set_ylabel("tracking cost")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig

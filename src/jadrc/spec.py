@@ -23,23 +23,13 @@ from typing import Any
 import jax
 
 from . import signals as _signals
+from ._schema import BOOL, INT1, MATRIX, NUM, NUMLIST, POS, SpecError, check_table
 from .controllers import LADRC
 from .plants import LTIPlant, MotionStage, Nonlinear37
 
 __all__ = ["SpecError", "Spec", "load_spec", "parse_spec", "default_spec_text", "SCHEMA",
            "describe_schema"]
 
-
-class SpecError(ValueError):
-    """A spec problem; the message names the key path and what is allowed."""
-
-
-NUM = "number"
-POS = "number > 0"
-INT1 = "integer >= 1"
-BOOL = "boolean"
-NUMLIST = "list of numbers"
-MATRIX = "list of lists of numbers"
 
 # key -> (kind, default, help); default None means optional / not set
 PLANT_KEYS = {
@@ -127,65 +117,9 @@ class Spec:
     sim_kwargs: dict
     raw: dict = field(repr=False)
     source: str = "<spec>"
-
-
-def _check_value(path, kind, value):
-    def bad(allowed):
-        raise SpecError(f"{path}: must be {allowed}, got {value!r}")
-
-    isnum = isinstance(value, (int, float)) and not isinstance(value, bool)
-    if kind in (NUM, POS):
-        if not isnum or math.isnan(value):
-            bad("a finite number > 0" if kind == POS else "a number")
-        if kind == POS and not (value > 0 and math.isfinite(value)):
-            bad("a finite number > 0")
-        return float(value)
-    if kind == INT1:
-        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-            bad("an integer >= 1")
-        return value
-    if kind == "integer >= 0":
-        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-            bad("an integer >= 0")
-        return value
-    if kind == BOOL:
-        if not isinstance(value, bool):
-            bad("true or false")
-        return value
-    if kind == NUMLIST:
-        if not isinstance(value, list) or not all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-            bad("a list of numbers")
-        return [float(v) for v in value]
-    if kind == MATRIX:
-        if not isinstance(value, list) or not value or not all(
-                isinstance(r, list) and all(isinstance(v, (int, float))
-                                            and not isinstance(v, bool) for v in r)
-                for r in value):
-            bad("a list of lists of numbers")
-        return [[float(v) for v in r] for r in value]
-    if kind.startswith("'"):
-        allowed = [a.strip().strip("'") for a in kind.split("|")]
-        if value not in allowed:
-            bad("one of " + ", ".join(repr(a) for a in allowed))
-        return value
-    raise AssertionError(kind)  # pragma: no cover
-
-
-def _table(path, data, keys, *, extra=()):
-    if not isinstance(data, dict):
-        raise SpecError(f"{path}: must be a table, got {type(data).__name__}")
-    unknown = sorted(set(data) - set(keys) - set(extra))
-    if unknown:
-        raise SpecError(f"{path}.{unknown[0]}: unknown key; allowed: "
-                        f"{', '.join(sorted(set(keys) | set(extra)))}")
-    out = {}
-    for k, (kind, default, _) in keys.items():
-        if k in data:
-            out[k] = _check_value(f"{path}.{k}", kind, data[k])
-        elif default is not None:
-            out[k] = default
-    return out
+    plant_kind: str = ""
+    plant_params: dict = field(default_factory=dict)
+    tune: Any = None
 
 
 def _construct(path, fn, **kw):
@@ -204,13 +138,24 @@ def _signal(path, data):
     if kind not in SIGNAL_KEYS:
         raise SpecError(f"{path}.type: must be one of {', '.join(map(repr, SIGNAL_KEYS))}, "
                         f"got {kind!r}")
-    kw = _table(path, data, SIGNAL_KEYS[kind], extra=("type",))
+    kw = check_table(path, data, SIGNAL_KEYS[kind], extra=("type",))
     if kind == "steps" and ("times" not in kw or "values" not in kw):
         raise SpecError(f"{path}: type 'steps' needs 'times' and 'values'")
     if kind == "pulse" and kw["width"] > 1:
         raise SpecError(f"{path}.width: must be a fraction of the period in (0, 1], "
                         f"got {kw['width']}")
     return _construct(path, _SIGNAL_CLASSES[kind], **kw)
+
+
+def build_plant(kind: str, params: dict):
+    """A plant of spec type ``kind`` from its parameters (values may be traced arrays)."""
+    if kind == "nonlinear37":
+        return Nonlinear37(**params)
+    if kind == "motion_stage":
+        return MotionStage(**params)
+    if "num" in params:
+        return LTIPlant.from_tf(num=params["num"], den=params["den"])
+    return LTIPlant(A=params["A"], B=params["B"], C=params["C"], E=params.get("E"))
 
 
 def _plant(data):
@@ -220,18 +165,15 @@ def _plant(data):
     if kind not in PLANT_KEYS:
         raise SpecError(f"plant.type: must be one of {', '.join(map(repr, PLANT_KEYS))}, "
                         f"got {kind!r}")
-    kw = _table("plant", data, PLANT_KEYS[kind], extra=("type",))
-    if kind == "nonlinear37":
-        return _construct("plant", Nonlinear37, **kw)
-    if kind == "motion_stage":
-        return _construct("plant", MotionStage, **kw)
-    if "num" in kw or "den" in kw:
-        if "num" not in kw or "den" not in kw or any(k in kw for k in "ABCE"):
-            raise SpecError("plant: an 'lti' plant takes either num and den, or A, B, C (and E)")
-        return _construct("plant", LTIPlant.from_tf, num=kw["num"], den=kw["den"])
-    if not all(k in kw for k in "ABC"):
-        raise SpecError("plant: an 'lti' plant needs num and den, or A, B and C")
-    return _construct("plant", LTIPlant, A=kw["A"], B=kw["B"], C=kw["C"], E=kw.get("E"))
+    kw = check_table("plant", data, PLANT_KEYS[kind], extra=("type",))
+    if kind == "lti":
+        if "num" in kw or "den" in kw:
+            if "num" not in kw or "den" not in kw or any(k in kw for k in "ABCE"):
+                raise SpecError("plant: an 'lti' plant takes either num and den, or A, B, C "
+                                "(and E)")
+        elif not all(k in kw for k in "ABC"):
+            raise SpecError("plant: an 'lti' plant needs num and den, or A, B and C")
+    return _construct("plant", build_plant, kind=kind, params=kw), kind, kw
 
 
 def parse_spec(data: dict, source: str = "<spec>") -> Spec:
@@ -243,10 +185,10 @@ def parse_spec(data: dict, source: str = "<spec>") -> Spec:
         raise SpecError(f"{unknown[0]}: unknown table; allowed: plant, controller, scenario")
     if "plant" not in data:
         raise SpecError("plant: missing table [plant]")
-    plant = _plant(data["plant"])
+    plant, plant_kind, plant_params = _plant(data["plant"])
     if "controller" not in data:
         raise SpecError("controller: missing table [controller]")
-    c = _table("controller", data["controller"], CONTROLLER_KEYS)
+    c = check_table("controller", data["controller"], CONTROLLER_KEYS)
     for req in ("wc", "wo"):
         if req not in c:
             raise SpecError(f"controller.{req}: required ({CONTROLLER_KEYS[req][2]})")
@@ -262,7 +204,7 @@ def parse_spec(data: dict, source: str = "<spec>") -> Spec:
     controller = _construct("controller", LADRC, dt=dt, model=model, **c)
 
     sc = data.get("scenario", {})
-    s = _table("scenario", sc, SCENARIO_KEYS, extra=("reference", "disturbance", "noise"))
+    s = check_table("scenario", sc, SCENARIO_KEYS, extra=("reference", "disturbance", "noise"))
     kw = dict(t_final=s["t_final"], substeps=s["substeps"], settle_band=s["settle_band"])
     if dt is None:
         kw["dt"] = s["dt"]
@@ -281,7 +223,7 @@ def parse_spec(data: dict, source: str = "<spec>") -> Spec:
     if "disturbance" in sc:
         kw["disturbance"] = _signal("scenario.disturbance", sc["disturbance"])
     if "noise" in sc:
-        n = _table("scenario.noise", sc["noise"], NOISE_KEYS)
+        n = check_table("scenario.noise", sc["noise"], NOISE_KEYS)
         if len(n) != 1:
             raise SpecError("scenario.noise: give exactly one of std or psd")
         (name, val), = n.items()
@@ -291,7 +233,14 @@ def parse_spec(data: dict, source: str = "<spec>") -> Spec:
     kw["key"] = jax.random.PRNGKey(s["seed"])
     if kw["t_final"] < (dt or kw.get("dt")):
         raise SpecError(f"scenario.t_final: must be at least one sample ({dt or kw.get('dt')} s)")
-    return Spec(plant=plant, controller=controller, sim_kwargs=kw, raw=data, source=source)
+    tune = None
+    if "tune" in data:
+        from .tuning import parse_tune_table
+
+        tune = parse_tune_table(data["tune"], plant_kind=plant_kind, plant_params=plant_params,
+                                controller=controller, has_noise="noise" in kw)
+    return Spec(plant=plant, controller=controller, sim_kwargs=kw, raw=data, source=source,
+                plant_kind=plant_kind, plant_params=plant_params, tune=tune)
 
 
 def default_spec_text() -> str:

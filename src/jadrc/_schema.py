@@ -1,0 +1,76 @@
+"""Small validation helpers for TOML tables: typed keys, defaults, errors naming the key path."""
+
+from __future__ import annotations
+
+import math
+
+
+class SpecError(ValueError):
+    """A spec problem; the message names the key path and what is allowed."""
+
+
+NUM = "number"
+POS = "number > 0"
+INT1 = "integer >= 1"
+BOOL = "boolean"
+NUMLIST = "list of numbers"
+MATRIX = "list of lists of numbers"
+
+
+def check_value(path, kind, value):
+    def bad(allowed):
+        raise SpecError(f"{path}: must be {allowed}, got {value!r}")
+
+    isnum = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if kind in (NUM, POS):
+        if not isnum or math.isnan(value):
+            bad("a finite number > 0" if kind == POS else "a number")
+        if kind == POS and not (value > 0 and math.isfinite(value)):
+            bad("a finite number > 0")
+        return float(value)
+    if kind == INT1:
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            bad("an integer >= 1")
+        return value
+    if kind == "integer >= 0":
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            bad("an integer >= 0")
+        return value
+    if kind == BOOL:
+        if not isinstance(value, bool):
+            bad("true or false")
+        return value
+    if kind == NUMLIST:
+        if not isinstance(value, list) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            bad("a list of numbers")
+        return [float(v) for v in value]
+    if kind == MATRIX:
+        if not isinstance(value, list) or not value or not all(
+                isinstance(r, list) and all(isinstance(v, (int, float))
+                                            and not isinstance(v, bool) for v in r)
+                for r in value):
+            bad("a list of lists of numbers")
+        return [[float(v) for v in r] for r in value]
+    if kind.startswith("'"):
+        allowed = [a.strip().strip("'") for a in kind.split("|")]
+        if value not in allowed:
+            bad("one of " + ", ".join(repr(a) for a in allowed))
+        return value
+    raise AssertionError(kind)  # pragma: no cover
+
+
+def check_table(path, data, keys, *, extra=()):
+    if not isinstance(data, dict):
+        raise SpecError(f"{path}: must be a table, got {type(data).__name__}")
+    unknown = sorted(set(data) - set(keys) - set(extra))
+    if unknown:
+        raise SpecError(f"{path}.{unknown[0]}: unknown key; allowed: "
+                        f"{', '.join(sorted(set(keys) | set(extra)))}")
+    out = {}
+    for k, (kind, default, _) in keys.items():
+        if k in data:
+            out[k] = check_value(f"{path}.{k}", kind, data[k])
+        elif default is not None:
+            out[k] = default
+    return out
