@@ -1,0 +1,203 @@
+"""jadrc autotune: known optimum, gradients, robust tuning, divergence, CLI, determinism."""
+
+import copy
+import json
+import math
+import tomllib
+
+import jax
+import numpy as np
+import pytest
+
+from jadrc import cli
+from jadrc.spec import SpecError, default_spec_text, parse_spec
+from jadrc.tuning import Problem, autotune
+
+B, LAM = 2.0, 0.04  # plant b/s; J(wc) = 1/(2 wc) + LAM wc/(2 B^2) -> wc* = B / sqrt(LAM) = 10
+
+
+def _known_optimum_spec(optimizer, iterations, lr=0.1):
+    return parse_spec({
+        "plant": {"type": "lti", "num": [B], "den": [1.0, 0.0]},
+        "controller": {"order": 1, "b0": B, "wc": 3.0, "wo": 50.0, "continuous": True},
+        "scenario": {"t_final": 1.5, "dt": 2e-4, "reference": {"type": "step", "t0": 0.0}},
+        "tune": {"params": ["wc"], "optimizer": optimizer, "iterations": iterations,
+                 "learning_rate": lr, "patience": 40, "min_delta": 1e-7,
+                 "bounds": {"wc": [1.0, 100.0]},
+                 "cost": {"tracking": "ise", "effort_weight": LAM, "noise_weight": 0.0},
+                 "baselines": {"random_search": False, "nelder_mead": False}},
+    })
+
+
+@pytest.mark.parametrize("optimizer,iterations,tol", [("lbfgs", 30, 0.005), ("adam", 200, 0.03)])
+def test_lands_on_closed_form_optimum(optimizer, iterations, tol):
+    """Matched first-order loop: e = exp(-wc t), u = wc e / b0, so
+    ISE + LAM * effort = 1/(2 wc) + LAM wc / (2 b0^2), minimized at wc = b0 / sqrt(LAM)."""
+    spec = _known_optimum_spec(optimizer, iterations)
+    res = autotune(spec, baselines=False)
+    wc = res.final["params"]["wc"]
+    assert wc == pytest.approx(B / math.sqrt(LAM), rel=tol)
+    J_closed = 1 / (2 * wc) + LAM * wc / (2 * B**2)
+    assert res.final["cost"] == pytest.approx(J_closed, rel=2e-3)
+    assert res.final["cost"] < res.initial["cost"]
+
+
+def _short_default(**tune_over):
+    data = tomllib.loads(default_spec_text())
+    data["scenario"]["t_final"] = 5.0
+    data["tune"].update(tune_over)
+    return data
+
+
+@pytest.mark.parametrize("mode", ["forward", "reverse"])
+def test_full_objective_gradient_matches_finite_differences(mode):
+    data = _short_default(mode=mode)
+    data["tune"]["cost"]["effort_weight"] = 1e-4
+    p = Problem(parse_spec(data))
+    z = np.log([4.6, 24.0])
+    J, summ, g = p.value_and_grad(z)
+    assert summ["diverged"] == 0 and summ["noise"] > 0
+    for i in range(2):
+        h = 1e-5
+        e = np.zeros(2)
+        e[i] = h
+        fd = (p.value(z + e)[0] - p.value(z - e)[0]) / (2 * h)
+        assert g[i] == pytest.approx(fd, rel=1e-4), (mode, i, g[i], fd)
+
+
+def _motion_spec(robust, samples=8, iterations=25):
+    spec = {
+        "plant": {"type": "motion_stage"},
+        "controller": {"order": 2, "b0": 25.0, "wc": 15.0, "wo": 150.0, "dt": 1e-3,
+                       "u_min": -3.5, "u_max": 3.5},
+        "scenario": {"t_final": 1.0, "reference": {"type": "smooth_step", "duration": 0.3},
+                     "disturbance": {"type": "step", "t0": 0.6, "amplitude": 0.2},
+                     "noise": {"std": 1e-4}},
+        "tune": {"params": ["wc", "wo"], "iterations": iterations, "optimizer": "adam",
+                 "learning_rate": 0.1, "bounds": {"wc": [2.0, 80.0], "wo": [5.0, 400.0]},
+                 "cost": {"tracking": "iae", "noise_weight": 1e-3},
+                 "baselines": {"rule_grid": 4, "nelder_mead": False}},
+    }
+    if robust:
+        spec["tune"]["robust"] = {"samples": samples, "aggregate": "cvar", "alpha": 0.75,
+                                  "vary": {"inertia_scale": {"dist": "uniform", "low": 0.5,
+                                                             "high": 2.0}}}
+    return spec
+
+
+def test_cvar_tuning_lowers_cvar_over_the_batch():
+    robust = parse_spec(_motion_spec(True))
+    nominal = parse_spec(_motion_spec(False))
+    r_rob = autotune(robust, baselines=False)
+    r_nom = autotune(nominal, baselines=False)
+    p = Problem(robust)
+    cvar_rob = p.value(p.z_of(r_rob.final["params"]))[0]
+    cvar_nom = p.value(p.z_of(r_nom.final["params"]))[0]
+    assert cvar_rob < cvar_nom
+    assert p.S == 8 and np.ptp(p.variations["inertia_scale"]) > 0.5
+
+
+def test_diverging_start_is_rescued_without_nan():
+    data = _short_default(iterations=8)
+    data["scenario"]["t_final"] = 8.0
+    data["controller"]["wc"] = 6.0  # (6, 20) diverges on eq. 3.7
+    res = autotune(parse_spec(data), baselines=False)
+    assert res.initial["diverged_runs"] == 1 and res.initial["cost"] == 10.0
+    assert res.final["diverged_runs"] == 0 and res.final["cost"] < 1.0
+    assert all(np.isfinite(h["cost"]) for h in res.history)
+    # Adam path: rejected steps never leave NaN in the optimizer state
+    data["tune"]["optimizer"] = "adam"
+    res2 = autotune(parse_spec(data), baselines=False)
+    assert res2.final["cost"] < 10.0
+    assert all(np.isfinite(v) for h in res2.history for v in h["params"].values())
+
+
+def test_same_seed_same_result():
+    spec = _motion_spec(True, samples=4, iterations=6)
+    a = autotune(parse_spec(copy.deepcopy(spec)), baselines=True)
+    b = autotune(parse_spec(copy.deepcopy(spec)), baselines=True)
+    assert a.final == b.final and a.history == b.history
+    assert a.baselines == b.baselines
+    spec["tune"]["seed"] = 1
+    c = autotune(parse_spec(spec), baselines=False)
+    assert c.history[0]["cost"] != a.history[0]["cost"]  # other plant samples, other keys
+
+
+def test_cli_autotune_end_to_end(tmp_path):
+    spec = _motion_spec(False, iterations=5)
+    spec["tune"]["baselines"]["hand"] = {"wc": 20.0, "wo": 60.0}
+    path = tmp_path / "tiny.toml"
+    lines = []
+
+    def dump(prefix, d):
+        scalars = {k: v for k, v in d.items() if not isinstance(v, dict)}
+        if prefix:
+            lines.append(f"[{prefix}]")
+        for k, v in scalars.items():
+            lines.append(f"{k} = {json.dumps(v)}")
+        for k, v in d.items():
+            if isinstance(v, dict):
+                dump(f"{prefix}.{k}" if prefix else k, v)
+
+    dump("", spec)
+    path.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "out"
+    rc = cli.main(["autotune", str(path), "--out", str(out), "--quiet"])
+    assert rc == 0
+    r = json.loads((out / "result.json").read_text())
+    for k in ("initial", "final", "baselines", "history", "simulations", "wall_s"):
+        assert k in r
+    assert set(r["final"]["params"]) == {"wc", "wo"} and np.isfinite(r["final"]["cost"])
+    assert {"initial", "hand_tuned", "random_search"} <= set(r["baselines"])
+    assert any(k.startswith("rule_wo_") for k in r["baselines"])
+    for b in r["baselines"].values():
+        assert b["simulations"] >= 1 and "cost" in b and "params" in b
+    assert r["history"][0]["iteration"] == 0 and "params" in r["history"][0]
+    assert r["final"]["cost"] <= r["initial"]["cost"]
+    for f in ("loss.png", "responses.png", "tradeoff.png", "report.md"):
+        assert (out / f).stat().st_size > 100
+    assert "| method |" in (out / "report.md").read_text()
+
+
+@pytest.mark.parametrize("over,match", [
+    ({"params": ["wq"]}, r"tune\.params: 'wq' is not a scalar controller leaf"),
+    ({"params": []}, r"tune\.params: must be a non-empty list"),
+    ({"iterations": 0}, r"tune\.iterations: must be an integer >= 1"),
+    ({"optimizer": "newton"}, r"tune\.optimizer: must be one of"),
+    ({"bounds": {"wc": [5.0, 1.0]}}, r"tune\.bounds\.wc: must be \[low, high\]"),
+    ({"bounds": {"wx": [1.0, 2.0]}}, r"tune\.bounds\.wx: not a tuned parameter"),
+    ({"robust": {"samples": 4, "vary": {"mass": {"low": 1, "high": 2}}}},
+     r"tune\.robust\.vary\.mass: not a scalar parameter"),
+    ({"robust": {"aggregate": "median"}}, r"tune\.robust\.aggregate: must be one of"),
+    ({"cost": {"tracking": "rms"}}, r"tune\.cost\.tracking: must be one of"),
+    ({"constraints": [{"num": "wo", "den": "wc"}]}, r"tune\.constraints\[0\]: must be a table"),
+])
+def test_tune_spec_errors(over, match):
+    data = _short_default()
+    data["tune"] = {**data["tune"], **over}
+    with pytest.raises(SpecError, match=match):
+        parse_spec(data)
+
+
+def test_ratio_constraint_is_enforced():
+    data = _short_default(iterations=5)
+    data["tune"]["constraints"] = [{"num": "wo", "den": "wc", "min_ratio": 6.0}]
+    spec = parse_spec(data)
+    p = Problem(spec)
+    z = p.project(np.log([5.0, 20.0]))
+    assert math.exp(z[1]) >= 6.0 * math.exp(z[0]) - 1e-9
+    res = autotune(spec, baselines=False)
+    for h in res.history:
+        assert h["params"]["wo"] >= 6.0 * h["params"]["wc"] * (1 - 1e-9)
+
+
+def test_h2_penalty_option():
+    data = _short_default(iterations=3)
+    data["tune"]["cost"]["h2_weight"] = 1.0
+    p = Problem(parse_spec(data))
+    J, s, g = p.value_and_grad(np.log([4.6, 24.0]))
+    assert s["h2"] > 0 and np.all(np.isfinite(g))
+
+
+def test_jax_float64_enabled_for_reference_tests():
+    assert jax.config.jax_enable_x64
