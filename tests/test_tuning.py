@@ -201,3 +201,15 @@ def test_h2_penalty_option():
 
 def test_jax_float64_enabled_for_reference_tests():
     assert jax.config.jax_enable_x64
+
+
+def test_tuning_default_is_the_embedded_default():
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    assert (repo / "tuning" / "default.toml").read_text() == default_spec_text()
+    for name in ("motion_stage.toml", "motion_stage_robust.toml"):
+        from jadrc.spec import load_spec
+
+        spec = load_spec(repo / "tuning" / name)
+        assert spec.tune is not None and spec.tune.hand == {"wc": 50.0, "wo": 100.0, "b0": 25.0}

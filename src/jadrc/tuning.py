@@ -20,8 +20,9 @@ CVaR_alpha (mean of the worst ``1 - alpha`` fraction) or a smooth max (log-sum-e
 Optimization: optax (Adam by default) in log space, projected onto the bounds and the ratio
 constraints (e.g. ``wo >= 3 wc``) after every step; a step that lands on a diverging candidate
 is rejected (back to the best point, step size halved); early stop on stalled improvement;
-optional multi-start.  Gradients by forward mode (``jacfwd``, default: for a handful of
-parameters it costs less than reverse mode, see ``benchmarks/bench_autotune.py``) or reverse mode.
+optional multi-start.  Gradients by reverse mode (default: measured at 0.9-1.5x one forward
+evaluation on this machine, against 1.7-1.9x for forward mode with 2-3 parameters, see
+``benchmarks/bench_autotune.py``) or forward mode (``jacfwd``).
 
 Baselines, on the same objective, plant batch and noise keys: the initial parameters, the
 dissertation's hand tuning (when the spec names it), the rule of thumb ``wo = k wc`` with the
@@ -64,7 +65,8 @@ TUNE_KEYS = {
     "patience": (INT1, 15, "stop after this many iterations without improvement"),
     "min_delta": (NUM, 1e-4, "relative improvement that counts"),
     "multi_start": (INT1, 1, "starts: the initial point plus random points in the bounds"),
-    "mode": ("'forward' | 'reverse'", "forward", "autodiff mode of the gradient"),
+    "mode": ("'reverse' | 'forward'", "reverse",
+             "autodiff mode (benchmarks/bench_autotune.py measures both)"),
     "seed": ("integer >= 0", 0, "seed of plant samples, noise keys, starts and random search"),
     "rescue_samples": (INT1, 32, "random candidates tried when every run of a start diverges"),
 }
@@ -139,7 +141,7 @@ class TuneConfig:
     patience: int = 15
     min_delta: float = 1e-4
     multi_start: int = 1
-    mode: str = "forward"
+    mode: str = "reverse"
     seed: int = 0
     rescue_samples: int = 32
     cost: CostConfig = field(default_factory=CostConfig)
@@ -463,7 +465,7 @@ class TuneResult:
     interrupted: bool = False
     starts: list = field(default_factory=list)
     evaluated: list = field(default_factory=list)  # (method, params, cost, tracking, noise)
-    mode: str = "forward"
+    mode: str = "reverse"
 
     def as_json(self):
         return {"initial": self.initial, "final": self.final, "baselines": self.baselines,
