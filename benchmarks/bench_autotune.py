@@ -46,8 +46,8 @@ def measure(label, spec):
         t0 = time.perf_counter()
         jax.block_until_ready(p._grad(z))
         compile_grad = time.perf_counter() - t0
-        tf = best_time(lambda: value(z))
-        tg = best_time(lambda: p._grad(z))
+        tf = best_time(lambda value=value, z=z: value(z))
+        tg = best_time(lambda p=p, z=z: p._grad(z))
         out[mode] = (compile_value, compile_grad, tf, tg)
     cv, cgf, tf, tgf = out["forward"]
     _, cgr, _, tgr = out["reverse"]

@@ -195,3 +195,20 @@ t0 = 1.0
     assert "DIVERGED" in capsys.readouterr().err
     m = json.loads((tmp_path / "o" / "metrics.json").read_text())["metrics"]
     assert m["diverged"] is True and np.isfinite(m["ise"][0])
+
+
+def test_cli_autotune_help_documents_tune_keys(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["autotune", "--help"])
+    assert e.value.code == 0
+    text = capsys.readouterr().out
+    for key in ("[tune]", "learning_rate", "[tune.cost]", "noise_weight", "[tune.robust]",
+                "aggregate", "[tune.baselines]", "rule_k", "result.json"):
+        assert key in text, key
+
+
+def test_cli_autotune_needs_a_tune_table(tmp_path, capsys):
+    spec = tmp_path / "s.toml"
+    spec.write_text("[plant]\ntype='nonlinear37'\n[controller]\nwc=4.5\nwo=20.0\n")
+    assert cli.main(["autotune", str(spec), "--out", str(tmp_path / "o")]) == 2
+    assert "has no [tune] table" in capsys.readouterr().err
