@@ -213,3 +213,33 @@ def test_tuning_default_is_the_embedded_default():
 
         spec = load_spec(repo / "tuning" / name)
         assert spec.tune is not None and spec.tune.hand == {"wc": 50.0, "wo": 100.0, "b0": 25.0}
+
+
+def test_ctrl_c_keeps_the_best_so_far(monkeypatch):
+    spec = parse_spec(_motion_spec(False, iterations=20))
+    calls = {"n": 0}
+    orig = Problem.value_and_grad
+
+    def interrupting(self, z):
+        calls["n"] += 1
+        if calls["n"] == 4:
+            raise KeyboardInterrupt
+        return orig(self, z)
+
+    monkeypatch.setattr(Problem, "value_and_grad", interrupting)
+    res = autotune(spec)
+    assert res.interrupted and len(res.history) == 3
+    assert res.final["cost"] == min(h["cost"] for h in res.history)
+    assert res.baselines == {}
+
+
+def test_loop_weights_scale_the_tracking_cost():
+    base = _motion_spec(False, iterations=2)
+    p1 = Problem(parse_spec(copy.deepcopy(base)))
+    base["tune"]["cost"]["loop_weights"] = [3.0]
+    p3 = Problem(parse_spec(base))
+    z = np.log([15.0, 150.0])
+    assert p3.value(z)[1]["tracking"] == pytest.approx(3 * p1.value(z)[1]["tracking"], rel=1e-9)
+    base["tune"]["cost"]["loop_weights"] = [1.0, 2.0]
+    with pytest.raises(SpecError, match="loop_weights: must have 1 value"):
+        parse_spec(base)

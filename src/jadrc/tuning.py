@@ -73,6 +73,7 @@ TUNE_KEYS = {
 COST_KEYS = {
     "tracking": ("'ise' | 'iae' | 'itae'", "ise", "tracking measure (noise-free run)"),
     "tracking_weight": (NUM, 1.0, ""),
+    "loop_weights": (NUMLIST, None, "per-output (loop) weights of the tracking measure"),
     "effort_weight": (NUM, 0.0, "weight of the control effort (integral of u^2)"),
     "noise_weight": (NUM, 1.0, "weight of the noise-induced control measure"),
     "noise_measure": ("'variance' | 'total_variation'", "variance",
@@ -109,6 +110,7 @@ BASELINE_KEYS = {
 class CostConfig:
     tracking: str = "ise"
     tracking_weight: float = 1.0
+    loop_weights: list | None = None
     effort_weight: float = 0.0
     noise_weight: float = 1.0
     noise_measure: str = "variance"
@@ -226,6 +228,9 @@ def parse_tune_table(data, *, plant_kind, plant_params, controller, has_noise):
         k = check_value(f"{path}.min_ratio", POS, c["min_ratio"])
         cons.append((c["num"], c["den"], k))
     cost = CostConfig(**check_table("tune.cost", data.get("cost", {}), COST_KEYS))
+    if cost.loop_weights is not None and len(cost.loop_weights) != controller.n_outputs:
+        raise SpecError(f"tune.cost.loop_weights: must have {controller.n_outputs} value(s), one "
+                        f"per loop, got {len(cost.loop_weights)}")
     if cost.noise_weight != 0 and not has_noise and cost.h2_weight == 0:
         cost.noise_weight = 0.0  # no noise in the scenario: nothing to penalize
     rdata = data.get("robust", {})
@@ -347,7 +352,10 @@ class Problem:
         cfg = self.cfg.cost
         ctrl = self.controller(theta)
         m = simulate(plant, ctrl, key=key, save="metrics", **self.sim_kwargs).metrics
-        tracking = jnp.sum(getattr(m, cfg.tracking))
+        per_loop = getattr(m, cfg.tracking)
+        if cfg.loop_weights is not None:
+            per_loop = per_loop * jnp.asarray(cfg.loop_weights, per_loop.dtype)
+        tracking = jnp.sum(per_loop)
         noise = jnp.sum(m.u_noise_var if cfg.noise_measure == "variance" else m.u_noise_tv)
         c = cfg.tracking_weight * tracking
         if cfg.effort_weight:
