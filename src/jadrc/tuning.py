@@ -685,9 +685,7 @@ def _baselines(problem: Problem, rng, *, n_evals, evaluated):
             Z[:, iwo] = wcs + math.log(k)
             Js, aux = problem.value_batch(Z)
             i = int(np.argmin(Js))
-            s = {"tracking": float(np.mean(aux["tracking"][i])),
-                 "noise": float(np.mean(aux["noise"][i])),
-                 "diverged": int(np.sum(aux["diverged"][i]))}
+            s = _summ(jax.tree.map(lambda a, i=i: a[i], aux))
             name = f"rule_wo_{k:g}wc"
             out[name] = _entry(problem, Z[i], float(Js[i]), s, sims=spe * cfg.rule_grid)
             for j in range(len(Z)):
@@ -699,8 +697,7 @@ def _baselines(problem: Problem, rng, *, n_evals, evaluated):
                       for _ in range(n_evals)])
         Js, aux = problem.value_batch(Z)
         i = int(np.argmin(Js))
-        s = {"tracking": float(np.mean(aux["tracking"][i])),
-             "noise": float(np.mean(aux["noise"][i])), "diverged": int(np.sum(aux["diverged"][i]))}
+        s = _summ(jax.tree.map(lambda a, i=i: a[i], aux))
         out["random_search"] = _entry(problem, Z[i], float(Js[i]), s, sims=spe * n_evals)
         for j in range(len(Z)):
             evaluated.append(("random", problem.params(Z[j]), float(Js[j]),
