@@ -50,12 +50,12 @@ def _show(value):
         return repr(value)
 
 
-def check_order(name: str, order) -> int:
-    if isinstance(order, bool) or not isinstance(order, (int, np.integer)):
-        raise ValueError(f"{name} must be an integer >= 1, got {order!r}")
-    if order < 1:
-        raise ValueError(f"{name} must be an integer >= 1, got {order}")
-    return int(order)
+def check_positive_int(name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    if value < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {value}")
+    return int(value)
 
 
 def check_dt(name: str, dt, *, allow_none=True):

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import gains as _gains
-from ._validate import as_param, check_choice, check_dt, check_order, is_concrete
+from ._validate import as_param, check_choice, check_dt, check_positive_int, is_concrete
 from .observers import DISCRETIZATIONS, ESO
 
 __all__ = ["LADRC", "LADRCState"]
@@ -82,7 +82,7 @@ class LADRC(eqx.Module):
 
     def __init__(self, order, b0, wc, wo, dt=None, discretization="zoh", u_min=-jnp.inf,
                  u_max=jnp.inf, model=None):
-        self.order = check_order("order", order)
+        self.order = check_positive_int("order", order)
         self.b0 = as_param("b0", b0, nonzero=True)
         self.wc = as_param("wc", wc, positive=True)
         self.wo = as_param("wo", wo, positive=True)

@@ -18,7 +18,7 @@ from functools import cache
 import jax.numpy as jnp
 import numpy as np
 
-from ._validate import check_order
+from ._validate import check_dt, check_positive_int
 
 __all__ = [
     "observer_gains",
@@ -35,7 +35,7 @@ def observer_gains(order: int, wo):
     The characteristic polynomial ``s^(n+1) + l_1 s^n + ... + l_(n+1)`` equals ``(s + wo)^(n+1)``:
     all observer poles at ``-wo``.  Returns an array of shape ``wo.shape + (n+1,)``.
     """
-    n = check_order("order", order)
+    n = check_positive_int("order", order)
     wo = jnp.asarray(wo)
     coeffs = jnp.asarray([math.comb(n + 1, i) for i in range(1, n + 2)], dtype=wo.dtype
                          if jnp.issubdtype(wo.dtype, jnp.floating) else None)
@@ -49,7 +49,7 @@ def controller_gains(order: int, wc):
     They make ``s^n + k_n s^(n-1) + ... + k_1 = (s + wc)^n``: all closed-loop poles at ``-wc``
     (for n = 2: ``k_1 = wc^2``, ``k_2 = 2 wc``, eq. 3.11).  Returns shape ``wc.shape + (n,)``.
     """
-    n = check_order("order", order)
+    n = check_positive_int("order", order)
     wc = jnp.asarray(wc)
     coeffs = jnp.asarray([math.comb(n, i - 1) for i in range(1, n + 1)], dtype=wc.dtype
                          if jnp.issubdtype(wc.dtype, jnp.floating) else None)
@@ -59,7 +59,7 @@ def controller_gains(order: int, wc):
 
 def extended_model(order: int):
     """``(A, B, C, E)`` of the continuous extended model, as numpy float arrays (b0 = 1)."""
-    n = check_order("order", order)
+    n = check_positive_int("order", order)
     N = n + 1
     A = np.eye(N, k=1)
     B = np.zeros(N)
@@ -78,7 +78,7 @@ def zoh_extended_model(order: int, dt: float):
     ``Bd_i = dt^(n-i+1)/(n-i+1)!`` (``i <= n``, zero for the extended state); ``Ed`` likewise for
     an input entering the extended state.  Returns numpy arrays ``(Ad, Bd, Ed)``.
     """
-    n = check_order("order", order)
+    n = check_positive_int("order", order)
     N = n + 1
     Ad = np.zeros((N, N))
     for i in range(N):
@@ -144,9 +144,8 @@ def discrete_observer_gains(order: int, wo, dt: float):
     ``L = [1 - beta^3, 3/(2 dt) (1-beta)^2 (1+beta), (1-beta)^3/dt^2]`` as in the paper; any order
     is supported.  Returns shape ``wo.shape + (n+1,)``.
     """
-    n = check_order("order", order)
-    if not (isinstance(dt, (int, float)) and dt > 0):
-        raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+    n = check_positive_int("order", order)
+    dt = check_dt("dt", dt, allow_none=False)
     N = n + 1
     basis = _current_observer_basis(n)
     wo = jnp.asarray(wo)

@@ -45,7 +45,9 @@ class Metrics(eqx.Module):
     t_diverged: jax.Array
 
 
-class _NoiseAcc(eqx.Module):
+class _Running(eqx.Module):
+    """Running (Welford) mean / variance and total variation of a signal, weighted per sample."""
+
     count: jax.Array
     mean: jax.Array
     m2: jax.Array
@@ -53,20 +55,31 @@ class _NoiseAcc(eqx.Module):
     prev: jax.Array
 
 
-def init_noise_acc(p, dtype):
+def _running_init(p, dtype, prev=0.0):
     zp = jnp.zeros((p,), dtype)
-    return _NoiseAcc(count=jnp.zeros((), dtype), mean=zp, m2=zp, tv=zp, prev=zp)
+    return _Running(count=jnp.zeros((), dtype), mean=zp, m2=zp, tv=zp,
+                    prev=jnp.broadcast_to(jnp.asarray(prev, dtype), (p,)))
 
 
-def update_noise_acc(acc: _NoiseAcc, *, du, active, in_window):
-    """Welford variance and total variation of the noise-induced control ``du``."""
-    wgt = (active & in_window).astype(du.dtype)
-    count = acc.count + wgt
-    delta = du - acc.mean
-    mean = acc.mean + jnp.where(count > 0, wgt * delta / jnp.maximum(count, 1.0), 0.0)
-    return _NoiseAcc(count=count, mean=mean, m2=acc.m2 + wgt * delta * (du - mean),
-                     tv=acc.tv + wgt * jnp.abs(du - acc.prev),
-                     prev=jnp.where(active, du, acc.prev))
+def _running_update(run: _Running, x, wgt, active):
+    count = run.count + wgt
+    delta = x - run.mean
+    mean = run.mean + jnp.where(count > 0, wgt * delta / jnp.maximum(count, 1.0), 0.0)
+    return _Running(count=count, mean=mean, m2=run.m2 + wgt * delta * (x - mean),
+                    tv=run.tv + wgt * jnp.abs(x - run.prev), prev=jnp.where(active, x, run.prev))
+
+
+def _variance(run: _Running):
+    return run.m2 / jnp.maximum(run.count, 1.0)
+
+
+def init_noise_acc(p, dtype):
+    return _running_init(p, dtype)
+
+
+def update_noise_acc(acc: _Running, *, du, active, in_window):
+    """Variance and total variation of the noise-induced control ``du``."""
+    return _running_update(acc, du, (active & in_window).astype(du.dtype), active)
 
 
 class _Acc(eqx.Module):
@@ -77,22 +90,17 @@ class _Acc(eqx.Module):
     peak_dev: jax.Array
     last_out: jax.Array
     effort: jax.Array
-    total_variation: jax.Array
     peak_u: jax.Array
     time_saturated: jax.Array
-    u_count: jax.Array
-    u_mean: jax.Array
-    u_m2: jax.Array
-    u_prev: jax.Array
+    u: _Running
 
 
 def init_acc(m, p, u0, dtype):
     zm = jnp.zeros((m,), dtype)
     zp = jnp.zeros((p,), dtype)
     return _Acc(ise=zm, iae=zm, itae=zm, max_abs_error=zm, peak_dev=jnp.full((m,), -jnp.inf, dtype),
-                last_out=zm, effort=zp, total_variation=zp, peak_u=zp, time_saturated=zp,
-                u_count=jnp.zeros((), dtype), u_mean=zp, u_m2=zp,
-                u_prev=jnp.broadcast_to(jnp.asarray(u0, dtype), (p,)))
+                last_out=zm, effort=zp, peak_u=zp, time_saturated=zp,
+                u=_running_init(p, dtype, u0))
 
 
 def update_acc(acc: _Acc, *, t, dt, y, r, u, saturated, active, in_window, r_end, y0, band):
@@ -104,9 +112,6 @@ def update_acc(acc: _Acc, *, t, dt, y, r, u, saturated, active, in_window, r_end
     span = r_end - y0
     dev = (y - r_end) * jnp.sign(span)
     outside = jnp.abs(y - r_end) > band * jnp.abs(span)
-    count = acc.u_count + wgt
-    delta = u - acc.u_mean
-    mean = acc.u_mean + jnp.where(count > 0, wgt * delta / jnp.maximum(count, 1.0), 0.0)
     return _Acc(
         ise=acc.ise + wgt * e**2 * dt,
         iae=acc.iae + wgt * ae * dt,
@@ -115,28 +120,24 @@ def update_acc(acc: _Acc, *, t, dt, y, r, u, saturated, active, in_window, r_end
         peak_dev=jnp.where(active, jnp.maximum(acc.peak_dev, dev), acc.peak_dev),
         last_out=jnp.where(active & outside, t, acc.last_out),
         effort=acc.effort + wgt * u**2 * dt,
-        total_variation=acc.total_variation + wgt * jnp.abs(u - acc.u_prev),
         peak_u=jnp.maximum(acc.peak_u, wgt * jnp.abs(u)),
         time_saturated=acc.time_saturated + wgt * saturated.astype(y.dtype) * dt,
-        u_count=count,
-        u_mean=mean,
-        u_m2=acc.u_m2 + wgt * delta * (u - mean),
-        u_prev=jnp.where(active, u, acc.u_prev),
+        u=_running_update(acc.u, u, wgt, active),
     )
 
 
-def finalize(acc: _Acc, *, r_end, y0, diverged, t_diverged, noise_acc=None) -> Metrics:
+def finalize(acc: _Acc, *, r_end, y0, diverged, t_diverged,
+             noise_acc: _Running | None = None) -> Metrics:
     span = jnp.abs(r_end - y0)
     safe = jnp.where(span > 0, span, 1.0)
     overshoot = jnp.where(span > 0, jnp.maximum(acc.peak_dev, 0.0) / safe, 0.0)
     return Metrics(
         ise=acc.ise, iae=acc.iae, itae=acc.itae, max_abs_error=acc.max_abs_error,
         overshoot=overshoot, settling_time=acc.last_out, effort=acc.effort,
-        total_variation=acc.total_variation, peak_u=acc.peak_u,
+        total_variation=acc.u.tv, peak_u=acc.peak_u,
         time_saturated=acc.time_saturated,
-        u_var=acc.u_m2 / jnp.maximum(acc.u_count, 1.0),
-        u_noise_var=(jnp.zeros_like(acc.u_m2) if noise_acc is None
-                     else noise_acc.m2 / jnp.maximum(noise_acc.count, 1.0)),
-        u_noise_tv=jnp.zeros_like(acc.u_m2) if noise_acc is None else noise_acc.tv,
+        u_var=_variance(acc.u),
+        u_noise_var=jnp.zeros_like(acc.u.m2) if noise_acc is None else _variance(noise_acc),
+        u_noise_tv=jnp.zeros_like(acc.u.m2) if noise_acc is None else noise_acc.tv,
         diverged=diverged, t_diverged=t_diverged,
     )

@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 
 from . import gains as _gains
-from ._validate import as_param, check_choice, check_dt, check_order
+from ._validate import as_param, check_choice, check_dt, check_positive_int
 
 __all__ = ["ESO"]
 
@@ -53,7 +53,7 @@ class ESO(eqx.Module):
     model: Callable | None  # a plain function or an eqx.Module (its arrays are leaves)
 
     def __init__(self, order, wo, b0, dt=None, discretization="zoh", model=None):
-        self.order = check_order("order", order)
+        self.order = check_positive_int("order", order)
         self.wo = as_param("wo", wo, positive=True)
         self.b0 = as_param("b0", b0, nonzero=True)
         self.dt = check_dt("dt", dt)

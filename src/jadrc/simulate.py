@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from . import metrics as _metrics
-from ._validate import check_choice, check_dt
+from ._validate import check_choice, check_dt, check_positive_int
 from .signals import Constant, Signal, WhiteNoise
 
 __all__ = ["simulate", "SimResult"]
@@ -104,10 +104,8 @@ def simulate(plant, controller, *, t_final, reference=0.0, disturbance=None, noi
         raise ValueError(f"dt={dt} differs from the controller's sample time {cdt}; leave dt unset")
     else:
         dt = cdt
-    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
-        raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
-    if isinstance(save_every, bool) or not isinstance(save_every, int) or save_every < 1:
-        raise ValueError(f"save_every must be an integer >= 1, got {save_every!r}")
+    substeps = check_positive_int("substeps", substeps)
+    save_every = check_positive_int("save_every", save_every)
     check_choice("save", save, SAVE_MODES)
     if noise is not None and not isinstance(noise, WhiteNoise):
         raise ValueError(f"noise must be a jadrc.signals.WhiteNoise or None, got {noise!r}")
@@ -255,6 +253,7 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
             v = noise.sample(key, k, dt, (m,)).astype(dtype)
         rk = r_at(t)
         active = valid & ~diverged
+        in_window = (t >= window[0]) & (t < window[1])
         if noise_twin:
             # the main run is noise-free; the twin gets the noise: du = u_noisy - u_clean
             y_meas, u, x_new, cs_new, xhat, ok = advance(x, cs, jnp.zeros_like(v), t, rk)
@@ -264,7 +263,7 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
             keep = active & ok
             twin = (freeze(keep, xn_new, xn), freeze(keep, csn_new, csn),
                     _metrics.update_noise_acc(nacc, du=un - u, active=active,
-                                              in_window=(t >= window[0]) & (t < window[1])))
+                                              in_window=in_window))
         else:
             y_meas, u, x_new, cs_new, xhat, ok = advance(x, cs, v, t, rk)
             keep = active & ok
@@ -274,7 +273,6 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
         diverged_next = diverged | newly
         t_div_next = jnp.where(newly, t, t_div)
         saturated = (u >= umax) | (u <= umin)
-        in_window = (t >= window[0]) & (t < window[1])
         acc = _metrics.update_acc(acc, t=t, dt=dt, y=y_true, r=rk[:, 0], u=u,
                                   saturated=saturated, active=active, in_window=in_window,
                                   r_end=r_end, y0=y0, band=band)
@@ -309,7 +307,7 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
             outs = jax.tree.map(lambda a: a[0], outs)
         return carry, outs
 
-    acc0 = _metrics.init_acc(m, p, cstate0_u(cstate0, p, dtype), dtype)
+    acc0 = _metrics.init_acc(m, p, _initial_u(cstate0, p, dtype), dtype)
     twin0 = (x0, cstate0, _metrics.init_noise_acc(p, dtype)) if noise_twin else None
     carry0 = (x0, cstate0, twin0, acc0, jnp.array(False), jnp.asarray(jnp.nan, dtype))
     (xT, csT, twinT, accT, divT, tdivT), outs = jax.lax.scan(outer, carry0, ks)
@@ -317,15 +315,14 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
                                 noise_acc=None if twinT is None else twinT[2])
     if outs is None:
         return SimResult(None, None, None, None, None, None, None, None, None, None, metrics)
-    n_keep = steps if save_every == 1 else n_blocks
-    outs = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:])[:n_keep] if save_every == 1
-                        else a, outs)
+    if save_every == 1:  # (n_blocks, block, ...) -> (steps, ...), padding steps dropped
+        outs = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:])[:steps], outs)
     return SimResult(t=outs["t"], y=outs["y"], y_meas=outs["y_meas"], u=outs["u"], r=outs["r"],
                      x=outs["x"], xhat=outs["xhat"], f=outs["f"], ext=outs["ext"], w=outs["w"],
                      metrics=metrics)
 
 
-def cstate0_u(cstate, p, dtype):
+def _initial_u(cstate, p, dtype):
     u = getattr(cstate, "u", None)
     if u is None:
         return jnp.zeros((p,), dtype)

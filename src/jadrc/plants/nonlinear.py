@@ -9,7 +9,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .._validate import as_param, check_order
+from .._validate import as_param, check_positive_int
 from ._base import Plant
 
 __all__ = ["ChainPlant", "Nonlinear37", "Nonlinear37Model"]
@@ -30,7 +30,7 @@ class ChainPlant(Plant):
     n_disturbances: int = eqx.field(static=True)
 
     def __init__(self, order, f, b=1.0, params=None, n_disturbances=1):
-        self.order = check_order("order", order)
+        self.order = check_positive_int("order", order)
         if not callable(f):
             raise ValueError(f"f must be a callable f(x, w, t, params), got {f!r}")
         self.f = f
