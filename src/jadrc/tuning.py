@@ -525,6 +525,97 @@ def _entry(problem, z, J, summ, sims=None):
     return d
 
 
+class _Tracker:
+    """Bookkeeping of a gradient run: best point, simulation count, history, progress."""
+
+    def __init__(self, problem, bar, multi):
+        self.problem, self.bar, self.multi = problem, bar, multi
+        self.best = None  # (J, z, summary)
+        self.sims = 0
+        self.iteration = 0
+        self.history = []
+        self.evaluated = []
+
+    def offer(self, J, z, summ):
+        if self.best is None or J < self.best[0]:
+            self.best = (J, z, summ)
+
+    def record(self, si, z, J, summ):
+        """One optimizer iteration at ``z`` (cost ``J``)."""
+        p = self.problem
+        self.offer(J, z, summ)
+        self.history.append({"iteration": self.iteration, "start": si, "cost": J,
+                             "params": p.params(z), "tracking": summ["tracking"],
+                             "noise": summ["noise"], "diverged_runs": summ["diverged"]})
+        self.evaluated.append(("gradient", p.params(z), J, summ["tracking"], summ["noise"]))
+        self.bar.update(self.iteration, J, self.best[0],
+                        label=f"start {si + 1} " if self.multi else "")
+        self.iteration += 1
+
+
+def _run_first_order(problem, tr, si, z, J, summ, g):
+    """An optax first-order optimizer (Adam, ...) from ``z``: a step onto more diverged runs
+    than the start had is rejected (back to the best point, step halved; it regrows by 1.5x
+    per accepted step); stops after ``patience`` iterations without improvement."""
+    cfg = problem.cfg
+    if g is None:
+        J, summ, g = problem.value_and_grad(z)
+        tr.sims += problem.sims_per_eval
+    opt = _make_optimizer(cfg)
+    state = opt.init(jnp.asarray(z))
+    loc_best = (J, z, summ, g)
+    base_div = summ["diverged"]
+    scale = 1.0
+    stall = 0
+    for it in range(cfg.iterations):
+        tr.record(si, z, J, summ)
+        if it == cfg.iterations - 1:
+            break
+        gg = np.where(np.isfinite(g), g, 0.0)
+        upd, state = opt.update(jnp.asarray(gg), state, jnp.asarray(z))
+        z_new = problem.project(np.asarray(z) + scale * np.asarray(upd))
+        Jn, sn, gn = problem.value_and_grad(z_new)
+        tr.sims += problem.sims_per_eval
+        if sn["diverged"] > base_div or not np.isfinite(Jn):
+            J, z, summ, g = loc_best
+            scale *= 0.5
+            state = opt.init(jnp.asarray(z))
+            stall += 1
+        else:
+            improved = Jn < loc_best[0] - cfg.min_delta * abs(loc_best[0])
+            J, z, summ, g = Jn, z_new, sn, gn
+            scale = min(1.0, scale * 1.5)
+            if improved:
+                loc_best = (J, z, summ, g)
+                stall = 0
+            else:
+                stall += 1
+        if stall >= cfg.patience:
+            tr.offer(J, z, summ)
+            break
+    tr.offer(*loc_best[:3])
+
+
+def _run_lbfgs(problem, tr, si, z, J, summ, g):
+    """L-BFGS from ``z``: each iteration costs one value-and-gradient plus the line search's
+    evaluations; stops after 3 iterations without relative improvement ``min_delta``."""
+    cfg = problem.cfg
+    state = None
+    loc_best = np.inf
+    stall = 0
+    for _it in range(cfg.iterations):
+        J, summ, _, z_new, state, n_ls = problem.lbfgs_step(z, state)
+        tr.sims += problem.sims_per_eval * (1 + n_ls)
+        tr.record(si, z, J, summ)
+        if not np.isfinite(loc_best) or J < loc_best - cfg.min_delta * abs(loc_best):
+            loc_best, stall = J, 0
+        else:
+            stall += 1
+        if stall >= min(3, cfg.patience) or not np.all(np.isfinite(z_new)):
+            break
+        z = problem.project(z_new)
+
+
 def autotune(spec, cfg: TuneConfig | None = None, *, progress=False, baselines=True):
     """Tune the controller of ``spec`` (a :class:`jadrc.spec.Spec` with a ``[tune]`` table).
 
@@ -536,133 +627,54 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress=False, baselines=T
     cfg = problem.cfg
     rng = np.random.default_rng(cfg.seed)
     spe = problem.sims_per_eval
-    sims = 0
-    history = []
-    evaluated = []
     starts = [problem.project(problem.z0)]
     for _ in range(cfg.multi_start - 1):
         starts.append(problem.project(rng.uniform(problem.lo, problem.hi)))
+    tr = _Tracker(problem, _Progress(cfg.iterations * len(starts), progress), len(starts) > 1)
     J0, s0 = problem.value(starts[0])
-    sims += spe
+    tr.sims += spe
+    tr.offer(J0, starts[0], s0)
     initial = _entry(problem, starts[0], J0, s0)
-    best = (J0, starts[0], s0)
+    run = _run_lbfgs if cfg.optimizer == "lbfgs" else _run_first_order
     interrupted = False
-    bar = _Progress(cfg.iterations * len(starts), progress)
-    it_global = 0
     start_info = []
     try:
         for si, z in enumerate(starts):
-            if cfg.optimizer == "lbfgs":  # its jitted step computes the gradient itself
-                (J, summ), g = (J0, s0) if si == 0 else problem.value(z), None
+            g = None  # L-BFGS's jitted step computes its own gradient
+            if si == 0:
+                J, summ = J0, s0
+            elif cfg.optimizer == "lbfgs":
+                J, summ = problem.value(z)
+                tr.sims += spe
             else:
                 J, summ, g = problem.value_and_grad(z)
-            sims += spe if si > 0 or cfg.optimizer != "lbfgs" else 0
+                tr.sims += spe
             if summ["diverged"] == problem.S:  # every run diverges: rescue by random search
                 Z = np.stack([problem.project(rng.uniform(problem.lo, problem.hi))
                               for _ in range(cfg.rescue_samples)])
                 Js, _ = problem.value_batch(Z)
-                sims += spe * len(Z)
                 z = Z[int(np.argmin(Js))]
                 J, summ = problem.value(z)
-                sims += spe
-                if cfg.optimizer != "lbfgs":
-                    J, summ, g = problem.value_and_grad(z)
-                    sims += spe
+                tr.sims += spe * (len(Z) + 1)
+                g = None
             start_info.append({"start": problem.params(z), "cost": J})
-            if cfg.optimizer == "lbfgs":
-                best, it_global, sims = _run_lbfgs(problem, z, best, history, evaluated, bar,
-                                                   si, it_global, sims, len(starts) > 1)
-                continue
-            opt = _make_optimizer(cfg)
-            state = opt.init(jnp.asarray(z))
-            loc_best = (J, z, summ, g)
-            base_div = summ["diverged"]
-            scale = 1.0
-            stall = 0
-            for it in range(cfg.iterations):
-                if J < best[0]:
-                    best = (J, z, summ)
-                _record(problem, history, evaluated, it_global, si, z, J, summ)
-                bar.update(it_global, J, best[0], label=f"start {si + 1} " if len(starts) > 1
-                           else "")
-                it_global += 1
-                if it == cfg.iterations - 1:
-                    break
-                gg = np.where(np.isfinite(g), g, 0.0)
-                upd, state = opt.update(jnp.asarray(gg), state, jnp.asarray(z))
-                z_new = problem.project(np.asarray(z) + scale * np.asarray(upd))
-                Jn, sn, gn = problem.value_and_grad(z_new)
-                sims += spe
-                if sn["diverged"] > base_div or not np.isfinite(Jn):
-                    # reject: back to the best point of this start, smaller steps
-                    J, z, summ, g = loc_best
-                    scale *= 0.5
-                    state = opt.init(jnp.asarray(z))
-                    stall += 1
-                else:
-                    improved = Jn < loc_best[0] - cfg.min_delta * abs(loc_best[0])
-                    J, z, summ, g = Jn, z_new, sn, gn
-                    scale = min(1.0, scale * 1.5)  # recover the step size after a rejection
-                    if improved:
-                        loc_best = (J, z, summ, g)
-                        stall = 0
-                    else:
-                        stall += 1
-                if stall >= cfg.patience:
-                    if J < best[0]:
-                        best = (J, z, summ)
-                    break
-            if loc_best[0] < best[0]:
-                best = loc_best[:3]
+            run(problem, tr, si, z, J, summ, g)
     except KeyboardInterrupt:
         interrupted = True
-    bar.close(it_global, history[-1]["cost"] if history else J0, best[0])
-    final = _entry(problem, best[1], best[0], best[2])
-    grad_sims = sims
+    tr.bar.close(tr.iteration, tr.history[-1]["cost"] if tr.history else J0, tr.best[0])
+    J, z, summ = tr.best
+    final = _entry(problem, z, J, summ)
     base = {}
     if baselines and not interrupted:
         try:
-            base = _baselines(problem, rng, n_evals=max(1, grad_sims // spe),
-                              evaluated=evaluated)
+            base = _baselines(problem, rng, n_evals=max(1, tr.sims // spe),
+                              evaluated=tr.evaluated)
         except KeyboardInterrupt:
             interrupted = True
     return TuneResult(names=problem.names, initial=initial, final=final, baselines=base,
-                      history=history, simulations=grad_sims,
+                      history=tr.history, simulations=tr.sims,
                       wall_s=time.perf_counter() - t_start, interrupted=interrupted,
-                      starts=start_info, evaluated=evaluated, mode=cfg.mode)
-
-
-def _record(problem, history, evaluated, it_global, si, z, J, summ):
-    history.append({"iteration": it_global, "start": si, "cost": J, "params": problem.params(z),
-                    "tracking": summ["tracking"], "noise": summ["noise"],
-                    "diverged_runs": summ["diverged"]})
-    evaluated.append(("gradient", problem.params(z), J, summ["tracking"], summ["noise"]))
-
-
-def _run_lbfgs(problem, z, best, history, evaluated, bar, si, it_global, sims, multi):
-    """L-BFGS from ``z``: each iteration costs one value-and-gradient plus the line search's
-    evaluations; stops after 3 iterations without relative improvement ``min_delta``."""
-    cfg = problem.cfg
-    spe = problem.sims_per_eval
-    state = None
-    loc_best = np.inf
-    stall = 0
-    for _it in range(cfg.iterations):
-        J, summ, _, z_new, state, n_ls = problem.lbfgs_step(z, state)
-        sims += spe * (1 + n_ls)
-        if J < best[0]:
-            best = (J, z, summ)
-        _record(problem, history, evaluated, it_global, si, z, J, summ)
-        bar.update(it_global, J, best[0], label=f"start {si + 1} " if multi else "")
-        it_global += 1
-        if not np.isfinite(loc_best) or J < loc_best - cfg.min_delta * abs(loc_best):
-            loc_best, stall = J, 0
-        else:
-            stall += 1
-        if stall >= min(3, cfg.patience) or not np.all(np.isfinite(z_new)):
-            break
-        z = problem.project(z_new)
-    return best, it_global, sims
+                      starts=start_info, evaluated=tr.evaluated, mode=cfg.mode)
 
 
 def _baselines(problem: Problem, rng, *, n_evals, evaluated):
