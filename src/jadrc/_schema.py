@@ -74,3 +74,12 @@ def check_table(path, data, keys, *, extra=()):
         elif default is not None:
             out[k] = default
     return out
+
+
+def format_keys(header: str, keys: dict) -> str:
+    """``header`` and one line per key: name, kind, default and meaning (for ``--help``)."""
+    rows = [header]
+    for k, (kind, default, help_) in keys.items():
+        d = "" if default is None else f" (default {default})"
+        rows.append(f"  {k:<17} {kind}{d}  {help_}".rstrip())
+    return "\n".join(rows)

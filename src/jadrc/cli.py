@@ -178,25 +178,19 @@ def build_parser():
     s.add_argument("--out", default="out", help="output directory (default: ./out)")
     s.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     s.set_defaults(func=cmd_simulate)
+    from ._schema import format_keys
     from .tuning import BASELINE_KEYS, COST_KEYS, ROBUST_KEYS, TUNE_KEYS, VARY_KEYS
-
-    def keys_text(title, keys):
-        rows = [title]
-        for k, (kind, default, help_) in keys.items():
-            d = "" if default is None else f" (default {default})"
-            rows.append(f"  {k:<17} {kind}{d}  {help_}".rstrip())
-        return "\n".join(rows)
 
     tune_help = "\n".join([
         "The spec is a `jadrc simulate` spec plus a [tune] table (see `jadrc show-spec`).",
-        keys_text("[tune]", TUNE_KEYS),
+        format_keys("[tune]", TUNE_KEYS),
         "[tune.bounds]       name = [low, high] per tuned parameter (default: init/10..init*10)",
         "[tune.init]         name = value (default: the [controller] value)",
         "[[tune.constraints]] num = \"wo\", den = \"wc\", min_ratio = 3.0   (num >= min_ratio den)",
-        keys_text("[tune.cost]", COST_KEYS),
-        keys_text("[tune.robust]", ROBUST_KEYS),
-        keys_text("[tune.robust.vary.<plant parameter>]", VARY_KEYS),
-        keys_text("[tune.baselines]", BASELINE_KEYS),
+        format_keys("[tune.cost]", COST_KEYS),
+        format_keys("[tune.robust]", ROBUST_KEYS),
+        format_keys("[tune.robust.vary.<plant parameter>]", VARY_KEYS),
+        format_keys("[tune.baselines]", BASELINE_KEYS),
         "Outputs in --out: result.json, report.md, loss.png, responses.png, tradeoff.png.",
         "Exit codes: 0 ok, 2 bad input, 130 interrupted (best result so far written)."])
     a = sub.add_parser(

@@ -23,7 +23,7 @@ from typing import Any
 import jax
 
 from . import signals as _signals
-from ._schema import BOOL, INT1, MATRIX, NUM, NUMLIST, POS, SpecError, check_table
+from ._schema import BOOL, INT1, MATRIX, NUM, NUMLIST, POS, SpecError, check_table, format_keys
 from .controllers import LADRC
 from .plants import LTIPlant, MotionStage, Nonlinear37
 
@@ -268,10 +268,7 @@ def describe_schema() -> str:
     lines = []
 
     def dump(header, keys):
-        lines.append(header)
-        for k, (kind, default, help_) in keys.items():
-            d = "" if default is None else f" (default {default})"
-            lines.append(f"  {k:<17} {kind}{d}  {help_}".rstrip())
+        lines.append(format_keys(header, keys))
 
     for kind, keys in PLANT_KEYS.items():
         dump(f'[plant] type = "{kind}"', keys)
