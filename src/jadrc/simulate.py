@@ -170,9 +170,11 @@ def _tree_ok(tree, bound=None):
     return ok
 
 
-@eqx.filter_jit
-def _simulate(plant, controller, reference, disturbance, noise, key, x0, window, band, *, dt,
-              steps, substeps, save, save_every, checkpoint, bound, noise_twin):
+def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window, band, *, dt,
+               steps, substeps, save, bound, noise_twin):
+    """The loop of one run as ``(carry0, step, finish)``: ``carry, out = step(carry, k)`` for the
+    sample index ``k`` (steps ``k >= steps`` are padding and change nothing) and
+    ``metrics = finish(carry)``.  :func:`_simulate` scans it; :mod:`jadrc.sweep` vmaps it."""
     dtype = jnp.result_type(float)
     m, p, q = plant.n_outputs, plant.n_inputs, plant.n_disturbances
     R = controller.reference_order
@@ -198,6 +200,7 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
     r_end = r_at(jnp.asarray(t_end, dtype))[:, 0]
     umin, umax = controller.limits()
     h = dt / substeps
+    big = float(jnp.finfo(dtype).max) ** 0.5  # clip of a diverged controller state
 
     def substep_loop(body, z):
         # a handful of substeps is unrolled (a while loop per sample costs more than it saves)
@@ -240,8 +243,18 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
               & _tree_ok((cs_new, u)))
         return y_meas, u, x_new, cs_new, xhat, ok
 
-    def freeze(keep, new, old):
-        return jax.tree.map(lambda a, b: jnp.where(keep, a, b), new, old)
+    def freeze(keep, new, old, limit):
+        # ``keep`` is known before the step (not diverged so far), so the selects do not depend
+        # on this step's divergence test (which reduces over every leaf): XLA then computes the
+        # step once instead of once per carried leaf.  The step that diverges is stored clipped
+        # to +-limit (NaN -> 0), so the frozen state and everything computed from it stay
+        # finite (also under autodiff).
+        def one(a, b):
+            if jnp.issubdtype(a.dtype, jnp.floating):
+                a = jnp.clip(jnp.nan_to_num(a), -limit, limit)
+            return jnp.where(keep, a, b)
+
+        return jax.tree.map(one, new, old)
 
     def step(carry, k):
         x, cs, twin, acc, diverged, t_div = carry
@@ -260,16 +273,14 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
             xn, csn, nacc = twin
             _, un, xn_new, csn_new, _, okn = advance(xn, csn, v, t, rk)
             ok = ok & okn
-            keep = active & ok
-            twin = (freeze(keep, xn_new, xn), freeze(keep, csn_new, csn),
+            twin = (freeze(active, xn_new, xn, bound), freeze(active, csn_new, csn, big),
                     _metrics.update_noise_acc(nacc, du=un - u, active=active,
                                               in_window=in_window))
         else:
             y_meas, u, x_new, cs_new, xhat, ok = advance(x, cs, v, t, rk)
-            keep = active & ok
         newly = active & ~ok
-        x_next = freeze(keep, x_new, x)
-        cs_next = freeze(keep, cs_new, cs)
+        x_next = freeze(active, x_new, x, bound)
+        cs_next = freeze(active, cs_new, cs, big)
         diverged_next = diverged | newly
         t_div_next = jnp.where(newly, t, t_div)
         saturated = (u >= umax) | (u <= umin)
@@ -286,6 +297,24 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
                        ext=ext, w=wk)
         return (x_next, cs_next, twin, acc, diverged_next, t_div_next), out
 
+    acc0 = _metrics.init_acc(m, p, _initial_u(cstate0, p, dtype), dtype)
+    twin0 = (x0, cstate0, _metrics.init_noise_acc(p, dtype)) if noise_twin else None
+    carry0 = (x0, cstate0, twin0, acc0, jnp.array(False), jnp.asarray(jnp.nan, dtype))
+
+    def finish(carry):
+        _, _, twinT, accT, divT, tdivT = carry
+        return _metrics.finalize(accT, r_end=r_end, y0=y0, diverged=divT, t_diverged=tdivT,
+                                 noise_acc=None if twinT is None else twinT[2])
+
+    return carry0, step, finish
+
+
+@eqx.filter_jit
+def _simulate(plant, controller, reference, disturbance, noise, key, x0, window, band, *, dt,
+              steps, substeps, save, save_every, checkpoint, bound, noise_twin):
+    carry0, step, finish = _make_loop(
+        plant, controller, reference, disturbance, noise, key, x0, window, band, dt=dt,
+        steps=steps, substeps=substeps, save=save, bound=bound, noise_twin=noise_twin)
     if save_every > 1:
         block = save_every
     elif checkpoint:
@@ -307,12 +336,8 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
             outs = jax.tree.map(lambda a: a[0], outs)
         return carry, outs
 
-    acc0 = _metrics.init_acc(m, p, _initial_u(cstate0, p, dtype), dtype)
-    twin0 = (x0, cstate0, _metrics.init_noise_acc(p, dtype)) if noise_twin else None
-    carry0 = (x0, cstate0, twin0, acc0, jnp.array(False), jnp.asarray(jnp.nan, dtype))
-    (xT, csT, twinT, accT, divT, tdivT), outs = jax.lax.scan(outer, carry0, ks)
-    metrics = _metrics.finalize(accT, r_end=r_end, y0=y0, diverged=divT, t_diverged=tdivT,
-                                noise_acc=None if twinT is None else twinT[2])
+    carryT, outs = jax.lax.scan(outer, carry0, ks)
+    metrics = finish(carryT)
     if outs is None:
         return SimResult(None, None, None, None, None, None, None, None, None, None, metrics)
     if save_every == 1:  # (n_blocks, block, ...) -> (steps, ...), padding steps dropped
