@@ -3,3 +3,5 @@
 import jax
 
 jax.config.update("jax_enable_x64", True)
+# two CPU devices, so the sharded sweep is tested against the single-device one
+jax.config.update("jax_num_cpu_devices", 2)

@@ -154,6 +154,114 @@ def cmd_autotune(args) -> int:
     return 130 if res.interrupted else 0
 
 
+def _setup_devices(args):
+    """Expose the CPU cores as JAX devices and join a multi-process run; before JAX starts."""
+    import os
+
+    import jax
+
+    n = args.host_devices if args.host_devices is not None else (os.cpu_count() or 1)
+    if n < 1:
+        raise ValueError(f"--host-devices must be >= 1, got {n}")
+    jax.config.update("jax_num_cpu_devices", n)
+    if args.coordinator is not None:
+        if args.num_processes is None or args.process_id is None:
+            raise ValueError("--coordinator needs --num-processes and --process-id")
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")
+        jax.distributed.initialize(coordinator_address=args.coordinator,
+                                   num_processes=args.num_processes, process_id=args.process_id)
+
+
+class _Progress:
+    """A one-line progress bar over chunks on stderr."""
+
+    def __init__(self, enabled):
+        self.enabled = enabled and sys.stderr.isatty() or enabled == "always"
+
+    def __call__(self, done, total, elapsed):
+        if not self.enabled:
+            return
+        width = 30
+        full = int(width * done / max(total, 1))
+        rate = f"{elapsed / done * (total - done):.1f} s left" if done else ""
+        sys.stderr.write(f"\r  [{'#' * full}{'.' * (width - full)}] {done}/{total} chunks "
+                         f"{elapsed:.1f} s {rate}   ")
+        if done == total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def cmd_sweep(args) -> int:
+    _setup_devices(args)
+    import jax
+    import numpy as np
+
+    from . import _io
+    from . import sweep as sw
+    from .spec import load_spec
+
+    spec = load_spec(args.spec)
+    if spec.sweep is None:
+        raise ValueError(f"spec: {spec.source} has no [sweep] table (see jadrc sweep --help)")
+    cfg = spec.sweep
+    if args.chunk is not None:
+        if args.chunk < 1:
+            raise ValueError(f"--chunk must be >= 1, got {args.chunk}")
+        cfg.chunk = args.chunk
+    main_proc = jax.process_index() == 0
+    if main_proc and not args.quiet:
+        print(f"jadrc sweep: {spec.source}: {cfg.size} variations over "
+              f"{', '.join(cfg.names)} on {jax.device_count()} {jax.default_backend()} "
+              f"device(s)", file=sys.stderr)
+    res = sw.run_sweep(spec, cfg, devices=args.devices,
+                       progress=_Progress("always" if args.progress else not args.quiet)
+                       if main_proc else None)
+    summary = sw.summarize(res)
+    summary["spec"] = spec.source
+    out = Path(args.out)
+    if main_proc:
+        if not args.no_csv:
+            _io.atomic_write_text(out / "variations.csv", sw.csv_text(res))
+        _io.atomic_write_json(out / "summary.json", summary)
+        k = cfg.trajectories
+        if k > 0:
+            best, worst = sw.rank(res, k)
+            idx = np.concatenate([best, worst]).astype(int)
+            if idx.size:
+                sims = sw.trajectories(spec, res, idx)
+                _io.atomic_savez(out / "trajectories.npz", index=idx, n_best=len(best),
+                                 t=np.asarray(sims.t)[0], y=np.asarray(sims.y),
+                                 u=np.asarray(sims.u), r=np.asarray(sims.r),
+                                 **{f"param_{n}": res.params[n][idx] for n in res.params})
+        if not args.no_figures:
+            from . import plotting
+
+            title = spec.raw.get("description", spec.source)
+            for a, b in cfg.heatmaps:
+                va, vb, rate, med = sw.grid_map(res, a, b, cfg.rank_by)
+                fig = plotting.plot_heatmap(va, vb, rate, med, a, b, cfg.rank_by,
+                                            (cfg.grid_scale[a], cfg.grid_scale[b]), title)
+                _io.atomic_savefig(fig, out / f"heatmap_{a}_{b}.png", dpi=110)
+                plotting.close(fig)
+            stable = ~res.unstable
+            if stable.any():
+                fig = plotting.plot_histograms(res.metrics, stable)
+                _io.atomic_savefig(fig, out / "histograms.png", dpi=110)
+                plotting.close(fig)
+            if k > 0 and idx.size:
+                fig = plotting.plot_extremes(sims, best, worst, res.params, title)
+                _io.atomic_savefig(fig, out / "extremes.png", dpi=110)
+                plotting.close(fig)
+        th = summary["throughput"]
+        print(f"jadrc sweep: {res.size} variations, {summary['success_rate']:.1%} stable "
+              f"({summary['diverged']} diverged, {summary['unstable_not_diverged']} failed "
+              f"without diverging), {summary['settled_rate']:.1%} settled by "
+              f"{cfg.settle_by:g} T; "
+              f"{th['wall_s']:.2f} s + {th['compile_s']:.1f} s compile on {res.devices} "
+              f"device(s): {th['plant_steps_per_s']:.3g} plant-steps/s; wrote {out}/")
+    return 0
+
+
 def cmd_show_spec(args) -> int:
     from .spec import default_spec_text
 
@@ -206,6 +314,40 @@ def build_parser():
     a.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     a.add_argument("--quiet", action="store_true", help="no progress bar")
     a.set_defaults(func=cmd_autotune)
+    from .sweep import GRID_KEYS, RANDOM_KEYS, SWEEP_KEYS
+
+    sweep_help = "\n".join([
+        "The spec is a `jadrc simulate` spec plus a [sweep] table.  Axes name a scalar of the",
+        "scenario: plant.<parameter>, controller.<wc|wo|b0|u_min|u_max>, controller.wo_ratio",
+        "(wo = ratio wc), controller.b0_scale (b0 = scale x spec b0), reference.<field>,",
+        "disturbance.<field>, noise.<std|psd>.  Variations: the cartesian product of the grid",
+        "axes, each point crossed with `samples` Monte Carlo draws of the random axes.",
+        format_keys("[sweep]", SWEEP_KEYS),
+        format_keys('[sweep.grid] "<axis>" = {one of}', GRID_KEYS),
+        format_keys('[sweep.random] "<axis>" = {...}', RANDOM_KEYS),
+        "Outputs in --out: variations.csv (one row per variation), summary.json, heatmap_*.png,",
+        "histograms.png, trajectories.npz and extremes.png (k best and k worst).",
+        "Multi-host: run one process per host with --coordinator HOST:PORT --num-processes N",
+        "--process-id I (jax.distributed); every process computes its share, process 0 writes."])
+    w = sub.add_parser(
+        "sweep", help="vectorized robustness study over parameter variations",
+        description="Simulate every variation of the [sweep] table of a TOML spec (vmapped, "
+        "chunked, sharded over the devices) and summarize stability and performance.",
+        epilog=sweep_help, formatter_class=argparse.RawTextHelpFormatter)
+    w.add_argument("spec", help="TOML spec with a [sweep] table")
+    w.add_argument("--out", default="out", help="output directory (default: ./out)")
+    w.add_argument("--chunk", type=int, default=None, help="variations per chunk (default: auto)")
+    w.add_argument("--devices", type=int, default=None, help="local devices to use (default all)")
+    w.add_argument("--host-devices", type=int, default=None,
+                   help="CPU devices to expose (default: the number of cores)")
+    w.add_argument("--coordinator", default=None, help="jax.distributed coordinator HOST:PORT")
+    w.add_argument("--num-processes", type=int, default=None)
+    w.add_argument("--process-id", type=int, default=None)
+    w.add_argument("--no-csv", action="store_true", help="skip variations.csv")
+    w.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    w.add_argument("--progress", action="store_true", help="progress bar even when not a tty")
+    w.add_argument("--quiet", action="store_true", help="no progress output")
+    w.set_defaults(func=cmd_sweep)
     sp = sub.add_parser("show-spec", help="print the embedded default spec")
     sp.set_defaults(func=cmd_show_spec)
     return p

@@ -7,6 +7,7 @@ at the controller instants ``t_k`` and weighted by the sample time ``dt`` (recta
 * ``overshoot``: ``max_k (y_k - r_end) sgn(r_end - y_0) / |r_end - y_0|`` clipped at 0, with
   ``r_end`` the reference at the end of the run (a fraction: 0.1 is 10 %);
 * ``settling_time``: the last ``t_k`` with ``|y_k - r_end| > band |r_end - y_0|`` (0 if never);
+* ``final_error``: ``|e|`` at the last simulated sample (before a divergence);
 * ``effort = sum u^2 dt``, ``total_variation = sum |u_k - u_(k-1)|``, ``peak_u = max |u|``,
   ``time_saturated`` (time with ``u`` at a limit), ``u_var`` (sample variance of ``u``, Welford);
 * ``u_noise_var`` and ``u_noise_tv`` (with ``simulate(..., noise_twin=True)``): variance and
@@ -34,6 +35,7 @@ class Metrics(eqx.Module):
     max_abs_error: jax.Array
     overshoot: jax.Array
     settling_time: jax.Array
+    final_error: jax.Array
     effort: jax.Array
     total_variation: jax.Array
     peak_u: jax.Array
@@ -89,6 +91,7 @@ class _Acc(eqx.Module):
     max_abs_error: jax.Array
     peak_dev: jax.Array
     last_out: jax.Array
+    last_err: jax.Array
     effort: jax.Array
     peak_u: jax.Array
     time_saturated: jax.Array
@@ -99,7 +102,7 @@ def init_acc(m, p, u0, dtype):
     zm = jnp.zeros((m,), dtype)
     zp = jnp.zeros((p,), dtype)
     return _Acc(ise=zm, iae=zm, itae=zm, max_abs_error=zm, peak_dev=jnp.full((m,), -jnp.inf, dtype),
-                last_out=zm, effort=zp, peak_u=zp, time_saturated=zp,
+                last_out=zm, last_err=zm, effort=zp, peak_u=zp, time_saturated=zp,
                 u=_running_init(p, dtype, u0))
 
 
@@ -119,6 +122,7 @@ def update_acc(acc: _Acc, *, t, dt, y, r, u, saturated, active, in_window, r_end
         max_abs_error=jnp.maximum(acc.max_abs_error, wgt * ae),
         peak_dev=jnp.where(active, jnp.maximum(acc.peak_dev, dev), acc.peak_dev),
         last_out=jnp.where(active & outside, t, acc.last_out),
+        last_err=jnp.where(active, ae, acc.last_err),
         effort=acc.effort + wgt * u**2 * dt,
         peak_u=jnp.maximum(acc.peak_u, wgt * jnp.abs(u)),
         time_saturated=acc.time_saturated + wgt * saturated.astype(y.dtype) * dt,
@@ -133,7 +137,8 @@ def finalize(acc: _Acc, *, r_end, y0, diverged, t_diverged,
     overshoot = jnp.where(span > 0, jnp.maximum(acc.peak_dev, 0.0) / safe, 0.0)
     return Metrics(
         ise=acc.ise, iae=acc.iae, itae=acc.itae, max_abs_error=acc.max_abs_error,
-        overshoot=overshoot, settling_time=acc.last_out, effort=acc.effort,
+        overshoot=overshoot, settling_time=acc.last_out, final_error=acc.last_err,
+        effort=acc.effort,
         total_variation=acc.u.tv, peak_u=acc.peak_u,
         time_saturated=acc.time_saturated,
         u_var=_variance(acc.u),

@@ -8,7 +8,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["plot_response", "plot_estimation_errors"]
+__all__ = ["plot_response", "plot_estimation_errors", "plot_loss", "plot_tradeoff", "plot_heatmap",
+           "plot_histograms", "plot_extremes"]
 
 
 def plot_response(results: dict, title: str = ""):
@@ -105,5 +106,96 @@ def plot_tradeoff(result, skip_cost=None):
     ax.set_ylabel("tracking cost")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def _edges(v, scale):
+    v = np.asarray(v, float)
+    if len(v) == 1:
+        return np.array([v[0] * 0.9, v[0] * 1.1]) if scale == "log" else v[0] + np.array([-.5, .5])
+    w = np.log(v) if scale == "log" else v
+    mid = 0.5 * (w[1:] + w[:-1])
+    e = np.concatenate([[w[0] - (mid[0] - w[0])], mid, [w[-1] + (w[-1] - mid[-1])]])
+    return np.exp(e) if scale == "log" else e
+
+
+def plot_heatmap(va, vb, rate, med, a, b, metric, scales=("linear", "linear"), title=""):
+    """Two panels over the grid plane ``(a, b)``: the share of settled runs (stable and inside
+    the settling band by the end) per cell and their median ``metric`` (log colour scale; white
+    where none settled)."""
+    from matplotlib.colors import LogNorm
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    ea, eb = _edges(va, scales[0]), _edges(vb, scales[1])
+    im = axes[0].pcolormesh(ea, eb, rate.T, cmap="RdYlGn", vmin=0, vmax=1, shading="flat")
+    fig.colorbar(im, ax=axes[0], label="share of runs settled")
+    axes[0].set_title("stable and settled")
+    finite = med[np.isfinite(med) & (med > 0)]
+    norm = LogNorm(vmin=finite.min(), vmax=finite.max()) if finite.size and \
+        finite.max() > finite.min() else None
+    im = axes[1].pcolormesh(ea, eb, np.ma.masked_invalid(med).T, cmap="viridis", norm=norm,
+                            shading="flat")
+    fig.colorbar(im, ax=axes[1], label=f"median {metric} (settled runs)")
+    axes[1].set_title(metric)
+    for ax in axes:
+        ax.set_xlabel(a)
+        ax.set_ylabel(b)
+        if scales[0] == "log":
+            ax.set_xscale("log")
+        if scales[1] == "log":
+            ax.set_yscale("log")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def plot_histograms(metrics: dict, stable, title=""):
+    """Histogram of every metric over the stable runs (log-spaced bins for positive data)."""
+    names = [n for n, v in metrics.items() if np.any(np.isfinite(np.asarray(v)[stable]))]
+    cols = 3
+    rows = max(1, -(-len(names) // cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(11, 2.6 * rows), squeeze=False)
+    for ax, n in zip(axes.flat, names):
+        v = np.asarray(metrics[n])[stable]
+        v = (v.sum(axis=1) if v.ndim == 2 else v)
+        v = v[np.isfinite(v)]
+        pos = v[v > 0]
+        if pos.size == v.size and v.size and pos.max() > 1.01 * pos.min():
+            ax.hist(v, bins=np.geomspace(pos.min(), pos.max(), 40))
+            ax.set_xscale("log")
+        else:
+            ax.hist(v, bins=40)
+        ax.set_title(n, fontsize=9)
+        ax.tick_params(labelsize=7)
+    for ax in list(axes.flat)[len(names):]:
+        ax.set_visible(False)
+    fig.suptitle(title or f"metrics over {int(np.sum(stable))} stable runs")
+    fig.tight_layout()
+    return fig
+
+
+def plot_extremes(sims, best, worst, params, title=""):
+    """Output and control of the k best (blue) and k worst (red) runs of a sweep; ``sims`` is a
+    batched :class:`jadrc.SimResult` with the best runs first."""
+    fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    t = np.asarray(sims.t)[0]
+    axes[0].plot(t, np.asarray(sims.r)[0, :, 0], "k--", lw=1, label="reference")
+    k = len(best)
+    for i, idx in enumerate(list(best) + list(worst)):
+        color = "C0" if i < k else "C3"
+        label = ", ".join(f"{n.split('.')[-1]}={params[n][idx]:.3g}" for n in params)
+        axes[0].plot(t, np.asarray(sims.y)[i, :, 0], color=color, alpha=0.8,
+                     label=("best: " if i < k else "worst: ") + label)
+        axes[1].plot(t, np.asarray(sims.u)[i, :, 0], color=color, alpha=0.6)
+    axes[0].set_ylabel("output")
+    axes[1].set_ylabel("control signal")
+    axes[1].set_xlabel("time (s)")
+    axes[0].legend(fontsize=6, loc="best")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
     fig.tight_layout()
     return fig

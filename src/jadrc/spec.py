@@ -120,6 +120,7 @@ class Spec:
     plant_kind: str = ""
     plant_params: dict = field(default_factory=dict)
     tune: Any = None
+    sweep: Any = None
 
 
 def _construct(path, fn, **kw):
@@ -180,9 +181,11 @@ def parse_spec(data: dict, source: str = "<spec>") -> Spec:
     """Validate a parsed TOML document and build ``(plant, controller, simulate kwargs)``."""
     if not isinstance(data, dict):
         raise SpecError("spec: must be a TOML document with [plant], [controller], [scenario]")
-    unknown = sorted(set(data) - {"plant", "controller", "scenario", "tune", "description"})
+    unknown = sorted(set(data) - {"plant", "controller", "scenario", "tune", "sweep",
+                                 "description"})
     if unknown:
-        raise SpecError(f"{unknown[0]}: unknown table; allowed: plant, controller, scenario")
+        raise SpecError(f"{unknown[0]}: unknown table; allowed: plant, controller, scenario, "
+                        f"tune, sweep, description")
     if "plant" not in data:
         raise SpecError("plant: missing table [plant]")
     plant, plant_kind, plant_params = _plant(data["plant"])
@@ -239,8 +242,13 @@ def parse_spec(data: dict, source: str = "<spec>") -> Spec:
 
         tune = parse_tune_table(data["tune"], plant_kind=plant_kind, plant_params=plant_params,
                                 controller=controller, has_noise="noise" in kw)
-    return Spec(plant=plant, controller=controller, sim_kwargs=kw, raw=data, source=source,
+    spec = Spec(plant=plant, controller=controller, sim_kwargs=kw, raw=data, source=source,
                 plant_kind=plant_kind, plant_params=plant_params, tune=tune)
+    if "sweep" in data:
+        from .sweep import parse_sweep_table
+
+        spec.sweep = parse_sweep_table(data["sweep"], spec)
+    return spec
 
 
 def default_spec_text() -> str:
