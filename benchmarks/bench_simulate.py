@@ -13,6 +13,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _baselines import python_loop
 
 import jadrc
 from jadrc.plants import Nonlinear37
@@ -42,35 +43,6 @@ def timeit(fn, *args, reps=3):
         jax.block_until_ready(fn(*args))
         best = min(best, time.perf_counter() - t0)
     return best
-
-
-def python_loop(steps):
-    """One controller per Python call, numpy arithmetic (pyadrc-style), same plant and RK4."""
-    dt = 1e-3
-    L = np.asarray(jadrc.gains.discrete_observer_gains(2, 20.0, dt))
-    Ad, Bd, _ = jadrc.gains.zoh_extended_model(2, dt)
-    k1, k2 = 4.5**2, 9.0
-    x = np.zeros(2)
-    xh = np.zeros(3)
-    u = 0.0
-
-    def f(x, u, w):
-        return np.array([x[1], x[1] ** 3 + x[0] + w + u])
-
-    t0 = time.perf_counter()
-    for k in range(steps):
-        t = k * dt
-        w = 20.0 if (t >= 4.0 and (t - 4.0) % 4.0 < 0.2) else 0.0
-        xb = Ad @ xh + Bd * u
-        xh = xb + L * (x[0] - xb[0])
-        r = 1.0 if t >= 1.0 else 0.0
-        u = k1 * (r - xh[0]) + k2 * (0 - xh[1]) - xh[2]
-        a = f(x, u, w)
-        b = f(x + 0.5 * dt * a, u, w)
-        c = f(x + 0.5 * dt * b, u, w)
-        d = f(x + dt * c, u, w)
-        x = x + dt / 6 * (a + 2 * b + 2 * c + d)
-    return steps / (time.perf_counter() - t0)
 
 
 def main():

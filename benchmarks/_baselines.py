@@ -1,0 +1,139 @@
+"""Baselines shared by the benchmarks: the closed loop of eq. 3.7 (2nd-order LADRC, ZOH current
+observer, wc = 4.5, wo = 20 at 1 kHz, unit step at T_STEP, a +-20 bipolar pulse disturbance of
+width 5 % every PERIOD s from DELAY s) written as the existing ADRC packages and a C programmer
+would write it."""
+
+import ctypes
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+
+import numpy as np
+
+import jadrc
+
+DT = 1e-3
+K1, K2 = 4.5**2, 2 * 4.5
+T_STEP, AMPLITUDE, PERIOD, WIDTH, DELAY = 0.1, 5.0, 0.4, 0.05, 0.5
+
+
+def _model(dtype=float):
+    L = np.asarray(jadrc.gains.discrete_observer_gains(2, 20.0, DT), dtype)
+    Ad, Bd, _ = jadrc.gains.zoh_extended_model(2, DT)
+    return np.asarray(Ad, dtype), np.asarray(Bd, dtype), L
+
+
+def pulse(t):
+    if t < DELAY:
+        return 0.0
+    c = (t - DELAY) / PERIOD
+    n = np.floor(c)
+    return 0.0 if c - n >= WIDTH else (AMPLITUDE if int(n) % 2 == 0 else -AMPLITUDE)
+
+
+def python_loop(steps, b0=1.0):
+    """One controller per Python call, numpy arithmetic (pyadrc-style): steps/s."""
+    Ad, Bd, L = _model()
+    x = np.zeros(2)
+    xh = np.zeros(3)
+    u = 0.0
+
+    def f(x, u, w):
+        return np.array([x[1], x[1] ** 3 + x[0] + w + u])
+
+    t0 = time.perf_counter()
+    for k in range(steps):
+        t = k * DT
+        xb = Ad @ xh + Bd * b0 * u
+        xh = xb + L * (x[0] - xb[0])
+        r = 1.0 if t >= T_STEP else 0.0
+        u = (K1 * (r - xh[0]) + K2 * (0 - xh[1]) - xh[2]) / b0
+        w, wm, we = pulse(t), pulse(t + 0.5 * DT), pulse(t + DT)
+        a = f(x, u, w)
+        b = f(x + 0.5 * DT * a, u, wm)
+        c = f(x + 0.5 * DT * b, u, wm)
+        d = f(x + DT * c, u, we)
+        x = x + DT / 6 * (a + 2 * b + 2 * c + d)
+    return steps / (time.perf_counter() - t0)
+
+
+def numpy_batch_loop(b0, steps):
+    """A Python loop over time, numpy-vectorized over the batch ``b0`` (float32):
+    ``(ise, plant-steps/s)``."""
+    Ad, Bd, L = _model(np.float32)
+    b0 = np.asarray(b0, np.float32)
+    n = b0.shape[0]
+    x0, x1 = np.zeros(n, np.float32), np.zeros(n, np.float32)
+    h = [np.zeros(n, np.float32) for _ in range(3)]
+    u = np.zeros(n, np.float32)
+    ise = np.zeros(n, np.float32)
+    dt = np.float32(DT)
+    t0 = time.perf_counter()
+    for k in range(steps):
+        t = k * DT
+        r = np.float32(1.0 if t >= T_STEP else 0.0)
+        w, wm, we = (np.float32(pulse(s)) for s in (t, t + 0.5 * DT, t + DT))
+        bu = b0 * u
+        xb0 = Ad[0, 0] * h[0] + Ad[0, 1] * h[1] + Ad[0, 2] * h[2] + Bd[0] * bu
+        xb1 = Ad[1, 1] * h[1] + Ad[1, 2] * h[2] + Bd[1] * bu
+        xb2 = Ad[2, 2] * h[2] + Bd[2] * bu
+        e = x0 - xb0
+        h = [xb0 + L[0] * e, xb1 + L[1] * e, xb2 + L[2] * e]
+        u = (np.float32(K1) * (r - h[0]) - np.float32(K2) * h[1] - h[2]) / b0
+        ka0, ka1 = x1, x1**3 + x0 + w + u
+        y0, y1 = x0 + 0.5 * dt * ka0, x1 + 0.5 * dt * ka1
+        kb0, kb1 = y1, y1**3 + y0 + wm + u
+        y0, y1 = x0 + 0.5 * dt * kb0, x1 + 0.5 * dt * kb1
+        kc0, kc1 = y1, y1**3 + y0 + wm + u
+        y0, y1 = x0 + dt * kc0, x1 + dt * kc1
+        kd0, kd1 = y1, y1**3 + y0 + we + u
+        er = r - x0
+        ise += er * er * dt
+        x0, x1 = (x0 + dt / 6 * (ka0 + 2 * kb0 + 2 * kc0 + kd0),
+                  x1 + dt / 6 * (ka1 + 2 * kb1 + 2 * kc1 + kd1))
+    return ise, n * steps / (time.perf_counter() - t0)
+
+
+_C_SOURCE = os.path.join(os.path.dirname(__file__), "c", "ladrc_loop.c")
+
+
+def build_c_loop():
+    """Compile ``c/ladrc_loop.c`` with the system compiler; ``None`` (and why) if impossible."""
+    cc = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+    if cc is None:
+        return None, "no C compiler on PATH"
+    d = tempfile.mkdtemp(prefix="jadrc_c_")
+    so = os.path.join(d, "ladrc_loop.so")
+    cmd = [cc, "-O3", "-march=native", "-shared", "-fPIC", _C_SOURCE, "-o", so, "-lm"]
+    try:
+        subprocess.run(cmd, check=True, capture_output=True)
+    except (subprocess.CalledProcessError, OSError) as e:
+        return None, f"compiling failed: {e}"
+    lib = ctypes.CDLL(so)
+    fp = ctypes.POINTER(ctypes.c_float)
+    lib.ladrc_eq37.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_float, fp, fp, fp, fp,
+                               ctypes.c_float, ctypes.c_float, fp, fp]
+    lib.ladrc_eq37.restype = ctypes.c_int
+    return lib, " ".join(cmd[:4])
+
+
+def c_loop(lib, b0, steps):
+    """``(ise, plant-steps/s)`` of the C loop over the batch ``b0`` on one core."""
+    Ad, Bd, L = _model(np.float32)
+    b0 = np.ascontiguousarray(b0, np.float32)
+    ise = np.zeros_like(b0)
+
+    def ptr(a):
+        return np.ascontiguousarray(a, np.float32).ctypes.data_as(ctypes.POINTER(ctypes.c_float))
+
+    Adf, Bdf, Lf = (np.ascontiguousarray(a.reshape(-1), np.float32) for a in (Ad, Bd, L))
+    t0 = time.perf_counter()
+    sig = np.array([T_STEP, AMPLITUDE, PERIOD, WIDTH, DELAY], np.float32)
+    rc = lib.ladrc_eq37(b0.shape[0], steps, DT, ptr(b0), ptr(Adf), ptr(Bdf), ptr(Lf), K1, K2,
+                        ptr(sig), ptr(ise))
+    wall = time.perf_counter() - t0
+    if rc != 0:
+        raise MemoryError("C loop: allocation failed")
+    return ise, b0.shape[0] * steps / wall

@@ -1,0 +1,155 @@
+"""Throughput of `jadrc sweep` against the ways ADRC loops are run elsewhere (printed, never
+asserted).
+
+    python benchmarks/bench_sweep.py [--sizes 1000 10000 100000 1000000] [--steps 1000]
+
+Workload: 2nd-order LADRC (ZOH current observer, wc = 4.5, wo = 20, 1 kHz) on eq. 3.7, a unit
+step at 0.1 s and a +-5 pulse disturbance (5 % of a 0.4 s period from 0.5 s), N values of b0 in
+[0.6, 0.9] (all stable), float32.  The sweep runs the full jadrc loop: all metrics online
+(ISE ... settling time, saturation, variances), divergence detection and freezing, the
+instability / settling flags.  Beside it, in the same process:
+
+* a per-step Python loop with a numpy controller, one run at a time (how pyadrc and the PyPI
+  ``adrc`` package step a controller);
+* a Python loop over time, numpy-vectorized over the batch;
+* a hand-vectorized C loop (``c/ladrc_loop.c``, ``-O3 -march=native``, one core) of the same
+  ESO + control + RK4 arithmetic with the ISE only (no other metrics, no divergence checks).
+
+Every JAX number is the best of 3 runs after compilation; "per core" divides by the devices.
+Peak memory: the process's peak RSS before and after the largest N, and XLA's buffer sizes for
+one chunk.
+"""
+
+import argparse
+import os
+import resource
+import time
+
+import jax
+
+jax.config.update("jax_num_cpu_devices", os.cpu_count() or 1)
+
+import tomllib  # noqa: E402
+
+import numpy as np  # noqa: E402
+from _baselines import (  # noqa: E402
+    AMPLITUDE,
+    DELAY,
+    PERIOD,
+    T_STEP,
+    WIDTH,
+    build_c_loop,
+    c_loop,
+    numpy_batch_loop,
+    python_loop,
+)
+
+from jadrc import sweep as sw  # noqa: E402
+from jadrc.spec import parse_spec  # noqa: E402
+
+SPEC = """
+[plant]
+type = "nonlinear37"
+[controller]
+order = 2
+b0 = 1.0
+wc = 4.5
+wo = 20.0
+dt = 0.001
+[scenario]
+t_final = {t_final}
+[scenario.reference]
+type = "step"
+t0 = {t_step}
+[scenario.disturbance]
+type = "pulse"
+amplitude = {amplitude}
+period = {period}
+width = {width}
+delay = {delay}
+bipolar = true
+[sweep]
+trajectories = 0
+[sweep.grid]
+"controller.b0" = {{ linear = [0.6, 0.9, {n}] }}
+"""
+
+
+def spec_for(n, steps):
+    return parse_spec(tomllib.loads(SPEC.format(
+        t_final=steps * 1e-3, n=n, t_step=T_STEP, amplitude=AMPLITUDE, period=PERIOD,
+        width=WIDTH, delay=DELAY)))
+
+
+def rss_mb():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def best_sweep(spec, devices, reps=3):
+    best = None
+    for _ in range(reps):
+        r = sw.run_sweep(spec, devices=devices)
+        if best is None or r.wall_s < best.wall_s:
+            best = r
+    return best
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000, 1000000])
+    ap.add_argument("--steps", type=int, default=1000)
+    args = ap.parse_args()
+    steps = args.steps
+    ndev = jax.local_device_count()
+    print(f"jax {jax.__version__}, {ndev} {jax.default_backend()} device(s), {os.cpu_count()} "
+          f"cores, {steps} steps per run, float32")
+    py = python_loop(min(steps, 2000))
+    print(f"per-step Python/numpy loop (1 run): {py:.3g} plant-steps/s")
+    _, npb = numpy_batch_loop(np.linspace(0.6, 0.9, 100000), min(steps, 300))
+    print(f"numpy loop over time, vectorized over N=1e5: {npb:.3g} plant-steps/s")
+    lib, how = build_c_loop()
+    c_rate = None
+    if lib is None:
+        print(f"C loop: skipped ({how})")
+    else:
+        b0 = np.linspace(0.6, 0.9, 100000, dtype=np.float32)
+        c_loop(lib, b0[:1000], steps)
+        ise_c, c_rate = c_loop(lib, b0, steps)
+        print(f"C loop ({how}), N=1e5, one core: {c_rate:.3g} plant-steps/s")
+        ref = sw.run_sweep(spec_for(8, steps))
+        ise_c8, _ = c_loop(lib, ref.params["controller.b0"].astype(np.float32), steps)
+        err = np.max(np.abs(ise_c8 - ref.metrics["ise"]) / np.abs(ref.metrics["ise"]))
+        print(f"  same arithmetic check: ISE of C vs jadrc, max relative difference {err:.1e}")
+    print(f"{'N':>8} {'devices':>7} {'wall s':>8} {'compile s':>9} {'plant-steps/s':>14} "
+          f"{'per core':>9} {'x Python':>9} {'x numpy-batch':>13} {'% of C/core':>11}")
+    rows = {}
+    for n in args.sizes:
+        spec = spec_for(n, steps)
+        for d in sorted({1, ndev}):
+            before = rss_mb()
+            r = best_sweep(spec, d, reps=1 if n >= 10**6 else 3)
+            rate = r.plant_steps_per_s
+            rows[(n, d)] = rate
+            pc = rate / d
+            cpct = f"{100 * pc / c_rate:10.0f}%" if c_rate else "          -"
+            print(f"{n:>8} {d:>7} {r.wall_s:8.3f} {r.compile_s:9.2f} {rate:14.3g} {pc:9.3g} "
+                  f"{rate / py:9.0f} {rate / npb:13.1f} {cpct}")
+            if n >= 10**6 and d == ndev:
+                mem = sw.chunk_memory(spec, spec.sweep, r.chunk // ndev)
+                print(f"  N={n}: peak RSS {before:.0f} MB before, {rss_mb():.0f} MB after; XLA "
+                      f"per chunk of {r.chunk // ndev} on one device: arguments "
+                      f"{mem.argument_size_in_bytes / 1e6:.2f} MB, outputs "
+                      f"{mem.output_size_in_bytes / 1e6:.2f} MB, temporaries "
+                      f"{mem.temp_size_in_bytes / 1e6:.2f} MB; results on the host "
+                      f"{(len(r.metrics) + 4) * n * 4 / 1e6:.0f} MB")
+    if ndev > 1:
+        for n in args.sizes:
+            print(f"sharding speedup at N={n}: {rows[(n, ndev)] / rows[(n, 1)]:.2f}x on {ndev} "
+                  f"devices")
+    t0 = time.perf_counter()
+    r = sw.run_sweep(spec_for(10000, steps))
+    print(f"end to end (compile + run) N=1e4: {time.perf_counter() - t0:.2f} s")
+
+
+if __name__ == "__main__":
+    main()
