@@ -235,3 +235,19 @@ def test_two_process_distributed_sweep_equals_single_process(tmp_path):
     b = np.genfromtxt(single / "variations.csv", delimiter=",", names=True)
     for name in a.dtype.names:
         np.testing.assert_allclose(a[name], b[name], rtol=1e-6, err_msg=name)
+
+
+def test_readme_sweep_table_parses_and_documents_every_key():
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    readme = (root / "README.md").read_text()
+    sec = readme.split("## Robustness sweeps", 1)[1].split("## Command line", 1)[0]
+    block = re.search(r"```toml\n(.*?)```", sec, re.S).group(1)
+    base = tomllib.loads((root / "tuning" / "sweep_motion_stage.toml").read_text())
+    base.pop("sweep")
+    spec = parse_spec({**base, **tomllib.loads(block)})
+    assert spec.sweep.size == 25 * 25 * 16
+    for key in sw.SWEEP_KEYS:
+        assert re.search(rf"^{key} = ", block, re.M), key
