@@ -176,7 +176,7 @@ class _Progress:
     """A one-line progress bar over chunks on stderr."""
 
     def __init__(self, enabled):
-        self.enabled = enabled and sys.stderr.isatty() or enabled == "always"
+        self.enabled = enabled == "always" or (bool(enabled) and sys.stderr.isatty())
 
     def __call__(self, done, total, elapsed):
         if not self.enabled:

@@ -325,8 +325,7 @@ def _sim_options(spec, cfg):
     return kw, twin
 
 
-def _run_one(spec, cfg, names, row, key, save="metrics"):
-    parts = _apply(spec, names, row)
+def _run_one(spec, cfg, parts, key, save="metrics"):
     kw, twin = _sim_options(spec, cfg)
     return simulate(parts["plant"], parts["controller"], reference=parts["reference"],
                     disturbance=parts["disturbance"], noise=parts["noise"], key=key, save=save,
@@ -341,7 +340,7 @@ def _batch_fn(spec, cfg, names):
 
     def one(row, key):
         parts = _apply(spec, names, row)
-        m = _run_one(spec, cfg, names, row, key).metrics
+        m = _run_one(spec, cfg, parts, key).metrics
         plant = parts["plant"]
         x0 = kw.get("x0")
         x0 = plant.initial_state() if x0 is None else jnp.asarray(x0, jnp.result_type(float))
@@ -448,17 +447,15 @@ def run_sweep(spec, cfg: SweepConfig | None = None, *, chunk=None, devices=None,
 
     leaves = [np.concatenate(parts) for parts in zip(*(jax.tree.leaves(h) for h in host))] \
         if host else None
-    treedef = jax.tree.structure(jax.eval_shape(
-        fn, jax.ShapeDtypeStruct((1, len(names)), dtype),
-        jax.ShapeDtypeStruct((1,) + jax.random.PRNGKey(0).shape, jnp.uint32)))
+    key = jax.random.PRNGKey(0)
+    out_shapes = jax.eval_shape(fn, jax.ShapeDtypeStruct((chunk, len(names)), dtype),
+                                jax.ShapeDtypeStruct((chunk,) + key.shape, key.dtype))
+    treedef = jax.tree.structure(out_shapes)
     if P_ > 1:
         from jax.experimental import multihost_utils
 
-        shapes = [s for s in jax.tree.leaves(jax.eval_shape(
-            fn, jax.ShapeDtypeStruct((chunk, len(names)), dtype),
-            jax.ShapeDtypeStruct((chunk,) + jax.random.PRNGKey(0).shape, jnp.uint32)))]
         padded = []
-        for i, s in enumerate(shapes):
+        for i, s in enumerate(jax.tree.leaves(out_shapes)):
             a = np.zeros((per_proc * chunk,) + s.shape[1:], s.dtype)
             if leaves is not None:
                 a[: leaves[i].shape[0]] = leaves[i]
@@ -495,7 +492,8 @@ def trajectories(spec, res: SweepResult, index):
     index = np.asarray(index, int)
     rows = jnp.asarray(np.stack([res.params[n][index] for n in names], axis=1), dtype)
     keys = _keys(spec, res.config, jnp.asarray(index))
-    fn = jax.jit(jax.vmap(lambda r, k: _run_one(spec, res.config, names, r, k, save="full")))
+    fn = jax.jit(jax.vmap(lambda r, k: _run_one(spec, res.config, _apply(spec, names, r), k,
+                                                save="full")))
     return fn(rows, keys)
 
 
