@@ -76,6 +76,31 @@ def check_table(path, data, keys, *, extra=()):
     return out
 
 
+DIST_KEYS = {
+    "dist": ("'uniform' | 'normal' | 'loguniform'", "uniform", "distribution"),
+    "low": (NUM, None, "uniform / loguniform lower end"),
+    "high": (NUM, None, "uniform / loguniform upper end"),
+    "mean": (NUM, None, "normal mean"),
+    "std": (NUM, None, "normal standard deviation"),
+}
+
+
+def check_distribution(path, data):
+    """A random-variation table ``{dist, low, high | mean, std}`` (:data:`DIST_KEYS`)."""
+    dv = check_table(path, data, DIST_KEYS)
+    need = ("mean", "std") if dv["dist"] == "normal" else ("low", "high")
+    for k in need:
+        if k not in dv:
+            raise SpecError(f"{path}.{k}: required for dist = {dv['dist']!r}")
+    if dv["dist"] != "normal" and not dv["low"] < dv["high"]:
+        raise SpecError(f"{path}: low must be < high, got {dv['low']}, {dv['high']}")
+    if dv["dist"] == "loguniform" and dv["low"] <= 0:
+        raise SpecError(f"{path}.low: must be > 0 for dist = 'loguniform'")
+    if dv["dist"] == "normal" and dv["std"] < 0:
+        raise SpecError(f"{path}.std: must be >= 0")
+    return dv
+
+
 def format_keys(header: str, keys: dict) -> str:
     """``header`` and one line per key: name, kind, default and meaning (for ``--help``)."""
     rows = [header]

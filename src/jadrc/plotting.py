@@ -12,6 +12,17 @@ __all__ = ["plot_response", "plot_estimation_errors", "plot_loss", "plot_tradeof
            "plot_histograms", "plot_extremes"]
 
 
+def _finish(fig, axes, title, legend_size):
+    """Legend on the first axes, light grids, the title, a tight layout."""
+    axes[0].legend(loc="best", fontsize=legend_size)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
 def plot_response(results: dict, title: str = ""):
     """Output with reference, tracking error and control of one or more named runs."""
     fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
@@ -26,13 +37,7 @@ def plot_response(results: dict, title: str = ""):
     axes[1].set_ylabel("tracking error")
     axes[2].set_ylabel("control signal")
     axes[2].set_xlabel("time (s)")
-    axes[0].legend(loc="best", fontsize=8)
-    for ax in axes:
-        ax.grid(alpha=0.3)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    return fig
+    return _finish(fig, axes, title, legend_size=8)
 
 
 def plot_estimation_errors(results: dict, title: str = ""):
@@ -192,10 +197,4 @@ def plot_extremes(sims, best, worst, params, title=""):
     axes[0].set_ylabel("output")
     axes[1].set_ylabel("control signal")
     axes[1].set_xlabel("time (s)")
-    axes[0].legend(fontsize=6, loc="best")
-    for ax in axes:
-        ax.grid(alpha=0.3)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    return fig
+    return _finish(fig, axes, title, legend_size=6)

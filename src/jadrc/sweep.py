@@ -35,7 +35,17 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ._schema import BOOL, INT1, NUM, NUMLIST, POS, SpecError, check_table
+from ._schema import (
+    BOOL,
+    DIST_KEYS,
+    INT1,
+    NUM,
+    NUMLIST,
+    POS,
+    SpecError,
+    check_distribution,
+    check_table,
+)
 from .simulate import simulate
 
 __all__ = ["SweepConfig", "SweepResult", "run_sweep", "parse_sweep_table", "SWEEP_KEYS",
@@ -65,13 +75,7 @@ GRID_KEYS = {
     "linear": (NUMLIST, None, "[start, stop, num] linearly spaced"),
     "log": (NUMLIST, None, "[start, stop, num] log spaced (start, stop > 0)"),
 }
-RANDOM_KEYS = {
-    "dist": ("'uniform' | 'normal' | 'loguniform'", "uniform", "distribution"),
-    "low": (NUM, None, "uniform / loguniform lower end"),
-    "high": (NUM, None, "uniform / loguniform upper end"),
-    "mean": (NUM, None, "normal mean"),
-    "std": (NUM, None, "normal standard deviation"),
-}
+RANDOM_KEYS = DIST_KEYS
 _DERIVED = {"wo_ratio": "wo = wo_ratio * wc", "b0_scale": "b0 = b0_scale * (the spec's b0)"}
 
 
@@ -205,19 +209,7 @@ def parse_sweep_table(data, spec) -> SweepConfig:
     for n, d in grid.items():
         cfg.grid[n], cfg.grid_scale[n] = _grid_values(f"sweep.grid.{n}", d)
     for n, d in rand.items():
-        path = f"sweep.random.{n}"
-        dv = check_table(path, d, RANDOM_KEYS)
-        need = ("mean", "std") if dv["dist"] == "normal" else ("low", "high")
-        for k in need:
-            if k not in dv:
-                raise SpecError(f"{path}.{k}: required for dist = {dv['dist']!r}")
-        if dv["dist"] != "normal" and not dv["low"] < dv["high"]:
-            raise SpecError(f"{path}: low must be < high, got {dv['low']}, {dv['high']}")
-        if dv["dist"] == "loguniform" and dv["low"] <= 0:
-            raise SpecError(f"{path}.low: must be > 0 for dist = 'loguniform'")
-        if dv["dist"] == "normal" and dv["std"] < 0:
-            raise SpecError(f"{path}.std: must be >= 0")
-        cfg.random[n] = dv
+        cfg.random[n] = check_distribution(f"sweep.random.{n}", d)
     if not cfg.grid and not cfg.random:
         raise SpecError("sweep: give at least one axis in [sweep.grid] or [sweep.random]")
     if cfg.random and cfg.samples < 2 and not cfg.grid:

@@ -43,7 +43,18 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ._schema import BOOL, INT1, NUM, NUMLIST, POS, SpecError, check_table, check_value
+from ._schema import (
+    BOOL,
+    DIST_KEYS,
+    INT1,
+    NUM,
+    NUMLIST,
+    POS,
+    SpecError,
+    check_distribution,
+    check_table,
+    check_value,
+)
 from .analysis import noise_to_control_variance
 from .simulate import simulate
 
@@ -89,13 +100,7 @@ ROBUST_KEYS = {
     "alpha": (NUM, 0.8, "CVaR level: mean of the worst (1 - alpha) fraction"),
     "temperature": (POS, 0.1, "smooth max temperature, relative to the mean cost"),
 }
-VARY_KEYS = {
-    "dist": ("'uniform' | 'normal' | 'loguniform'", "uniform", "distribution"),
-    "low": (NUM, None, "uniform / loguniform lower end"),
-    "high": (NUM, None, "uniform / loguniform upper end"),
-    "mean": (NUM, None, "normal mean"),
-    "std": (NUM, None, "normal standard deviation"),
-}
+VARY_KEYS = DIST_KEYS
 BASELINE_KEYS = {
     "hand": ("table of parameter values", None,
              "the dissertation's hand tuning, e.g. {wc=4.5, wo=20}"),
@@ -249,15 +254,7 @@ def parse_tune_table(data, *, plant_kind, plant_params, controller, has_noise):
             allowed = [k for k, v in plant_params.items() if isinstance(v, float)]
             raise SpecError(f"{path}: not a scalar parameter of plant type {plant_kind!r}; "
                             f"allowed: {', '.join(allowed)}")
-        dv = check_table(path, d, VARY_KEYS)
-        need = ("mean", "std") if dv["dist"] == "normal" else ("low", "high")
-        for k in need:
-            if k not in dv:
-                raise SpecError(f"{path}.{k}: required for dist = {dv['dist']!r}")
-        if dv["dist"] != "normal" and not dv["low"] < dv["high"]:
-            raise SpecError(f"{path}: low must be < high, got {dv['low']}, {dv['high']}")
-        if dv["dist"] == "loguniform" and dv["low"] <= 0:
-            raise SpecError(f"{path}.low: must be > 0 for a loguniform distribution")
+        dv = check_distribution(path, d)
         vary[pname] = dv
     if vary and rkw["samples"] < 2:
         raise SpecError("tune.robust.samples: must be >= 2 when tune.robust.vary is given")
