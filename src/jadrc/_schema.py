@@ -14,6 +14,8 @@ POS = "number > 0"
 INT1 = "integer >= 1"
 BOOL = "boolean"
 NUMLIST = "list of numbers"
+NONNEG = "number >= 0"
+BOOLPAIR = "[boolean, boolean]"
 MATRIX = "list of lists of numbers"
 
 
@@ -28,6 +30,15 @@ def check_value(path, kind, value):
         if kind == POS and not (value > 0 and math.isfinite(value)):
             bad("a finite number > 0")
         return float(value)
+    if kind == NONNEG:
+        if not isnum or not (math.isfinite(value) and value >= 0):
+            bad("a finite number >= 0")
+        return float(value)
+    if kind == BOOLPAIR:
+        if not (isinstance(value, list) and len(value) == 2
+                and all(isinstance(v, bool) for v in value)):
+            bad("a pair [true|false, true|false]")
+        return tuple(value)
     if kind == INT1:
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
             bad("an integer >= 1")

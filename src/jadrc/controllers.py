@@ -10,11 +10,16 @@ is the anti-windup of ADRC.
 
 Every controller here follows one protocol, used by :func:`jadrc.simulate`:
 
-* ``state = ctrl.init(y0, u0=0.0, t0=0.0)``
+* ``state = ctrl.init(y0, u0=0.0, t0=0.0)`` (``ctrl.init_bumpless(y, u, r)`` to take over a running
+  loop without a jump)
 * discrete (``ctrl.dt`` is a number): ``u, state = ctrl.step(state, y, r)``
 * continuous (``ctrl.dt is None``): ``u = ctrl.output(state, r)`` and
   ``ctrl.state_derivative(state, y, u, t)`` for an ODE solver; ``ctrl.step(state, y, r, dt=h)``
   holds ``y`` and ``u`` for ``h`` seconds and integrates the ESO by one RK4 step.
+
+Options of :class:`LADRC` (all inside the same jit / vmap / grad machinery): rate limit, half-gain
+tuning, the incremental, error-based and transfer-function forms, Han's tracking differentiator,
+nonlinear ESO and nonlinear state error feedback (``fal``), and a delayed-input ESO.
 """
 
 from __future__ import annotations
@@ -26,19 +31,39 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _linear
 from . import gains as _gains
 from ._validate import as_param, check_choice, check_dt, check_positive_int, is_concrete
-from .observers import DISCRETIZATIONS, ESO
+from .han import default_eso_alpha, default_sef_alpha, fal_normalized, tracking_differentiator_step
+from .observers import DISCRETIZATIONS, ESO, check_fal
 
-__all__ = ["LADRC", "LADRCState"]
+__all__ = ["LADRC", "LADRCState", "FORMS"]
+
+
+FORMS = ("positional", "incremental", "error", "transfer_function")
 
 
 class LADRCState(eqx.Module):
-    """State of :class:`LADRC`: the ESO estimate, the last applied control and the time."""
+    """State of :class:`LADRC`.
 
-    xhat: jax.Array  # [yhat, yhat', ..., yhat^(n-1), fhat]
-    u: jax.Array  # last applied (clipped) control
-    t: jax.Array  # time of the last update
+    ``xhat``: the ESO estimate ``[yhat, ..., yhat^(n-1), fhat]`` (``form="error"``: of the error
+    ``y - r``; ``"incremental"``: only the first ``n`` entries, the extended state is implied by
+    the accumulator ``v``; ``"transfer_function"``: unused zeros).  ``u``: last applied control.
+    ``t``: time of the last update.  Optional parts (``None`` when the option is off): ``td``
+    Han TD state ``[v1, v2]``; ``ubuf`` the applied controls ``[u_(k-1-m), ..., u_(k-2)]`` of a
+    delayed-input ESO; ``v`` and ``rprev`` the incremental form's accumulated (unclipped) law and
+    previous reference vector; ``hist`` the transfer-function form's past ``w``, ``y`` and ``u``
+    (rows; column ``j`` is sample ``k-1-j``).
+    """
+
+    xhat: jax.Array
+    u: jax.Array
+    t: jax.Array
+    td: jax.Array | None = None
+    ubuf: jax.Array | None = None
+    v: jax.Array | None = None
+    rprev: jax.Array | None = None
+    hist: jax.Array | None = None
 
 
 def _as_reference(r, order, dtype):
@@ -53,6 +78,19 @@ def _as_reference(r, order, dtype):
     return jnp.zeros((order + 1,), dtype).at[: r.shape[0]].set(r)
 
 
+def _half_gain(value):
+    if isinstance(value, (bool, np.bool_)):
+        return (bool(value), bool(value))
+    try:
+        a, b = value
+    except (TypeError, ValueError):
+        raise ValueError(f"half_gain must be (halve controller gains, halve observer gains), a "
+                         f"pair of booleans, got {value!r}") from None
+    if not all(isinstance(v, (bool, np.bool_)) for v in (a, b)):
+        raise ValueError(f"half_gain must be a pair of booleans, got {value!r}")
+    return (bool(a), bool(b))
+
+
 class LADRC(eqx.Module):
     """Linear ADRC of any order ``n >= 1``, bandwidth parameterized (Gao 2003; eq. 4.27).
 
@@ -65,9 +103,38 @@ class LADRC(eqx.Module):
     discretization: ``"zoh"`` (current observer on the exact ZOH model) or ``"euler"``.
     u_min, u_max: magnitude limits of the control (``u_min < u_max``).
     model: known model information ``h(xhat, u, t)`` for the ESO (eq. 4.3), or None.
+    rate_limit: bound on ``|du/dt|`` in units of ``u`` per second (discrete controllers):
+        ``u_k = clip(clip(v_k, u_(k-1) - R dt, u_(k-1) + R dt), u_min, u_max)``; the ESO is fed
+        the rate- and magnitude-limited ``u``.
+    half_gain: ``(halve controller gains, halve observer gains)`` (Herbst et al., IFAC 2020).
+        Controller: ``k_i -> k_i / 2`` for the feedback *and* the reference (the DC gain stays 1,
+        the closed-loop polynomial becomes ``s^n + k_n/2 s^(n-1) + ... + k_1/2``, for n = 2 the
+        Butterworth / LQR pair of poles ``-wc (1 +- j) / 2``); the disturbance compensation
+        ``-xhat_(n+1)/b0`` and the feedforward ``r^(n)`` are not halved.  Observer: ``L -> L/2``.
+    form: ``"positional"`` (default); ``"incremental"`` (velocity form: the control is
+        accumulated from increments, ``v_k = v_(k-1) + dv_k``, and the extended state is never
+        stored; an exact change of coordinates of the positional form, limits included);
+        ``"error"`` (error-based ADRC, Madonski et al. 2019: the ESO observes ``e = y - r`` and
+        the law is ``u = -(sum k_i ehat_i + ehat_(n+1)) / b0``, a one-degree-of-freedom
+        controller); ``"transfer_function"`` (the discrete linear controller as a difference
+        equation from ``y``, the applied ``u`` and ``r``, equal to the state-space form to
+        rounding).
+    td_speed, td_h: Han's tracking differentiator on the reference (discrete): ``v1`` follows
+        ``r`` with acceleration at most ``td_speed``; ``[v1, v2, fhan]`` replace
+        ``[r, r', r'']`` in the law (higher derivatives zero).  ``td_h`` is the filter factor
+        ``h0`` (default ``dt``; larger: smoother).  The TD starts at the measured output.
+    eso_fal_delta, eso_fal_alpha: Han's nonlinear ESO (see :class:`jadrc.ESO`); linear for
+        innovations within ``+-delta``.
+    sef_fal_delta, sef_fal_alpha: nonlinear state error feedback (NLSEF): each error
+        ``rho_i - xhat_i`` passes through ``delta^(1-alpha_i) fal(., alpha_i, delta)`` (linear
+        within ``+-delta``; default alphas 0.75 ... 1.5, :func:`jadrc.han.default_sef_alpha`).
+    input_delay: the plant's input dead time in seconds (a multiple of ``dt``): the ESO is fed
+        the control delayed by as much (Zhao & Gao's delayed-input ESO), so the estimate of ``f``
+        no longer contains the delay's mismatch.
 
-    ``b0``, ``wc``, ``wo``, ``u_min`` and ``u_max`` are array leaves: new values never recompile
-    a jitted function, and gradients flow to them.
+    ``b0``, ``wc``, ``wo``, ``u_min``, ``u_max``, ``rate_limit``, ``td_speed``, ``td_h`` and the
+    ``fal`` deltas are array leaves: new values never recompile a jitted function, and gradients
+    flow to them.  Order, form, half-gain flags, exponents and delay are structure (static).
     """
 
     order: int = eqx.field(static=True)
@@ -79,9 +146,21 @@ class LADRC(eqx.Module):
     dt: float | None = eqx.field(static=True)
     discretization: str = eqx.field(static=True)
     model: Callable | None  # a plain function or an eqx.Module (its arrays are leaves)
+    rate_limit: jax.Array | None
+    half_gain: tuple = eqx.field(static=True)
+    form: str = eqx.field(static=True)
+    td_speed: jax.Array | None
+    td_h: jax.Array | None
+    eso_fal_delta: jax.Array | None
+    eso_fal_alpha: tuple | None = eqx.field(static=True)
+    sef_fal_delta: jax.Array | None
+    sef_fal_alpha: tuple | None = eqx.field(static=True)
+    delay_steps: int = eqx.field(static=True)
 
     def __init__(self, order, b0, wc, wo, dt=None, discretization="zoh", u_min=-jnp.inf,
-                 u_max=jnp.inf, model=None):
+                 u_max=jnp.inf, model=None, rate_limit=None, half_gain=(False, False), *,
+                 form="positional", td_speed=None, td_h=None, eso_fal_delta=None,
+                 eso_fal_alpha=None, sef_fal_delta=None, sef_fal_alpha=None, input_delay=0.0):
         self.order = check_positive_int("order", order)
         self.b0 = as_param("b0", b0, nonzero=True)
         self.wc = as_param("wc", wc, positive=True)
@@ -96,6 +175,49 @@ class LADRC(eqx.Module):
         if model is not None and not callable(model):
             raise ValueError(f"model must be a callable h(xhat, u, t) or None, got {model!r}")
         self.model = model
+        self.half_gain = _half_gain(half_gain)
+        self.form = check_choice("form", form, FORMS)
+        continuous = self.dt is None
+        n = self.order
+
+        def discrete_only(what):
+            if continuous:
+                raise ValueError(f"{what} needs a discrete controller (give dt)")
+
+        self.rate_limit = None
+        if rate_limit is not None:
+            discrete_only("rate_limit")
+            self.rate_limit = as_param("rate_limit", rate_limit, positive=True, allow_inf=True)
+        self.td_speed = self.td_h = None
+        if td_speed is not None:
+            discrete_only("the tracking differentiator (td_speed)")
+            self.td_speed = as_param("td_speed", td_speed, positive=True)
+            self.td_h = as_param("td_h", self.dt if td_h is None else td_h, positive=True)
+        elif td_h is not None:
+            raise ValueError("td_h needs td_speed (the TD's acceleration bound)")
+        self.eso_fal_delta, self.eso_fal_alpha = check_fal(
+            "eso_fal", eso_fal_delta, eso_fal_alpha, n + 1, default_eso_alpha(n))
+        self.sef_fal_delta, self.sef_fal_alpha = check_fal(
+            "sef_fal", sef_fal_delta, sef_fal_alpha, n, default_sef_alpha(n))
+        if isinstance(input_delay, bool) or not isinstance(
+                input_delay, (int, float, np.integer, np.floating)) or not input_delay >= 0:
+            raise ValueError(f"input_delay must be a number of seconds >= 0, got {input_delay!r}")
+        self.delay_steps = 0
+        if input_delay > 0:
+            discrete_only("input_delay")
+            self.delay_steps = delay_samples("input_delay", input_delay, self.dt)
+        if self.form != "positional":
+            if model is not None:
+                raise ValueError(f"form={self.form!r} supports model=None only (the known-model "
+                                 f"term is defined for the positional ESO)")
+            if self.delay_steps and self.form == "error":
+                raise ValueError("input_delay is not supported with form='error'")
+        if self.form in ("incremental", "transfer_function"):
+            discrete_only(f"form={self.form!r}")
+        if self.form == "transfer_function" and (self.eso_fal_delta is not None
+                                                 or self.sef_fal_delta is not None):
+            raise ValueError("form='transfer_function' is linear: it cannot take eso_fal_delta "
+                             "or sef_fal_delta")
 
     # -- protocol metadata --
     n_inputs = 1
@@ -107,46 +229,166 @@ class LADRC(eqx.Module):
 
     @property
     def eso(self) -> ESO:
-        return ESO(self.order, self.wo, self.b0, self.dt, self.discretization, self.model)
+        return ESO(self.order, self.wo, self.b0, self.dt, self.discretization, self.model,
+                   half_gain=self.half_gain[1], fal_delta=self.eso_fal_delta,
+                   fal_alpha=self.eso_fal_alpha)
 
     def controller_gains(self):
-        return _gains.controller_gains(self.order, self.wc)
+        """``k_1..k_n`` of ``(s + wc)^n``, halved with ``half_gain[0]``."""
+        k = _gains.controller_gains(self.order, self.wc)
+        return 0.5 * k if self.half_gain[0] else k
 
     def limits(self):
         return jnp.reshape(self.u_min, (1,)), jnp.reshape(self.u_max, (1,))
 
     # -- control law --
+    def _sef(self, err):
+        """``sum_i k_i g_i(err_i)`` over the ``n`` state errors (``g_i`` identity when linear)."""
+        k = self.controller_gains().astype(err.dtype)
+        if self.sef_fal_delta is not None:
+            delta = self.sef_fal_delta.astype(err.dtype)
+            err = jnp.stack([fal_normalized(err[i], a, delta)
+                             for i, a in enumerate(self.sef_fal_alpha)])
+        return sum(k[i] * err[i] for i in range(self.order))
+
     def control(self, xhat, r):
-        """Unclipped control law (4.27) from the estimate ``xhat`` and ``r = [r, ..., r^(n)]``."""
+        """Unclipped control law (4.27) from the estimate ``xhat`` and ``r = [r, ..., r^(n)]``
+        (``form="error"``: ``xhat`` estimates ``y - r`` and ``r`` is not used)."""
         n = self.order
-        k = self.controller_gains().astype(xhat.dtype)
-        u0 = sum(k[i] * (r[i] - xhat[i]) for i in range(n)) - xhat[n] + r[n]
-        return u0 / self.b0
+        if self.form == "error":
+            return (self._sef(-xhat[:n]) - xhat[n]) / self.b0
+        return (self._sef(r[:n] - xhat[:n]) - xhat[n] + r[n]) / self.b0
+
+    def _limit(self, v, u_prev):
+        if self.rate_limit is not None:
+            du = self.rate_limit.astype(v.dtype) * self.dt
+            v = jnp.clip(v, u_prev - du, u_prev + du)
+        return jnp.clip(v, self.u_min, self.u_max)
 
     def _clip(self, u):
         return jnp.clip(u, self.u_min, self.u_max)
 
     # -- state --
-    def init(self, y0=0.0, u0=0.0, t0=0.0, *, xhat0=None):
-        """Initial state: ``xhat = [y0, 0, ..., 0]`` (or ``xhat0``), last control ``u0``."""
-        dtype = jnp.result_type(float, self.wo)
+    def _dtype(self):
+        return jnp.result_type(float, self.wo)
+
+    def init(self, y0=0.0, u0=0.0, t0=0.0, *, xhat0=None, r0=0.0):
+        """Initial state: ``xhat = [y0, 0, ..., 0]`` (or ``xhat0``), last control ``u0``.
+
+        ``form="error"``: ``xhat = [y0 - r0, 0, ..., 0]``; ``"transfer_function"``: at rest
+        with ``y = y0`` and ``u = u0`` (the ESO's fixed point ``[y0, 0, ..., 0, -b0 u0]``; with
+        ``u0 = 0`` the positional form's default start); ``"incremental"``: the accumulator is
+        the law at ``xhat`` and the reference ``r0``.  The TD starts at ``(y0, 0)``.
+        """
+        dtype = self._dtype()
+        n = self.order
+        y0 = jnp.asarray(y0, dtype).reshape(())
+        u0 = jnp.asarray(u0, dtype).reshape(())
         if xhat0 is None:
-            y0 = jnp.asarray(y0, dtype).reshape(())
-            xhat = jnp.zeros((self.order + 1,), dtype).at[0].set(y0)
+            first = y0 - _as_reference(r0, n, dtype)[0] if self.form == "error" else y0
+            xhat = jnp.zeros((n + 1,), dtype).at[0].set(first)
         else:
-            xhat = jnp.asarray(xhat0, dtype).reshape((self.order + 1,))
-        return LADRCState(xhat=xhat, u=jnp.asarray(u0, dtype).reshape(()),
-                          t=jnp.asarray(t0, dtype).reshape(()))
+            if self.form == "transfer_function":
+                raise ValueError("form='transfer_function' starts at rest: give y0 and u0, "
+                                 "not xhat0")
+            xhat = jnp.asarray(xhat0, dtype).reshape((n + 1,))
+        return self._make_state(xhat, y0, u0, jnp.asarray(t0, dtype).reshape(()),
+                                _as_reference(r0, n, dtype), jnp.zeros((), dtype))
+
+    def init_bumpless(self, y, u, r=None, *, dy=None, t0=0.0):
+        """A state for switching to this controller without a bump in ``u``.
+
+        ``y``: the running plant's output, ``dy``: its derivatives ``[y', ..., y^(n-1)]``
+        (default zeros: at rest), ``u``: the control applied so far, ``r``: the reference at the
+        switch (default ``y``).  The extended state is set so that the law gives exactly ``u``
+        (``fhat = sum k_i g_i(r_i - x_i) + r^(n) - b0 u``; error form likewise); a plant at rest
+        then sees no jump.  The transfer-function form can only start at a fixed point, so its
+        first control is ``u + k_1 (r - y) / b0``: bumpless when ``r = y``.
+        """
+        dtype = self._dtype()
+        n = self.order
+        y = jnp.asarray(y, dtype).reshape(())
+        u = jnp.asarray(u, dtype).reshape(())
+        d = jnp.zeros((n - 1,), dtype) if dy is None else jnp.asarray(dy, dtype).reshape(-1)
+        if d.shape[0] != n - 1:
+            raise ValueError(f"dy must hold the {n - 1} derivatives [y', ..., y^({n - 1})], got "
+                             f"{d.shape[0]} values")
+        rho = _as_reference(y if r is None else r, n, dtype)
+        if self.td_speed is not None:  # the TD starts at the output, so its first value is y
+            rho = jnp.zeros((n + 1,), dtype).at[0].set(y)
+        x = jnp.concatenate([y.reshape(1), d])
+        if self.form == "error":
+            x = x - rho[:n]
+            f = self._sef(-x) - self.b0 * u
+        else:
+            f = self._sef(rho[:n] - x) + rho[n] - self.b0 * u
+        xhat = jnp.concatenate([x, f.reshape(1).astype(dtype)])
+        return self._make_state(xhat, y, u, jnp.asarray(t0, dtype).reshape(()), rho, d)
+
+    def _make_state(self, xhat, y0, u0, t0, rho0, dy0):
+        dtype = xhat.dtype
+        n = self.order
+        td = None
+        if self.td_speed is not None:
+            td = jnp.stack([y0, dy0[0] if dy0.ndim and dy0.shape[0] else jnp.zeros((), dtype)])
+        ubuf = jnp.full((self.delay_steps,), u0, dtype) if self.delay_steps else None
+        if self.form == "incremental":
+            v = self.control(xhat, rho0)
+            return LADRCState(xhat=xhat[:n], u=u0, t=t0, td=td, ubuf=ubuf, v=v, rprev=rho0)
+        if self.form == "transfer_function":
+            K, _ = _linear.law_gains(self, dtype)
+            xfp = jnp.zeros((n + 1,), dtype).at[0].set(y0).at[n].set(-self.b0 * u0)
+            N = n + 1
+            hist = jnp.stack([jnp.full((N,), -K @ xfp), jnp.full((N,), y0), jnp.full((N,), u0)])
+            return LADRCState(xhat=jnp.zeros((n + 1,), dtype), u=u0, t=t0, td=td, ubuf=ubuf,
+                              hist=hist)
+        return LADRCState(xhat=xhat, u=u0, t=t0, td=td, ubuf=ubuf)
 
     def estimate(self, state):
+        """The full estimate ``[xhat_1..n, xhat_(n+1)]`` (error form: of ``y - r``; NaN for the
+        transfer-function form, which has none)."""
+        if self.form == "incremental":
+            return self._full(state)
+        if self.form == "transfer_function":
+            return jnp.full(state.xhat.shape, jnp.nan, state.xhat.dtype)
         return state.xhat
+
+    def _full(self, state):
+        """Incremental form: the extended state implied by the accumulator (``v = law``)."""
+        x = state.xhat
+        n = self.order
+        rho = state.rprev
+        f = self._sef(rho[:n] - x) + rho[n] - self.b0 * state.v
+        return jnp.concatenate([x, f.reshape(1)])
 
     def aligned_estimate(self, old: LADRCState, new: LADRCState):
         """The estimate the control of this sample was computed from: the corrected one (zoh)
         or the one-sample-old prediction (euler)."""
         if self.dt is not None and self.discretization == "euler":
-            return old.xhat
-        return new.xhat
+            return self.estimate(old)
+        return self.estimate(new)
+
+    # -- stepping --
+    def _reference(self, state, r, dtype):
+        """The reference vector of the law and the new TD state."""
+        if self.td_speed is None:
+            return r, None
+        v1, v2, a = tracking_differentiator_step(
+            state.td[0], state.td[1], r[0], self.dt, self.td_speed.astype(dtype),
+            self.td_h.astype(dtype))
+        rho = jnp.zeros((self.order + 1,), dtype).at[0].set(v1)
+        rho = rho.at[1].set(v2)
+        if self.order >= 2:
+            rho = rho.at[2].set(a)
+        return rho, jnp.stack([v1, v2])
+
+    def _plant_inputs(self, state, u):
+        """``(u over the last interval, u over the next interval, new buffer)`` as the ESO
+        should see them (delayed by ``delay_steps`` samples)."""
+        if not self.delay_steps:
+            return state.u, u, None
+        buf = jnp.concatenate([state.ubuf[1:], state.u.reshape(1)])
+        return state.ubuf[0], buf[0], buf
 
     def step(self, state: LADRCState, y, r, dt=None):
         """One controller sample: returns ``(u, new_state)``.
@@ -157,33 +399,72 @@ class LADRC(eqx.Module):
         then advance the ESO with ``(y, u)``.  Continuous: needs ``dt``; ``u`` from the current
         estimate, then one RK4 step of the ESO with ``y`` and ``u`` held.
         """
-        dtype = state.xhat.dtype
+        dtype = state.u.dtype
+        n = self.order
         y = jnp.asarray(y, dtype).reshape(())
-        r = _as_reference(r, self.order, dtype)
+        r = _as_reference(r, n, dtype)
         eso = self.eso
         if self.dt is None:
             h = check_dt("dt", dt, allow_none=False)
             u = self._clip(self.control(state.xhat, r))
-            xhat = _rk4(lambda x, s: eso.rhs(x, y, u, state.t + s), state.xhat, h)
+            ym = y - r[0] if self.form == "error" else y
+            xhat = _rk4(lambda x, s: eso.rhs(x, ym, u, state.t + s), state.xhat, h)
             return u, LADRCState(xhat=xhat, u=u, t=state.t + h)
+        t_new = state.t + self.dt
+        rho, td = self._reference(state, r, dtype)
+        u_last = self._plant_inputs(state, None)[0]
+        if self.form == "transfer_function":
+            a, ny, nu = _linear.difference_equation(self, dtype)
+            w_h, y_h, u_h = state.hist
+            w = ny[0] * y + sum(ny[j] * y_h[j - 1] + nu[j] * u_h[j - 1] - a[j] * w_h[j - 1]
+                                for j in range(1, n + 2))
+            _, kref = _linear.law_gains(self, dtype)
+            u = self._limit(w + kref @ rho, state.u)
+            _, u_next, buf = self._plant_inputs(state, u)
+            hist = jnp.stack([jnp.concatenate([w.reshape(1), w_h[:-1]]),
+                              jnp.concatenate([y.reshape(1), y_h[:-1]]),
+                              jnp.concatenate([u_next.reshape(1), u_h[:-1]])])
+            return u, LADRCState(xhat=state.xhat, u=u, t=t_new, td=td, ubuf=buf, hist=hist)
+        if self.form == "incremental":
+            full = self._full(state)
+        else:
+            full = state.xhat
+        ym = y - rho[0] if self.form == "error" else y
         if self.discretization == "zoh":
-            xbar = eso.predict(state.xhat, state.u, state.t)
-            xhat = eso.correct(xbar, y)
-            u = self._clip(self.control(xhat, r))
-            return u, LADRCState(xhat=xhat, u=u, t=state.t + self.dt)
-        u = self._clip(self.control(state.xhat, r))
-        xhat = eso.euler_update(state.xhat, y, u, state.t)
-        return u, LADRCState(xhat=xhat, u=u, t=state.t + self.dt)
+            new = eso.correct(eso.predict(full, u_last, state.t), ym)
+            law_at = new
+        else:
+            law_at = full
+        v = self.control(law_at, rho)
+        if self.form == "incremental":
+            # the increment of the law, from the change of the estimate and of the reference
+            dv = (self._sef(rho[:n] - law_at[:n]) - self._sef(state.rprev[:n] - full[:n])
+                  + rho[n] - state.rprev[n] - (law_at[n] - full[n])) / self.b0
+            v = state.v + dv
+        u = self._limit(v, state.u)
+        _, u_next, buf = self._plant_inputs(state, u)
+        if self.discretization == "euler":
+            new = eso.euler_update(full, ym, u_next, state.t)
+        if self.form == "incremental":
+            # keep v = law(new estimate, rho): for zoh law_at is the new estimate already
+            if self.discretization == "euler":
+                v = v + (self._sef(rho[:n] - new[:n]) - self._sef(rho[:n] - full[:n])
+                         - (new[n] - full[n])) / self.b0
+            return u, LADRCState(xhat=new[:n], u=u, t=t_new, td=td, ubuf=buf, v=v, rprev=rho)
+        return u, LADRCState(xhat=new, u=u, t=t_new, td=td, ubuf=buf)
 
     # -- continuous-time protocol --
     def output(self, state: LADRCState, r):
         dtype = state.xhat.dtype
         return self._clip(self.control(state.xhat, _as_reference(r, self.order, dtype)))
 
-    def state_derivative(self, state: LADRCState, y, u, t):
+    def state_derivative(self, state: LADRCState, y, u, t, r=0.0):
+        """``d state / dt`` of the continuous controller (``r`` is needed by the error form)."""
         dtype = state.xhat.dtype
-        d = self.eso.rhs(state.xhat, jnp.asarray(y, dtype).reshape(()),
-                         jnp.asarray(u, dtype).reshape(()), t)
+        y = jnp.asarray(y, dtype).reshape(())
+        if self.form == "error":
+            y = y - _as_reference(r, self.order, dtype)[0]
+        d = self.eso.rhs(state.xhat, y, jnp.asarray(u, dtype).reshape(()), t)
         return LADRCState(xhat=d, u=jnp.zeros_like(state.u), t=jnp.ones_like(state.t))
 
     # -- vector protocol used by simulate --
@@ -195,8 +476,9 @@ class LADRC(eqx.Module):
     def sim_output(self, state, r):
         return self.output(state, r[0, : self.order + 1]).reshape((1,))
 
-    def sim_derivative(self, state, y, u, t):
-        return self.state_derivative(state, y[0], u[0], t)
+    def sim_derivative(self, state, y, u, t, r=None):
+        rr = 0.0 if r is None else r[0, : self.order + 1]
+        return self.state_derivative(state, y[0], u[0], t, rr)
 
     def total_disturbance(self, ydn, u):
         """True total disturbance ``f = y^(n) - b0 u`` given ``ydn[k] = y^(k)`` (each (1,))."""
@@ -206,6 +488,16 @@ class LADRC(eqx.Module):
         """The true ``[y, y', ..., y^(n-1), f]`` that the ESO estimates."""
         return jnp.concatenate([jnp.concatenate(ydn[: self.order]),
                                 self.total_disturbance(ydn, u)])
+
+
+def delay_samples(name, delay, dt):
+    """``delay / dt`` as an integer number of samples (it must be a multiple of ``dt``)."""
+    m = delay / dt
+    k = int(round(m))
+    if abs(m - k) > 1e-9 * max(1.0, m):
+        raise ValueError(f"{name}={delay} must be a multiple of the sample time dt={dt} "
+                         f"(got {m:.6g} samples)")
+    return k
 
 
 def _rk4(fn, x, h):

@@ -115,6 +115,12 @@ def simulate(plant, controller, *, t_final, reference=0.0, disturbance=None, noi
         raise ValueError(
             f"controller is {controller.n_outputs}-output/{controller.n_inputs}-input but the "
             f"plant is {plant.n_outputs}-output/{plant.n_inputs}-input")
+    pdt = getattr(plant, "dt", None)
+    if pdt is not None and abs(pdt - dt) > 1e-12 * dt:
+        raise ValueError(f"the plant's input delay line is sampled at dt={pdt} but the loop runs "
+                         f"at dt={dt}; build it with the loop's sample time")
+    if pdt is not None and controller.dt is None:
+        raise ValueError("a plant with an input delay line needs a discrete controller")
     steps = int(round(t_final / dt))
     if steps < 1:
         raise ValueError(f"t_final={t_final} is shorter than one sample (dt={dt})")
@@ -184,7 +190,6 @@ def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window
         x0 = plant.initial_state()
     x0 = jnp.asarray(x0, dtype).reshape((plant.n_states,))
     y0 = plant.output(x0)
-    cstate0 = controller.init(y0[0] if m == 1 else y0)
     t_end = (steps - 1) * dt
 
     def w_at(t):
@@ -198,6 +203,8 @@ def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window
         return jnp.broadcast_to(d, (R + 1, m)).T  # (m, R+1)
 
     r_end = r_at(jnp.asarray(t_end, dtype))[:, 0]
+    r_start = r_at(jnp.zeros((), dtype))
+    cstate0 = controller.init(y0[0] if m == 1 else y0, r0=r_start[0] if m == 1 else r_start)
     umin, umax = controller.limits()
     h = dt / substeps
     big = float(jnp.finfo(dtype).max) ** 0.5  # clip of a diverged controller state
@@ -210,7 +217,12 @@ def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window
             return z
         return jax.lax.fori_loop(0, substeps, body, z)
 
+    sample_input = getattr(plant, "sample_input", None)
+
     def plant_step(x, u, t):
+        if sample_input is not None:  # a discrete part of the plant (e.g. an input delay line)
+            x, u = sample_input(x, u)
+
         def body(i, xx):
             ti = t + i * h
             return _rk4_tree(lambda s, z: plant.dynamics(s, z, u, w_at(s)), xx, ti, h)
@@ -228,7 +240,7 @@ def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window
                 uu = controller.sim_output(cc, r_at(s))
                 # the ESO sees the continuous output; the noise sample is held over the step
                 return (plant.dynamics(s, xx, uu, w_at(s)),
-                        controller.sim_derivative(cc, plant.output(xx) + v, uu, s))
+                        controller.sim_derivative(cc, plant.output(xx) + v, uu, s, r_at(s)))
 
             def body(i, z):
                 return _rk4_tree(joint, z, t + i * h, h)

@@ -23,9 +23,21 @@ from typing import Any
 import jax
 
 from . import signals as _signals
-from ._schema import BOOL, INT1, MATRIX, NUM, NUMLIST, POS, SpecError, check_table, format_keys
-from .controllers import LADRC
-from .plants import LTIPlant, MotionStage, Nonlinear37
+from ._schema import (
+    BOOL,
+    BOOLPAIR,
+    INT1,
+    MATRIX,
+    NONNEG,
+    NUM,
+    NUMLIST,
+    POS,
+    SpecError,
+    check_table,
+    format_keys,
+)
+from .controllers import FORMS, LADRC
+from .plants import InputDelay, LTIPlant, MotionStage, Nonlinear37
 
 __all__ = ["SpecError", "Spec", "load_spec", "parse_spec", "default_spec_text", "SCHEMA",
            "describe_schema"]
@@ -57,11 +69,17 @@ PLANT_KEYS = {
     },
 }
 
+INPUT_DELAY_KEY = {"input_delay": (NONNEG, 0.0, "input dead time, s (a multiple of the "
+                                                "controller's dt; any plant type)")}
+
 CONTROLLER_KEYS = {
     "order": (INT1, 2, "plant order n (the ESO has n + 1 states)"),
     "b0": (NUM, 1.0, "input gain estimate, nonzero"),
-    "wc": (POS, None, "controller bandwidth, rad/s (required)"),
-    "wo": (POS, None, "observer bandwidth, rad/s (required)"),
+    "wc": (POS, None, "controller bandwidth, rad/s (this or settling_time required)"),
+    "settling_time": (POS, None, "desired settling time, s: sets wc = tau_n(settle_band) / ts "
+                                 "(jadrc.design.wc_from_settling_time; instead of wc)"),
+    "wo": (POS, None, "observer bandwidth, rad/s (this or wo_ratio required)"),
+    "wo_ratio": (POS, None, "wo = wo_ratio * wc (instead of wo; > 1, usually 3 to 10)"),
     "dt": (POS, 0.001, "sample time, s; set continuous = true for a continuous controller"),
     "continuous": (BOOL, False, "continuous-time controller, integrated with the plant"),
     "discretization": ("'zoh' | 'euler'", "zoh", "discrete ESO: ZOH current observer or Euler"),
@@ -69,6 +87,19 @@ CONTROLLER_KEYS = {
     "u_max": (NUM, math.inf, "upper control limit (may be inf)"),
     "model_info": ("'none' | 'partial' | 'complete'", "none",
                    "known model information in the ESO (nonlinear37: ESO1/ESO2/ESO3)"),
+    "rate_limit": (POS, None, "bound on |du/dt|, units of u per second (discrete)"),
+    "half_gain": (BOOLPAIR, (False, False), "[halve controller gains, halve observer gains] "
+                                            "(Herbst 2020)"),
+    "form": ("'" + "' | '".join(FORMS) + "'", "positional",
+             "positional, incremental (velocity), error-based or transfer-function form"),
+    "td_speed": (POS, None, "Han tracking differentiator on r: acceleration bound (discrete)"),
+    "td_h": (POS, None, "TD filter factor h0, s (default dt)"),
+    "eso_fal_delta": (POS, None, "nonlinear (fal) ESO: linear-region half-width of y - yhat"),
+    "eso_fal_alpha": (NUMLIST, None, "fal ESO exponents, n + 1 values (default 1, 1/2, ...)"),
+    "sef_fal_delta": (POS, None, "nonlinear (fal) error feedback: linear-region half-width"),
+    "sef_fal_alpha": (NUMLIST, None, "fal feedback exponents, n values (default 0.75 ... 1.5)"),
+    "input_delay": (NONNEG, 0.0, "feed the ESO the control delayed by this many s (match the "
+                                 "plant's input_delay)"),
 }
 
 SCENARIO_KEYS = {
@@ -104,7 +135,8 @@ _SIGNAL_CLASSES = {"constant": _signals.Constant, "step": _signals.Step,
 NOISE_KEYS = {"std": (NUM, None, "per-sample standard deviation (>= 0)"),
               "psd": (NUM, None, "two-sided PSD, units^2/Hz; variance psd/dt per sample")}
 
-SCHEMA = {"plant": PLANT_KEYS, "controller": CONTROLLER_KEYS, "scenario": SCENARIO_KEYS,
+SCHEMA = {"plant": {**PLANT_KEYS, "(any type)": INPUT_DELAY_KEY}, "controller": CONTROLLER_KEYS,
+          "scenario": SCENARIO_KEYS,
           "scenario.reference / scenario.disturbance": SIGNAL_KEYS, "scenario.noise": NOISE_KEYS}
 
 
@@ -166,7 +198,8 @@ def _plant(data):
     if kind not in PLANT_KEYS:
         raise SpecError(f"plant.type: must be one of {', '.join(map(repr, PLANT_KEYS))}, "
                         f"got {kind!r}")
-    kw = check_table("plant", data, PLANT_KEYS[kind], extra=("type",))
+    kw = check_table("plant", data, {**PLANT_KEYS[kind], **INPUT_DELAY_KEY}, extra=("type",))
+    kw.pop("input_delay")
     if kind == "lti":
         if "num" in kw or "den" in kw:
             if "num" not in kw or "den" not in kw or any(k in kw for k in "ABCE"):
@@ -192,9 +225,9 @@ def parse_spec(data: dict, source: str = "<spec>") -> Spec:
     if "controller" not in data:
         raise SpecError("controller: missing table [controller]")
     c = check_table("controller", data["controller"], CONTROLLER_KEYS)
-    for req in ("wc", "wo"):
-        if req not in c:
-            raise SpecError(f"controller.{req}: required ({CONTROLLER_KEYS[req][2]})")
+    sc_raw = data.get("scenario", {})
+    _bandwidths(c, sc_raw.get("settle_band", SCENARIO_KEYS["settle_band"][1])
+                if isinstance(sc_raw, dict) else 0.02)
     model = None
     level = c.pop("model_info")
     if level != "none":
@@ -204,7 +237,15 @@ def parse_spec(data: dict, source: str = "<spec>") -> Spec:
         model = plant.eso_model(level, b0=c["b0"])
     dt = None if c.pop("continuous") else c["dt"]
     c.pop("dt")
+    for k in ("eso_fal_alpha", "sef_fal_alpha"):
+        if k in c:
+            c[k] = tuple(c[k])
     controller = _construct("controller", LADRC, dt=dt, model=model, **c)
+    delay = data["plant"].get("input_delay", 0.0)
+    if delay:
+        if dt is None:
+            raise SpecError("plant.input_delay: needs a discrete controller (continuous = false)")
+        plant = _construct("plant.input_delay", InputDelay, plant=plant, delay=delay, dt=dt)
 
     sc = data.get("scenario", {})
     s = check_table("scenario", sc, SCENARIO_KEYS, extra=("reference", "disturbance", "noise"))
@@ -212,10 +253,11 @@ def parse_spec(data: dict, source: str = "<spec>") -> Spec:
     if dt is None:
         kw["dt"] = s["dt"]
     if "x0" in s:
-        if len(s["x0"]) != plant.n_states:
-            raise SpecError(f"scenario.x0: must have {plant.n_states} values (the plant's "
+        inner = plant.plant if isinstance(plant, InputDelay) else plant
+        if len(s["x0"]) != inner.n_states:
+            raise SpecError(f"scenario.x0: must have {inner.n_states} values (the plant's "
                             f"states), got {len(s['x0'])}")
-        kw["x0"] = s["x0"]
+        kw["x0"] = plant.with_state(s["x0"]) if inner is not plant else s["x0"]
     if "window" in s:
         if len(s["window"]) != 2 or s["window"][0] >= s["window"][1]:
             raise SpecError(f"scenario.window: must be [t_start, t_end] with t_start < t_end, "
@@ -251,6 +293,38 @@ def parse_spec(data: dict, source: str = "<spec>") -> Spec:
     return spec
 
 
+def _bandwidths(c, band):
+    """``settling_time`` -> ``wc`` and ``wo_ratio`` -> ``wo`` (each instead of the other)."""
+    from .design import wc_from_settling_time
+
+    for direct, derived in (("wc", "settling_time"), ("wo", "wo_ratio")):
+        if direct in c and derived in c:
+            raise SpecError(f"controller: give {direct} or {derived}, not both")
+        if direct not in c and derived not in c:
+            raise SpecError(f"controller.{direct}: required ({CONTROLLER_KEYS[direct][2]})")
+    if "settling_time" in c:
+        ts = c.pop("settling_time")
+        try:
+            c["wc"] = wc_from_settling_time(ts, c["order"], band=band,
+                                            half_gain=c["half_gain"][0])
+        except ValueError as e:
+            raise SpecError(f"controller.settling_time: {e}") from None
+    if "wo_ratio" in c:
+        ratio = c.pop("wo_ratio")
+        if ratio <= 1:
+            raise SpecError(f"controller.wo_ratio: must be > 1 (the observer faster than the "
+                            f"loop), got {ratio}")
+        c["wo"] = ratio * c["wc"]
+
+
+def make_plant(spec, params):
+    """The spec's plant rebuilt from (possibly traced) parameters, input delay included."""
+    p = build_plant(spec.plant_kind, params)
+    if isinstance(spec.plant, InputDelay):
+        p = InputDelay(p, spec.plant.delay, spec.plant.dt)
+    return p
+
+
 def default_spec_text() -> str:
     return resources.files("jadrc").joinpath("specs/default.toml").read_text()
 
@@ -280,6 +354,7 @@ def describe_schema() -> str:
 
     for kind, keys in PLANT_KEYS.items():
         dump(f'[plant] type = "{kind}"', keys)
+    dump("[plant] (any type)", INPUT_DELAY_KEY)
     dump("[controller]", CONTROLLER_KEYS)
     dump("[scenario]", SCENARIO_KEYS)
     for kind, keys in SIGNAL_KEYS.items():

@@ -46,6 +46,7 @@ from ._schema import (
     check_distribution,
     check_table,
 )
+from .plants import InputDelay
 from .simulate import simulate
 
 __all__ = ["SweepConfig", "SweepResult", "run_sweep", "parse_sweep_table", "SWEEP_KEYS",
@@ -114,11 +115,16 @@ def _scalar_leaves(obj):
             if isinstance(getattr(obj, f, None), jax.Array) and getattr(obj, f).ndim == 0]
 
 
+def _inner_plant(plant):
+    """The plant whose parameters are swept (inside an input-delay wrapper)."""
+    return plant.plant if isinstance(plant, InputDelay) else plant
+
+
 def targets(spec) -> dict:
     """The sweepable names of a spec: ``{"plant.a3": ..., "controller.wo": ...}`` -> meaning."""
     kw = spec.sim_kwargs
     out = {}
-    for n in _scalar_leaves(spec.plant):
+    for n in _scalar_leaves(_inner_plant(spec.plant)):
         if n in spec.plant_params or not spec.plant_params:
             out[f"plant.{n}"] = "plant parameter"
     for n in _scalar_leaves(spec.controller):
@@ -267,6 +273,11 @@ def _apply(spec, names, row):
             derived[leaf] = row[i]
             continue
         obj = parts[part]
+        if part == "plant" and isinstance(obj, InputDelay):
+            old = getattr(obj.plant, leaf)
+            parts[part] = eqx.tree_at(lambda o, leaf=leaf: getattr(o.plant, leaf), obj,
+                                      row[i].astype(old.dtype))
+            continue
         old = getattr(obj, leaf)
         parts[part] = eqx.tree_at(lambda o, leaf=leaf: getattr(o, leaf), obj,
                                   row[i].astype(old.dtype))

@@ -304,7 +304,7 @@ class Problem:
     """The tuning objective of a spec: plant batch, noise keys, cost and constraints."""
 
     def __init__(self, spec, cfg: TuneConfig | None = None):
-        from .spec import build_plant
+        from .spec import make_plant
 
         cfg = cfg if cfg is not None else spec.tune
         if cfg is None:
@@ -317,7 +317,7 @@ class Problem:
         self.S, vals = _sample_variations(cfg, spec.plant_params)
         base = {k: v for k, v in spec.plant_params.items()}
         self.variations = {k: np.asarray(v).tolist() for k, v in vals.items()}
-        self.plants = jax.vmap(lambda v: build_plant(spec.plant_kind, {**base, **v}))(
+        self.plants = jax.vmap(lambda v: make_plant(spec, {**base, **v}))(
             {k: v for k, v in vals.items()}) if vals else jax.tree.map(
             lambda a: jnp.asarray(a)[None], spec.plant)
         kw = dict(spec.sim_kwargs)

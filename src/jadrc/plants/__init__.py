@@ -1,10 +1,12 @@
 """Plants: pure continuous-time dynamics with parameters as array leaves."""
 
 from ._base import Plant as Plant
+from .delay import InputDelay as InputDelay
 from .lti import LTIPlant as LTIPlant
 from .motion import MotionStage as MotionStage
 from .nonlinear import ChainPlant as ChainPlant
 from .nonlinear import Nonlinear37 as Nonlinear37
 from .nonlinear import Nonlinear37Model as Nonlinear37Model
 
-__all__ = ["Plant", "LTIPlant", "MotionStage", "ChainPlant", "Nonlinear37", "Nonlinear37Model"]
+__all__ = ["Plant", "InputDelay", "LTIPlant", "MotionStage", "ChainPlant", "Nonlinear37",
+           "Nonlinear37Model"]

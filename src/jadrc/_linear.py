@@ -1,0 +1,92 @@
+"""Linear-system pieces shared by the transfer-function form and the linear analysis.
+
+The (linear) LADRC is a linear system from ``(y, u_applied, reference)`` to the unclipped control
+law ``v``.  With the ESO estimate ``z`` it reads, per sample (discrete) or in continuous time:
+
+* zoh (current observer):  ``z_k = Phi z_(k-1) + Gam u_(k-1) + L y_k``,
+  ``Phi = (I - L C) Ad``, ``Gam = (I - L C) Bd b0``;
+* euler:                   ``z_k = Phi z_(k-1) + Gam u_(k-1) + dt L y_(k-1)``,
+  ``Phi = I + dt (A - L C)``, ``Gam = dt B b0``;
+* continuous:              ``z' = (A - L C) z + B b0 u + L y``;
+
+and ``v = -K z + (k . rho[:n] + rho[n]) / b0`` with ``K = [k_1, ..., k_n, 1] / b0`` and ``rho`` the
+reference vector ``[r, r', ..., r^(n)]``.  Everything here is plain ``jax.numpy`` (differentiable in
+the bandwidths and b0).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from . import gains as _gains
+
+
+def charpoly(M):
+    """Coefficients ``[1, c_1, ..., c_N]`` of ``det(z I - M)`` (Faddeev-LeVerrier; exact for the
+    small matrices here and differentiable)."""
+    N = M.shape[0]
+    eye = jnp.eye(N, dtype=M.dtype)
+    B = eye
+    coeffs = [jnp.ones((), M.dtype)]
+    for k in range(1, N + 1):
+        AB = M @ B
+        ck = -jnp.trace(AB) / k
+        coeffs.append(ck)
+        B = AB + ck * eye
+    return jnp.stack(coeffs)
+
+
+def law_gains(ctrl, dtype):
+    """``(K, kref)``: ``v = -K z + kref . rho`` with ``kref = [k_1, ..., k_n, 1] / b0``."""
+    k = ctrl.controller_gains().astype(dtype)
+    b0 = jnp.asarray(ctrl.b0, dtype)
+    K = jnp.concatenate([k, jnp.ones((1,), dtype)]) / b0
+    return K, K  # the reference weights equal the feedback weights (k_i, and 1 for r^(n))
+
+
+def discrete_matrices(ctrl, dtype):
+    """``(Phi, Gam, Ly0, Ly1)`` of the discrete linear ESO of ``ctrl`` (see the module doc)."""
+    n = ctrl.order
+    N = n + 1
+    eso = ctrl.eso
+    A, B, C, _ = (jnp.asarray(a, dtype) for a in _gains.extended_model(n))
+    L = eso.gains().astype(dtype)
+    b0 = jnp.asarray(ctrl.b0, dtype)
+    eye = jnp.eye(N, dtype=dtype)
+    if ctrl.discretization == "zoh":
+        Ad, Bd, _ = (jnp.asarray(a, dtype) for a in _gains.zoh_extended_model(n, ctrl.dt))
+        IL = eye - jnp.outer(L, C)
+        return IL @ Ad, IL @ Bd * b0, L, jnp.zeros_like(L)
+    return eye + ctrl.dt * (A - jnp.outer(L, C)), ctrl.dt * B * b0, jnp.zeros_like(L), ctrl.dt * L
+
+
+def difference_equation(ctrl, dtype):
+    """Coefficients of ``w_k = -K z_k`` as a difference equation in the delay ``q = z^-1``:
+
+        sum_j a_j w_(k-j) = sum_j ny_j y_(k-j) + sum_j nu_j u_(k-j),   a_0 = 1,
+
+    each of length ``N = n + 2`` (``j = 0..n+1``; ``nu_0 = 0``).  ``a`` is the characteristic
+    polynomial of ``Phi`` (for the bandwidth parameterization ``(1 - beta q)^(n+1)``); the
+    numerators are ``a(q) H(q)`` truncated, with ``H`` the Markov parameters ``-K Phi^j (.)``.
+    """
+    Phi, Gam, Ly0, Ly1 = discrete_matrices(ctrl, dtype)
+    K, _ = law_gains(ctrl, dtype)
+    N = Phi.shape[0]
+    a = charpoly(Phi)  # [1, c_1, ..., c_N] = coefficients of det(I - q Phi) in q
+    hy, hu = [], []
+    P = jnp.eye(N, dtype=dtype)  # Phi^j
+    prev = None  # Phi^(j-1)
+    for _ in range(N + 1):
+        hy_j = -K @ (P @ Ly0)
+        hu_j = jnp.zeros((), dtype)
+        if prev is not None:
+            hy_j = hy_j - K @ (prev @ Ly1)
+            hu_j = -K @ (prev @ Gam)
+        hy.append(hy_j)
+        hu.append(hu_j)
+        prev, P = P, Phi @ P
+    hy = jnp.stack(hy)
+    hu = jnp.stack(hu)
+    ny = jnp.stack([sum(a[i] * hy[j - i] for i in range(j + 1)) for j in range(N + 1)])
+    nu = jnp.stack([sum(a[i] * hu[j - i] for i in range(j + 1)) for j in range(N + 1)])
+    return a, ny, nu
