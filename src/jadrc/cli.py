@@ -52,8 +52,11 @@ def cmd_simulate(args) -> int:
     if not args.no_figures:
         from . import plotting
 
-        for name, fn in (("response.png", plotting.plot_response),
-                         ("estimation_errors.png", plotting.plot_estimation_errors)):
+        figs = [("response.png", plotting.plot_response)]
+        if getattr(spec.controller, "form", "positional") in ("positional", "incremental"):
+            # the error-based form estimates y - r, the transfer-function form has no estimate
+            figs.append(("estimation_errors.png", plotting.plot_estimation_errors))
+        for name, fn in figs:
             fig = fn({"LADRC": res}, title=spec.raw.get("description", spec.source))
             _io.atomic_savefig(fig, out / name, dpi=110)
             plotting.close(fig)
@@ -63,6 +66,59 @@ def cmd_simulate(args) -> int:
         print(f"jadrc: simulation DIVERGED at t = {m['t_diverged']:.4g} s (state frozen from "
               f"there; metrics cover the run up to then)", file=sys.stderr)
         return EXIT_DIVERGED
+    return 0
+
+
+def cmd_identify(args) -> int:
+    import math
+
+    from . import _io
+    from .design import identify_step, load_step_csv, wc_from_settling_time, wo_from_ratio
+
+    t, u, y = load_step_csv(args.data)
+    model = identify_step(t, u, y, args.order, delay=not args.no_delay)
+    print(f"jadrc identify: {args.data}: {t.size} samples, step of {model.step_size:g} at "
+          f"t = {model.step_time:g}")
+    print(f"  model  K exp(-L s) / (T s + 1)^{model.order}:  K = {model.gain:.6g}, "
+          f"T = {model.time_constant:.6g}, L = {model.delay:.6g}  (fit {model.fit_fraction:.1%},"
+          f" rms residual {model.rms_residual:.3g})")
+    print(f"  b0 = K / T^{model.order} = {model.b0:.6g}")
+    result = {"data": str(args.data), "order": model.order, "b0": model.b0, "K": model.gain,
+              "T": model.time_constant, "L": model.delay, "step_time": model.step_time,
+              "step_size": model.step_size, "rms_residual": model.rms_residual,
+              "fit_fraction": model.fit_fraction}
+    ts = args.settling_time
+    if ts is None:  # a closed loop about 3x faster than the fitted open loop's rise
+        ts = 2.0 * model.order * model.time_constant + 4.0 * model.delay
+    wc = wc_from_settling_time(ts, model.order)
+    wo = wo_from_ratio(wc, args.wo_ratio)
+    result.update(settling_time=ts, wc=wc, wo=wo)
+    block = (f"[controller]\norder = {model.order}\nb0 = {model.b0:.6g}\nwc = {wc:.6g}"
+             f"   # settling time {ts:.4g} s (2 % band)\nwo = {wo:.6g}   # {args.wo_ratio:g} x wc")
+    if model.delay > 0 and math.isfinite(model.delay):
+        block += (f"\n# the fit found a dead time of {model.delay:.4g} s: consider "
+                  f"input_delay (plant and controller) or a slower wc")
+    print("suggested spec table:\n" + block)
+    if args.out:
+        out = Path(args.out)
+        _io.atomic_write_json(out / "identify.json", result)
+        _io.atomic_write_text(out / "controller.toml", block + "\n")
+        if not args.no_figures:
+            import matplotlib
+
+            matplotlib.use("Agg")
+            import matplotlib.pyplot as plt
+
+            fig, ax = plt.subplots(figsize=(7, 3.5))
+            ax.plot(t, y, label="measured y")
+            ax.plot(t, model.level + model.response(t), "--", label=f"fitted PT{model.order}")
+            ax.set_xlabel("t")
+            ax.legend()
+            ax.grid(alpha=0.3)
+            fig.tight_layout()
+            _io.atomic_savefig(fig, out / "fit.png", dpi=110)
+            plt.close(fig)
+        print(f"wrote {out}/")
     return 0
 
 
@@ -348,6 +404,20 @@ def build_parser():
     w.add_argument("--progress", action="store_true", help="progress bar even when not a tty")
     w.add_argument("--quiet", action="store_true", help="no progress output")
     w.set_defaults(func=cmd_sweep)
+    d = sub.add_parser(
+        "identify", help="b0 (and a starting tuning) from a measured step response CSV",
+        description="Fit K exp(-L s)/(T s + 1)^n to a step response (CSV with columns t, u, y) "
+        "and print b0 = K/T^n with a suggested [controller] table (wc from a settling time, "
+        "wo from a ratio).")
+    d.add_argument("data", help="CSV with a header naming t (or time), u and y")
+    d.add_argument("--order", type=int, default=2, help="ADRC order n (default 2)")
+    d.add_argument("--no-delay", action="store_true", help="fit without a dead time")
+    d.add_argument("--settling-time", type=float, default=None,
+                   help="desired closed-loop settling time, s (default: from the fit)")
+    d.add_argument("--wo-ratio", type=float, default=5.0, help="wo / wc (default 5)")
+    d.add_argument("--out", default=None, help="also write identify.json, controller.toml, fit.png")
+    d.add_argument("--no-figures", action="store_true", help="skip fit.png")
+    d.set_defaults(func=cmd_identify)
     sp = sub.add_parser("show-spec", help="print the embedded default spec")
     sp.set_defaults(func=cmd_show_spec)
     return p

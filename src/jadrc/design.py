@@ -138,6 +138,7 @@ class StepModel:
     delay: float
     step_time: float
     step_size: float
+    level: float  # output before the step
     rms_residual: float
     fit_fraction: float  # 1 - ||residual|| / ||y - mean(y)||
 
@@ -205,7 +206,7 @@ def identify_step(t, u, y, order, *, delay=True):
     resid = math.sqrt(e / t.size)
     tot = float(np.linalg.norm(dy - dy.mean()))
     return StepModel(order=n, b0=K / T**n, gain=K, time_constant=float(T), delay=float(L),
-                     step_time=float(ts), step_size=float(du), rms_residual=resid,
+                     step_time=float(ts), step_size=float(du), level=y0, rms_residual=resid,
                      fit_fraction=1.0 - math.sqrt(e) / tot if tot > 0 else 0.0)
 
 

@@ -69,7 +69,7 @@ def _as_signal(name, s):
 def simulate(plant, controller, *, t_final, reference=0.0, disturbance=None, noise=None,
              key=None, dt=None, substeps=1, x0=None, save="full", save_every=1,
              checkpoint=False, divergence_bound=None, settle_band=0.02, window=None,
-             noise_twin=False):
+             noise_twin=False, controller_state=None):
     """Simulate the closed loop ``plant`` + ``controller`` over ``[0, t_final)``.
 
     Keyword-only options:
@@ -93,6 +93,8 @@ def simulate(plant, controller, *, t_final, reference=0.0, disturbance=None, noi
       (common random numbers).  Trajectories and metrics are then those of the noise-free run;
       ``metrics.u_noise_var`` / ``u_noise_tv`` measure the noise-induced control
       ``du = u_noisy - u_clean``, and a divergence of either run is flagged.
+    * ``controller_state``: the controller's initial state (default ``controller.init(y0)``),
+      e.g. ``controller.init_bumpless(y, u)`` to take over a running loop without a bump.
 
     Works under ``jit``, ``vmap``, ``grad`` and ``jacfwd`` in float32 and float64.
     """
@@ -135,7 +137,7 @@ def simulate(plant, controller, *, t_final, reference=0.0, disturbance=None, noi
     if len(window) != 2:
         raise ValueError("window must be a pair (t_start, t_end)")
     return _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
-                     jnp.asarray(settle_band, jnp.result_type(float)),
+                     jnp.asarray(settle_band, jnp.result_type(float)), controller_state,
                      dt=dt, steps=steps, substeps=substeps, save=save, save_every=save_every,
                      checkpoint=bool(checkpoint), bound=float(bound),
                      noise_twin=bool(noise_twin))
@@ -176,8 +178,8 @@ def _tree_ok(tree, bound=None):
     return ok
 
 
-def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window, band, *, dt,
-               steps, substeps, save, bound, noise_twin):
+def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window, band,
+               cstate0=None, *, dt, steps, substeps, save, bound, noise_twin):
     """The loop of one run as ``(carry0, step, finish)``: ``carry, out = step(carry, k)`` for the
     sample index ``k`` (steps ``k >= steps`` are padding and change nothing) and
     ``metrics = finish(carry)``.  :func:`_simulate` scans it; :mod:`jadrc.sweep` vmaps it."""
@@ -204,7 +206,9 @@ def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window
 
     r_end = r_at(jnp.asarray(t_end, dtype))[:, 0]
     r_start = r_at(jnp.zeros((), dtype))
-    cstate0 = controller.init(y0[0] if m == 1 else y0, r0=r_start[0] if m == 1 else r_start)
+    if cstate0 is None:
+        cstate0 = controller.init(y0[0] if m == 1 else y0,
+                                  r0=r_start[0] if m == 1 else r_start)
     umin, umax = controller.limits()
     h = dt / substeps
     big = float(jnp.finfo(dtype).max) ** 0.5  # clip of a diverged controller state
@@ -322,10 +326,10 @@ def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window
 
 
 @eqx.filter_jit
-def _simulate(plant, controller, reference, disturbance, noise, key, x0, window, band, *, dt,
-              steps, substeps, save, save_every, checkpoint, bound, noise_twin):
+def _simulate(plant, controller, reference, disturbance, noise, key, x0, window, band, cstate0,
+              *, dt, steps, substeps, save, save_every, checkpoint, bound, noise_twin):
     carry0, step, finish = _make_loop(
-        plant, controller, reference, disturbance, noise, key, x0, window, band, dt=dt,
+        plant, controller, reference, disturbance, noise, key, x0, window, band, cstate0, dt=dt,
         steps=steps, substeps=substeps, save=save, bound=bound, noise_twin=noise_twin)
     if save_every > 1:
         block = save_every
