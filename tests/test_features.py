@@ -460,3 +460,112 @@ def test_pid_equivalent_closed_form_and_frequency_response():
         pid_equivalent(jadrc.LADRC(3, 1.0, 1.0, 5.0))
     with pytest.raises(ValueError, match="continuous"):
         pid_equivalent(jadrc.LADRC(2, 1.0, 1.0, 5.0, dt=DT))
+
+
+# -- specs, autotune and sweeps -----------------------------------------------------------------
+
+def _dead_time_spec(**over):
+    import tomllib
+    from pathlib import Path
+
+    data = tomllib.loads((Path(__file__).parents[1] / "tuning/dead_time_process.toml")
+                         .read_text())
+    data["scenario"]["t_final"] = 3.0
+    data["scenario"]["disturbance"]["t0"] = 2.0
+    for k, v in over.items():
+        data[k].update(v)
+    return data
+
+
+def test_spec_keys_build_the_options():
+    from jadrc.spec import parse_spec
+
+    spec = parse_spec(_dead_time_spec())
+    c = spec.controller
+    assert isinstance(spec.plant, InputDelay) and spec.plant.steps == 100
+    assert c.delay_steps == 100 and c.half_gain == (True, False)
+    np.testing.assert_allclose(float(c.wc), wc_from_settling_time(1.5, 1, half_gain=True))
+    np.testing.assert_allclose(float(c.wo), 5 * float(c.wc))
+    assert float(c.rate_limit) == 20.0 and float(c.td_speed) == 4.0
+    data = _dead_time_spec(controller={"form": "incremental", "eso_fal_delta": 0.05,
+                                       "eso_fal_alpha": [1.0, 0.5], "sef_fal_delta": 0.1,
+                                       "td_h": 0.005})
+    c2 = parse_spec(data).controller
+    assert c2.form == "incremental" and c2.eso_fal_alpha == (1.0, 0.5)
+    assert float(c2.td_h) == 0.005
+    # x0 is the wrapped plant's state; the delay line starts empty
+    data = _dead_time_spec(scenario={"x0": [0.5]})
+    x0 = parse_spec(data).sim_kwargs["x0"]
+    assert x0.shape == (101,) and float(x0[0]) == 0.5
+
+
+@pytest.mark.parametrize("over,match", [
+    ({"controller": {"wc": 3.0}}, "give wc or settling_time"),
+    ({"controller": {"wo_ratio": 0.5}}, "wo_ratio: must be > 1"),
+    ({"controller": {"half_gain": [True]}}, "half_gain: must be a pair"),
+    ({"controller": {"form": "pid"}}, "form: must be one of"),
+    ({"controller": {"input_delay": 0.1005}}, "multiple of the sample time"),
+    ({"plant": {"input_delay": -1.0}}, "plant.input_delay: must be a finite number >= 0"),
+    ({"controller": {"eso_fal_alpha": [1.0]}}, "eso_fal_alpha needs eso_fal_delta"),
+])
+def test_spec_option_errors(over, match):
+    from jadrc.spec import SpecError, parse_spec
+
+    with pytest.raises(SpecError, match=match):
+        parse_spec(_dead_time_spec(**over))
+
+
+def test_options_in_autotune_and_sweep():
+    from jadrc import sweep as sw
+    from jadrc.spec import parse_spec
+    from jadrc.tuning import autotune
+
+    data = _dead_time_spec(tune={"optimizer": "adam", "iterations": 4, "learning_rate": 0.1,
+                                 "params": ["wc", "td_speed", "rate_limit"],
+                                 "bounds": {"wc": [0.5, 20.0], "td_speed": [0.5, 50.0],
+                                            "rate_limit": [1.0, 200.0]}})
+    data["tune"]["bounds"].pop("wo", None)
+    res = autotune(parse_spec(data), baselines=False)
+    assert res.final["cost"] < res.initial["cost"]
+    assert set(res.final["params"]) == {"wc", "td_speed", "rate_limit"}
+    data = _dead_time_spec()
+    data["sweep"]["grid"] = {"controller.rate_limit": {"values": [2.0, 50.0]},
+                             "controller.td_speed": {"values": [1.0, 20.0]}}
+    spec = parse_spec(data)
+    assert {"controller.rate_limit", "controller.td_speed", "controller.td_h"} <= set(
+        sw.targets(spec))
+    r = sw.run_sweep(spec)
+    iae = np.asarray(r.metrics["iae"]).reshape(-1)
+    assert iae.shape == (4,) and np.isfinite(iae).all()
+    # each variation equals a direct simulation with that controller
+    c = eqx.tree_at(lambda o: (o.rate_limit, o.td_speed), spec.controller,
+                    (jnp.asarray(2.0), jnp.asarray(20.0)))
+    m = jadrc.simulate(spec.plant, c, save="metrics", noise_twin=True,
+                       **spec.sim_kwargs).metrics  # the sweep's noise twin: noise-free tracking
+    row = [i for i in range(4) if r.params["controller.rate_limit"][i] == 2.0
+           and r.params["controller.td_speed"][i] == 20.0][0]
+    np.testing.assert_allclose(iae[row], float(m.iae[0]), rtol=1e-9)
+
+
+def test_cli_identify(tmp_path, capsys):
+    from jadrc.cli import main
+
+    t = np.arange(0, 6, 0.01)
+    u = np.where(t >= 0.5, 2.0, 0.0)
+    y = 3.0 * (1 - np.exp(-np.maximum(t - 0.5, 0) / 0.8))  # K = 3/2, T = 0.8: b0 = 1.875
+    path = tmp_path / "step.csv"
+    np.savetxt(path, np.column_stack([t, u, y]), delimiter=",", header="t,u,y",
+               comments="")
+    assert main(["identify", str(path), "--order", "1", "--out", str(tmp_path / "o"),
+                 "--settling-time", "1.0"]) == 0
+    out = capsys.readouterr().out
+    assert "b0 = K / T^1 = 1.87" in out and "[controller]" in out
+    import json
+    import tomllib
+
+    res = json.loads((tmp_path / "o/identify.json").read_text())
+    np.testing.assert_allclose(res["b0"], 1.875, rtol=1e-4)
+    block = tomllib.loads((tmp_path / "o/controller.toml").read_text())["controller"]
+    np.testing.assert_allclose(block["wc"], math.log(50), rtol=1e-4)
+    assert (tmp_path / "o/fit.png").stat().st_size > 1000
+    assert main(["identify", str(tmp_path / "missing.csv")]) == 2

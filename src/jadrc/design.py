@@ -191,14 +191,16 @@ def identify_step(t, u, y, order, *, delay=True):
     Ts = np.geomspace(max(dtmin / 4, span * 1e-4), span * 2, 60)
     Ls = np.linspace(0.0, 0.6 * span, 61) if delay else np.zeros(1)
     best = (np.inf, None, None, None)
-    for _ in range(5):
+    width = 1.5
+    for _ in range(8):
         for T in Ts:
             for L in Ls:
                 e, K = sse_and_k(T, L)
                 if e < best[0]:
                     best = (e, T, L, K)
         _, T0, L0, _ = best
-        Ts = np.geomspace(T0 / 1.5, T0 * 1.5, 31)
+        Ts = np.geomspace(T0 / width, T0 * width, 31)
+        width = width ** 0.3
         if delay:
             dl = max(Ls[1] - Ls[0], dtmin) if Ls.size > 1 else dtmin
             Ls = np.linspace(max(0.0, L0 - 2 * dl), L0 + 2 * dl, 21)
