@@ -27,3 +27,22 @@ def test_readme_has_two_setup_commands():
     assert "pytest" in cmds[1]
     ci = (README.parent / ".ci" / "run").read_text()
     assert "ruff check ." in ci and "pytest" in ci and '".[dev]"' in ci
+
+
+def test_readme_documents_every_spec_key():
+    from jadrc.spec import CONTROLLER_KEYS, INPUT_DELAY_KEY, SCENARIO_KEYS
+
+    text = README.read_text()
+    spec_block = text.split("## Spec format (TOML)", 1)[1].split("```toml", 1)[1].split("```")[0]
+    for keys in (CONTROLLER_KEYS, SCENARIO_KEYS, INPUT_DELAY_KEY):
+        for k in keys:
+            assert re.search(rf"^#?\s*{k}\s*=", spec_block, re.M), k
+
+
+def test_readme_practical_features_block_runs():
+    text = README.read_text()
+    block = re.search(r"## Practical features.*?```python\n(.*?)```", text, re.S).group(1)
+    ns = {}
+    exec(compile(block, "README features", "exec"), ns)
+    assert abs(float(ns["res"].y[-1, 0]) - 1.0) < 0.01
+    assert ns["wc"] > 5.8 and not bool(ns["res"].metrics.diverged)

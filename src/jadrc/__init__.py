@@ -1,6 +1,9 @@
 """jadrc: differentiable, vectorized active disturbance rejection control in JAX."""
 
+from . import analysis as analysis
+from . import design as design
 from . import gains as gains
+from . import han as han
 from . import plants as plants
 from . import signals as signals
 from .controllers import LADRC as LADRC
@@ -12,5 +15,5 @@ from .simulate import simulate as simulate
 
 __version__ = "0.1.0"
 
-__all__ = ["LADRC", "LADRCState", "ESO", "Metrics", "SimResult", "simulate", "gains", "plants",
-           "signals", "__version__"]
+__all__ = ["LADRC", "LADRCState", "ESO", "Metrics", "SimResult", "simulate", "analysis", "design",
+           "gains", "han", "plants", "signals", "__version__"]
