@@ -6,6 +6,10 @@ loop with its own design model ``b0 / s^n`` (ZOH-sampled), from a discrete Lyapu
 This is the squared H2 norm of the noise-to-control transfer ``-C/(1 + P C)`` and is
 differentiable in ``wc``, ``wo`` and ``b0``.
 
+:func:`equivalent_controller` gives them as python-control transfer functions and
+:func:`loop_analysis` the margins, sensitivity peaks, bandwidth and noise gain of the loop with an
+LTI plant.
+
 :func:`controller_polynomials`: the linear LADRC as the two-degree-of-freedom controller
 ``u = F r - C y`` (scalar reference without derivatives, no limits), as numerator / denominator
 coefficients in ``s`` (continuous) or ``z`` (discrete).
@@ -13,12 +17,17 @@ coefficients in ``s`` (continuous) or ``z`` (discrete).
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 from . import _linear
 from . import gains as _gains
 
-__all__ = ["noise_to_control_variance", "discrete_lyapunov", "controller_polynomials"]
+__all__ = ["noise_to_control_variance", "discrete_lyapunov", "controller_polynomials",
+           "plant_polynomials", "equivalent_controller", "loop_analysis", "LoopAnalysis"]
 
 
 def discrete_lyapunov(F, Q):
@@ -104,3 +113,149 @@ def controller_polynomials(ctrl):
     if ctrl.form == "error":
         num_f = num_c
     return (num_c, den), (num_f, den)
+
+
+# -- transfer functions and loop analysis -------------------------------------------------------
+
+def _np(a):
+    return np.asarray(a, dtype=float)
+
+
+def _trim(p):
+    p = np.atleast_1d(_np(p))
+    nz = np.flatnonzero(np.abs(p) > 1e-14 * max(1.0, np.abs(p).max()))
+    return p[nz[0]:] if nz.size else np.zeros(1)
+
+
+def plant_polynomials(plant, dt=None):
+    """``(num, den)`` of a SISO :class:`~jadrc.plants.LTIPlant` (input ``u`` to ``y``),
+    continuous (``dt=None``) or ZOH-discretized with sample time ``dt``, coefficients highest
+    power first: ``G = C (sI - A)^-1 B = [det(sI - A + B C) - det(sI - A)] / det(sI - A)``."""
+    from .plants import InputDelay
+
+    if isinstance(plant, InputDelay):
+        raise ValueError("plant_polynomials: an input delay has no rational transfer function; "
+                         "analyse the wrapped plant and use the delay margin")
+    A, B, C = (getattr(plant, k, None) for k in "ABC")
+    if A is None:
+        raise ValueError("linear analysis needs an LTIPlant (A, B, C matrices)")
+    A, B, C = (jnp.asarray(m, jnp.result_type(float)) for m in (A, B, C))
+    if B.shape[1] != 1 or C.shape[0] != 1:
+        raise ValueError(f"linear analysis of a SISO loop: the plant has {B.shape[1]} inputs "
+                         f"and {C.shape[0]} outputs")
+    if dt is not None:
+        n = A.shape[0]
+        M = jnp.zeros((n + 1, n + 1), A.dtype).at[:n, :n].set(A * dt).at[:n, n].set(B[:, 0] * dt)
+        E = jax.scipy.linalg.expm(M)
+        A, B = E[:n, :n], E[:n, n:]
+    den = _linear.charpoly(A)
+    num = _linear.charpoly(A - B @ C) - den
+    return num, den
+
+
+def equivalent_controller(ctrl):
+    """The LADRC as ``(C, F)`` :class:`control.TransferFunction` objects, continuous for
+    ``dt=None`` and discrete with the controller's ``dt`` otherwise, where the loop is
+    ``u = F r - C y`` for a scalar reference without derivatives (limits inactive).
+    Needs python-control (``pip install control``)."""
+    try:
+        import control
+    except ImportError:  # pragma: no cover - depends on the environment
+        raise ImportError("equivalent_controller needs python-control: pip install control") \
+            from None
+    (nc, den), (nf, _) = controller_polynomials(ctrl)
+    args = () if ctrl.dt is None else (ctrl.dt,)
+    return (control.TransferFunction(_trim(nc), _trim(den), *args),
+            control.TransferFunction(_trim(nf), _trim(den), *args))
+
+
+@dataclass(frozen=True)
+class LoopAnalysis:
+    """Linear analysis of the loop ``L = P C`` (see :func:`loop_analysis`)."""
+
+    stable: bool
+    poles: np.ndarray  # closed-loop poles (s-plane, or z-plane for discrete loops)
+    gain_margin: float  # factor (inf if the phase never crosses -180 deg)
+    phase_margin: float  # degrees
+    delay_margin: float  # seconds of extra loop delay that destabilizes
+    w_gain_crossover: float  # rad/s
+    w_phase_crossover: float  # rad/s (nan if none)
+    Ms: float  # peak |S| = |1 / (1 + L)|
+    Mt: float  # peak |T| = |L / (1 + L)|
+    bandwidth: float  # lowest frequency with |T| < 1/sqrt(2), rad/s
+    noise_to_control: float  # peak |C S|: gain from measurement noise to u
+    omega: np.ndarray = field(repr=False)
+    L: np.ndarray = field(repr=False)  # L(j w) on omega
+
+
+def loop_analysis(ctrl, plant, omega=None):
+    """Margins, sensitivity peaks, bandwidth and noise gain of the LADRC loop with an LTI plant.
+
+    Continuous controllers give the continuous loop; discrete ones the exact sampled-data loop
+    with the ZOH plant, evaluated at ``z = exp(j w dt)`` up to the Nyquist frequency.  Crossover
+    frequencies are refined by bisection on the frequency response; the closed-loop poles are
+    the roots of ``den_P den_C + num_P num_C``.
+    """
+    dt = ctrl.dt
+    (nc, dc), _ = controller_polynomials(ctrl)
+    npl, dpl = plant_polynomials(plant, dt)
+    nc, dc, npl, dpl = (_trim(p) for p in (nc, dc, npl, dpl))
+    if omega is None:
+        hi = np.pi / dt if dt is not None else 1e4 * max(1.0, float(ctrl.wo))
+        omega = np.geomspace(1e-4 * max(1e-3, float(ctrl.wc)), hi, 20000)
+        if dt is not None:
+            omega = omega[omega < np.pi / dt * (1 - 1e-9)]
+    omega = _np(omega)
+
+    def at(w):
+        s = np.exp(1j * w * dt) if dt is not None else 1j * w
+        C = np.polyval(nc, s) / np.polyval(dc, s)
+        P = np.polyval(npl, s) / np.polyval(dpl, s)
+        return P, C
+
+    P, C = at(omega)
+    L = P * C
+    S = 1.0 / (1.0 + L)
+    T = L * S
+    char = np.polyadd(np.polymul(dpl, dc), np.polymul(npl, nc))
+    poles = np.roots(char)
+    stable = bool(np.all(np.abs(poles) < 1 - 1e-9)) if dt is not None else bool(
+        np.all(poles.real < -1e-12))
+
+    def refine(f, i):
+        a, b = omega[i], omega[i + 1]
+        fa = f(a)
+        for _ in range(80):
+            m = np.sqrt(a * b)
+            fm = f(m)
+            if np.sign(fm) == np.sign(fa):
+                a, fa = m, fm
+            else:
+                b = m
+        return np.sqrt(a * b)
+
+    mag = np.abs(L)
+    gc = np.flatnonzero((mag[:-1] - 1) * (mag[1:] - 1) <= 0)
+    if gc.size:
+        wgc = refine(lambda w: np.abs(np.prod(at(w))) - 1, gc[-1])
+        pm = 180.0 + np.degrees(np.angle(np.prod(at(wgc))))
+        pm = (pm + 180.0) % 360.0 - 180.0
+        delay_margin = np.radians(pm) / wgc if pm > 0 else 0.0
+    else:
+        wgc, pm, delay_margin = np.nan, np.inf, np.inf
+    im = np.imag(L)
+    pc = np.flatnonzero((im[:-1] * im[1:] <= 0) & (np.real(L[:-1]) < 0))
+    if pc.size:
+        wpcs = [refine(lambda w: np.imag(np.prod(at(w))), i) for i in pc]
+        gms = [1.0 / abs(np.prod(at(w))) for w in wpcs]
+        j = int(np.argmin(gms))
+        gm, wpc = gms[j], wpcs[j]
+    else:
+        gm, wpc = np.inf, np.nan
+    below = np.flatnonzero(np.abs(T) < 1 / np.sqrt(2))
+    bw = float(omega[below[0]]) if below.size else np.inf
+    return LoopAnalysis(stable=stable, poles=poles, gain_margin=float(gm),
+                        phase_margin=float(pm), delay_margin=float(delay_margin),
+                        w_gain_crossover=float(wgc), w_phase_crossover=float(wpc),
+                        Ms=float(np.abs(S).max()), Mt=float(np.abs(T).max()), bandwidth=bw,
+                        noise_to_control=float(np.abs(C * S).max()), omega=omega, L=L)
