@@ -46,3 +46,39 @@ def test_readme_practical_features_block_runs():
     exec(compile(block, "README features", "exec"), ns)
     assert abs(float(ns["res"].y[-1, 0]) - 1.0) < 0.01
     assert ns["wc"] > 5.8 and not bool(ns["res"].metrics.diverged)
+
+
+def test_readme_documents_every_tune_key_and_plant_and_signal_parameter():
+    from jadrc.spec import NOISE_KEYS, PLANT_KEYS, SIGNAL_KEYS
+    from jadrc.tuning import BASELINE_KEYS, COST_KEYS, ROBUST_KEYS, TUNE_KEYS
+
+    text = README.read_text()
+    tune_block = text.split("The `[tune]` table", 1)[1].split("```toml", 1)[1].split("```")[0]
+    for keys in (TUNE_KEYS, COST_KEYS, ROBUST_KEYS, BASELINE_KEYS):
+        for k in keys:
+            assert re.search(rf"^#?\s*{k}\s*=|\b{k} =", tune_block, re.M), k
+    spec_part = text.split("## Spec format (TOML)", 1)[1].split("The `[tune]` table", 1)[0]
+    for kind, keys in PLANT_KEYS.items():
+        assert kind in spec_part
+        for k in keys:
+            assert re.search(rf"\b{k}\b", spec_part), (kind, k)
+    for kind, keys in SIGNAL_KEYS.items():
+        assert kind in spec_part
+        for k in keys:
+            assert re.search(rf"\b{k}\b", spec_part), (kind, k)
+    for k in NOISE_KEYS:
+        assert k in spec_part
+
+
+def test_readme_documents_every_cli_command():
+    from jadrc.cli import build_parser
+
+    text = README.read_text()
+    cli = text.split("## Command line", 1)[1].split("\n## ", 1)[0]
+    sub = [a for a in build_parser()._actions if a.__class__.__name__ == "_SubParsersAction"][0]
+    for name, parser in sub.choices.items():
+        assert f"jadrc {name}" in cli, name
+        for action in parser._actions:
+            for opt in action.option_strings:
+                if opt.startswith("--") and opt != "--help":
+                    assert opt in cli, (name, opt)
