@@ -8,6 +8,7 @@ from . import plants as plants
 from . import signals as signals
 from .controllers import LADRC as LADRC
 from .controllers import LADRCState as LADRCState
+from .ddc import DDC as DDC
 from .metrics import Metrics as Metrics
 from .observers import ESO as ESO
 from .simulate import SimResult as SimResult
@@ -15,5 +16,5 @@ from .simulate import simulate as simulate
 
 __version__ = "0.1.0"
 
-__all__ = ["LADRC", "LADRCState", "ESO", "Metrics", "SimResult", "simulate", "analysis", "design",
-           "gains", "han", "plants", "signals", "__version__"]
+__all__ = ["LADRC", "LADRCState", "DDC", "ESO", "Metrics", "SimResult", "simulate", "analysis",
+           "design", "gains", "han", "plants", "signals", "__version__"]

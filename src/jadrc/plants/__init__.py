@@ -2,6 +2,7 @@
 
 from ._base import Plant as Plant
 from .delay import InputDelay as InputDelay
+from .distillation import WoodBerry as WoodBerry
 from .lti import LTIPlant as LTIPlant
 from .motion import MotionStage as MotionStage
 from .nonlinear import ChainPlant as ChainPlant
@@ -9,4 +10,4 @@ from .nonlinear import Nonlinear37 as Nonlinear37
 from .nonlinear import Nonlinear37Model as Nonlinear37Model
 
 __all__ = ["Plant", "InputDelay", "LTIPlant", "MotionStage", "ChainPlant", "Nonlinear37",
-           "Nonlinear37Model"]
+           "Nonlinear37Model", "WoodBerry"]
