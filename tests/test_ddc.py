@@ -150,3 +150,96 @@ def test_sim_wood_berry(tmp_path):
     for i in range(2):
         assert s["ddc"]["iae_after_disturbance"][i] < s["mpc"]["iae_after_disturbance"][i]
     assert (tmp_path / "wood_berry.png").stat().st_size > 10000
+
+
+# -- CSTR ---------------------------------------------------------------------------------------
+
+def test_cstr_steady_states_and_input_gains_match_the_text():
+    from jadrc.plants import CSTR
+
+    p = CSTR()
+    for Fin, Fw in ((0.005, 4.0), (0.0075, 7.0), (0.01, 8.0)):
+        y = np.asarray(p.output(p.steady_state(Fin, Fw)))
+        assert 0.5 <= y[0] <= 0.8 and 300.0 <= y[1] <= 315.0, (Fin, Fw, y)
+    x0 = p.initial_state()
+    u0 = jnp.array([0.0075, 7.0])
+    J = jax.jacfwd(lambda u: p.dynamics(0.0, x0, u, jnp.zeros(2)))(u0)
+    b11 = -float(J[0, 0]) / float(p.CA_in)  # d(y1')/dFin
+    b22 = float(p.U * p.A / (p.rho * p.Cp)) * float(J[2, 1])  # d(T'')/dFw through Tj
+    assert -0.7 < b11 < -0.4 and -0.08 < b22 < -0.04
+    assert float(jnp.abs(p.dynamics(0.0, x0, u0, jnp.zeros(2))).max()) < 1e-9
+
+
+def _cstr_sim():
+    sys.path.insert(0, str(REPO / "sims"))
+    try:
+        import cstr
+    finally:
+        sys.path.pop(0)
+    return cstr
+
+
+def test_cstr_tracks_setpoints_under_noise_and_wo_raises_control_noise():
+    cstr = _cstr_sim()
+    res = cstr.run(1.0, 0.15, t_final=1000.0)
+    t = np.asarray(res.t)
+    y, r = np.asarray(res.y), np.asarray(res.r)
+    assert not bool(res.metrics.diverged)
+    # settled after each setpoint change (conversion at 300 s, temperature at 700 s)
+    for t0, t1 in ((250.0, 300.0), (600.0, 700.0), (950.0, 1000.0)):
+        w = (t >= t0) & (t < t1)
+        assert np.abs(y[w, 0] - r[w, 0]).mean() < 0.01
+        assert np.abs(y[w, 1] - r[w, 1]).mean() < 0.5
+    # the larger observer bandwidth passes more measurement noise to the controls
+    lo = cstr.run(1.0, 0.05, t_final=400.0, noise_twin=True).metrics.u_noise_var
+    hi = cstr.run(1.0, 0.15, t_final=400.0, noise_twin=True).metrics.u_noise_var
+    assert np.all(np.asarray(hi) > 2 * np.asarray(lo))
+
+
+# -- wrong pairing ------------------------------------------------------------------------------
+
+def _sim_module(name):
+    sys.path.insert(0, str(REPO / "sims"))
+    try:
+        return __import__(name)
+    finally:
+        sys.path.pop(0)
+
+
+def test_wrong_pairing_fast_eso_criterion_and_simulation():
+    """(6.3) with b12 = 5 b11, b21 = 5 b22: the fast-ESO loop matrix B B0^-1 has eigenvalues
+    1 +- 5 for b0 = b_ii, so the non-dominant pairing diverges (contrary to the text; flagged,
+    no NaN); the dominant pairing settles, as the eigenvalues 1 +- 0.2 predict."""
+    wp = _sim_module("wrong_pairing")
+    B = wp.plant().high_frequency_gains()
+    np.testing.assert_allclose(B[0, 1], 5 * B[0, 0])
+    np.testing.assert_allclose(B[1, 0], 5 * B[1, 1])
+    ev = np.sort(np.linalg.eigvals(wp.loop_matrix(B, (B[0, 0], B[1, 1]), (0, 1))).real)
+    np.testing.assert_allclose(ev, [-4.0, 6.0])
+    ev = np.sort(np.linalg.eigvals(wp.loop_matrix(B, (B[0, 1], B[1, 0]), (1, 0))).real)
+    assert np.all(ev > 0)
+    wrong = wp.run((0, 1), (0.8, -1.4))
+    assert bool(wrong.metrics.diverged)
+    assert np.isfinite(np.asarray(wrong.y)).all() and np.isfinite(np.asarray(wrong.u)).all()
+    dom = wp.run((1, 0), (B[0, 1], B[1, 0]))
+    assert not bool(dom.metrics.diverged)
+    assert np.all(np.asarray(dom.metrics.final_error) < 1e-4)
+
+
+@pytest.mark.parametrize("script,extra,keys", [
+    ("wrong_pairing.py", [], {"t": 1, "y": 2, "u": 2, "y_dominant": 2, "u_dominant": 2}),
+    ("cstr.py", ["--t-final", "200"],
+     {"t": 1, "r": 2, "y_set1": 2, "u_set1": 2, "y_set2": 2, "u_set2": 2}),
+])
+def test_sims_write_their_arrays(tmp_path, script, extra, keys):
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    p = subprocess.run([sys.executable, str(REPO / "sims" / script), "--out", str(tmp_path)]
+                       + extra, capture_output=True, text=True, timeout=600, env=env)
+    assert p.returncode == 0, p.stderr
+    d = np.load(tmp_path / script.replace(".py", ".npz"))
+    T = d["t"].shape[0]
+    for k, ndim in keys.items():
+        assert d[k].shape == ((T,) if ndim == 1 else (T, 2)), k
+        assert np.isfinite(d[k]).all()
+    assert json.loads((tmp_path / "summary.json").read_text())
+    assert (tmp_path / script.replace(".py", ".png")).stat().st_size > 10000

@@ -116,6 +116,16 @@ class DDC(eqx.Module):
             states.append(self.loop(i).init(y0[i], u0[self.pairing[i]], t0, r0=ri))
         return tuple(states)
 
+    def init_bumpless(self, y, u, r=None):
+        """Per loop :meth:`LADRC.init_bumpless`: take over a plant at rest at ``y`` (m,) under
+        the inputs ``u`` (m, plant-input order) without a bump."""
+        m = len(self.orders)
+        y = jnp.broadcast_to(jnp.asarray(y, jnp.result_type(float)), (m,))
+        u = jnp.broadcast_to(jnp.asarray(u, y.dtype), (m,))
+        return tuple(self.loop(i).init_bumpless(y[i], u[self.pairing[i]],
+                                                None if r is None else jnp.asarray(r)[i])
+                     for i in range(m))
+
     def estimate(self, state):
         return jnp.concatenate([self.loop(i).estimate(s) for i, s in enumerate(state)])
 

@@ -1,6 +1,7 @@
 """Plants: pure continuous-time dynamics with parameters as array leaves."""
 
 from ._base import Plant as Plant
+from .cstr import CSTR as CSTR
 from .delay import InputDelay as InputDelay
 from .distillation import WoodBerry as WoodBerry
 from .lti import LTIPlant as LTIPlant
@@ -9,5 +10,5 @@ from .nonlinear import ChainPlant as ChainPlant
 from .nonlinear import Nonlinear37 as Nonlinear37
 from .nonlinear import Nonlinear37Model as Nonlinear37Model
 
-__all__ = ["Plant", "InputDelay", "LTIPlant", "MotionStage", "ChainPlant", "Nonlinear37",
+__all__ = ["Plant", "CSTR", "InputDelay", "LTIPlant", "MotionStage", "ChainPlant", "Nonlinear37",
            "Nonlinear37Model", "WoodBerry"]
