@@ -243,3 +243,73 @@ def test_sims_write_their_arrays(tmp_path, script, extra, keys):
         assert np.isfinite(d[k]).all()
     assert json.loads((tmp_path / "summary.json").read_text())
     assert (tmp_path / script.replace(".py", ".png")).stat().st_size > 10000
+
+
+# -- specs: DDC in simulate, autotune and sweep ---------------------------------------------------
+
+def _spec_data(name, **over):
+    import tomllib
+
+    data = tomllib.loads((REPO / "tuning" / name).read_text())
+    for k, v in over.items():
+        data.setdefault(k, {}).update(v)
+    return data
+
+
+def test_mimo_specs_parse_and_match_the_python_objects():
+    from jadrc.spec import SpecError, parse_spec
+
+    spec = parse_spec(_spec_data("wood_berry.toml"))
+    c = spec.controller
+    assert isinstance(c, jadrc.DDC) and c.orders == (1, 1)
+    np.testing.assert_allclose(np.asarray(c.b0), [0.8, -1.4])
+    assert isinstance(spec.plant, WoodBerry)
+    spec2 = parse_spec(_spec_data("cstr.toml"))
+    assert spec2.controller.orders == (1, 2)
+    np.testing.assert_allclose(np.asarray(spec2.sim_kwargs["noise"].std), [0.006, 0.3])
+    for over, match in (({"controller": {"wc": [0.2]}}, "must have 2 values"),
+                        ({"controller": {"rate_limit": 1.0}}, "not available for a 2-loop"),
+                        ({"controller": {"pairing": [1, 1]}}, "permutation"),
+                        ({"plant": {"K": [[1.0, 2.0]]}}, r"plant.K: must have shape")):
+        with pytest.raises(SpecError, match=match):
+            parse_spec(_spec_data("wood_berry.toml", **over))
+    # the spec's run equals the hand-built one
+    m = jadrc.simulate(spec.plant, spec.controller, save="metrics", **spec.sim_kwargs).metrics
+    ref = jadrc.DDC([1, 1], [0.8, -1.4], 0.2, 3.0, dt=0.02, u_min=-1.0, u_max=1.0)
+    kw = dict(spec.sim_kwargs)
+    m2 = jadrc.simulate(WoodBerry(), ref, save="metrics", **kw).metrics
+    np.testing.assert_allclose(np.asarray(m.iae), np.asarray(m2.iae), rtol=1e-12)
+
+
+def test_ddc_autotune_and_sweep_per_loop_parameters():
+    from jadrc import sweep as sw
+    from jadrc.spec import parse_spec
+    from jadrc.tuning import autotune
+
+    data = _spec_data("wood_berry.toml", scenario={"t_final": 60.0},
+                      tune={"optimizer": "adam", "iterations": 4, "learning_rate": 0.2})
+    data["scenario"]["disturbance"] = {"type": "steps", "times": [20.0, 40.0],
+                                       "values": [0.735, 0.0]}
+    res = autotune(parse_spec(data), baselines=False)
+    assert res.final["cost"] < 0.7 * res.initial["cost"]
+    assert set(res.final["params"]) == {"wc.1", "wc.2", "wo.1", "wo.2"}
+    data = _spec_data("sweep_wood_berry.toml", scenario={"t_final": 60.0})
+    data["scenario"]["disturbance"] = {"type": "steps", "times": [20.0, 40.0],
+                                       "values": [0.735, 0.0]}
+    data["sweep"].update(samples=2)
+    data["sweep"]["grid"] = {"plant.gain_scale": {"values": [0.8, 1.2]},
+                             "controller.wo.2": {"values": [2.0, 4.0]}}
+    spec = parse_spec(data)
+    assert {"plant.k_scale.1", "plant.t_scale.4", "controller.wc.2"} <= set(sw.targets(spec))
+    r = sw.run_sweep(spec)
+    assert r.size == 8 and not r.diverged.any()
+    i = 5
+    p = spec.plant
+    from jadrc._params import set_params
+
+    names = list(r.params)
+    p = set_params(p, [n.split(".", 1)[1] for n in names if n.startswith("plant.")],
+                   [r.params[n][i] for n in names if n.startswith("plant.")])
+    c = set_params(spec.controller, ["wo.2"], [r.params["controller.wo.2"][i]])
+    m = jadrc.simulate(p, c, save="metrics", **spec.sim_kwargs).metrics
+    np.testing.assert_allclose(r.metrics["iae"][i], np.asarray(m.iae), rtol=1e-9)

@@ -15,6 +15,8 @@ INT1 = "integer >= 1"
 BOOL = "boolean"
 NUMLIST = "list of numbers"
 NONNEG = "number >= 0"
+NUMS = "number or list of numbers"
+INTS = "integer >= 1 or list of them"
 BOOLPAIR = "[boolean, boolean]"
 MATRIX = "list of lists of numbers"
 
@@ -39,6 +41,20 @@ def check_value(path, kind, value):
                 and all(isinstance(v, bool) for v in value)):
             bad("a pair [true|false, true|false]")
         return tuple(value)
+    if kind == NUMS:
+        if isnum and not math.isnan(value):
+            return float(value)
+        if isinstance(value, list) and value and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            return [float(v) for v in value]
+        bad("a number or a non-empty list of numbers (one per loop)")
+    if kind == INTS:
+        if isinstance(value, int) and not isinstance(value, bool) and value >= 1:
+            return value
+        if isinstance(value, list) and value and all(
+                isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in value):
+            return list(value)
+        bad("an integer >= 1 or a list of them (one per loop)")
     if kind == INT1:
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
             bad("an integer >= 1")

@@ -56,8 +56,11 @@ def cmd_simulate(args) -> int:
         if getattr(spec.controller, "form", "positional") in ("positional", "incremental"):
             # the error-based form estimates y - r, the transfer-function form has no estimate
             figs.append(("estimation_errors.png", plotting.plot_estimation_errors))
+        orders = getattr(spec.controller, "orders", None)
         for name, fn in figs:
-            fig = fn({"LADRC": res}, title=spec.raw.get("description", spec.source))
+            kw = {"orders": orders} if fn is plotting.plot_estimation_errors else {}
+            fig = fn({"LADRC" if orders is None else "DDC": res},
+                     title=spec.raw.get("description", spec.source), **kw)
             _io.atomic_savefig(fig, out / name, dpi=110)
             plotting.close(fig)
     print(f"jadrc simulate: {spec.source}: {len(arrays['t'])} samples in {wall:.2f} s; "

@@ -6,7 +6,9 @@ at the controller instants ``t_k`` and weighted by the sample time ``dt`` (recta
 * ``ise = sum e^2 dt``, ``iae = sum |e| dt``, ``itae = sum t |e| dt``, ``max_abs_error``;
 * ``overshoot``: ``max_k (y_k - r_end) sgn(r_end - y_0) / |r_end - y_0|`` clipped at 0, with
   ``r_end`` the reference at the end of the run (a fraction: 0.1 is 10 %);
-* ``settling_time``: the last ``t_k`` with ``|y_k - r_end| > band |r_end - y_0|`` (0 if never);
+* ``settling_time``: the last ``t_k`` with ``|y_k - r_end| > band |r_end - y_0|`` (0 if never;
+  for a loop whose reference ends where its output started, regulation, the band is absolute:
+  ``band`` in output units);
 * ``final_error``: ``|e|`` at the last simulated sample (before a divergence);
 * ``effort = sum u^2 dt``, ``total_variation = sum |u_k - u_(k-1)|``, ``peak_u = max |u|``,
   ``time_saturated`` (time with ``u`` at a limit), ``u_var`` (sample variance of ``u``, Welford);
@@ -114,7 +116,8 @@ def update_acc(acc: _Acc, *, t, dt, y, r, u, saturated, active, in_window, r_end
     ae = jnp.abs(e)
     span = r_end - y0
     dev = (y - r_end) * jnp.sign(span)
-    outside = jnp.abs(y - r_end) > band * jnp.abs(span)
+    # a loop without a setpoint change (regulation) gets an absolute band (in output units)
+    outside = jnp.abs(y - r_end) > band * jnp.where(span != 0, jnp.abs(span), 1.0)
     return _Acc(
         ise=acc.ise + wgt * e**2 * dt,
         iae=acc.iae + wgt * ae * dt,

@@ -24,27 +24,44 @@ def _finish(fig, axes, title, legend_size):
 
 
 def plot_response(results: dict, title: str = ""):
-    """Output with reference, tracking error and control of one or more named runs."""
-    fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
+    """Output with reference, tracking error and control of one or more named runs (one column
+    per loop for MIMO runs)."""
     first = next(iter(results.values()))
-    axes[0].plot(first.t, np.asarray(first.r)[:, 0], "k--", lw=1, label="reference")
-    for name, res in results.items():
-        t = np.asarray(res.t)
-        axes[0].plot(t, np.asarray(res.y)[:, 0], label=name)
-        axes[1].plot(t, np.asarray(res.r)[:, 0] - np.asarray(res.y)[:, 0], label=name)
-        axes[2].plot(t, np.asarray(res.u)[:, 0], label=name)
-    axes[0].set_ylabel("output")
-    axes[1].set_ylabel("tracking error")
-    axes[2].set_ylabel("control signal")
-    axes[2].set_xlabel("time (s)")
-    return _finish(fig, axes, title, legend_size=8)
+    m = np.asarray(first.y).shape[1]
+    fig, axes = plt.subplots(3, m, figsize=(7 if m == 1 else 5.5 * m, 7), sharex=True,
+                             squeeze=False)
+    for j in range(m):
+        ax = axes[:, j]
+        ax[0].plot(first.t, np.asarray(first.r)[:, j], "k--", lw=1, label="reference")
+        for name, res in results.items():
+            t = np.asarray(res.t)
+            ax[0].plot(t, np.asarray(res.y)[:, j], label=name)
+            ax[1].plot(t, np.asarray(res.r)[:, j] - np.asarray(res.y)[:, j], label=name)
+            ax[2].plot(t, np.asarray(res.u)[:, j], label=name)
+        sfx = f" {j + 1}" if m > 1 else ""
+        ax[0].set_ylabel("output" + sfx)
+        ax[1].set_ylabel("tracking error" + sfx)
+        ax[2].set_ylabel("control signal" + sfx)
+        ax[2].set_xlabel("time")
+    return _finish(fig, list(axes.T.ravel()), title, legend_size=8)
 
 
-def plot_estimation_errors(results: dict, title: str = ""):
-    """Errors of the ESO's estimates of y, its derivatives and f (Fig. 1 style)."""
+def estimate_labels(orders):
+    """Names of the estimated quantities for loops of the given orders."""
+    out = []
+    for j, n in enumerate(orders):
+        sfx = f"{j + 1}" if len(orders) > 1 else ""
+        out += ([f"y{sfx}"] + [f"y{sfx}^({i})" if i > 1 else f"y{sfx}'" for i in range(1, n)]
+                + [f"f{sfx}"])
+    return out
+
+
+def plot_estimation_errors(results: dict, title: str = "", orders=None):
+    """Errors of the ESO's estimates of y, its derivatives and f (Fig. 1 style); ``orders``:
+    the loop orders of a multi-loop controller (its estimates are concatenated per loop)."""
     first = next(iter(results.values()))
     n_est = np.asarray(first.xhat).shape[1]
-    labels = ["y"] + [f"y^({i})" if i > 1 else "y'" for i in range(1, n_est - 1)] + ["f"]
+    labels = estimate_labels(orders if orders is not None else [n_est - 1])
     fig, axes = plt.subplots(n_est, 1, figsize=(7, 2.2 * n_est), sharex=True)
     for name, res in results.items():
         t = np.asarray(res.t)
@@ -55,7 +72,7 @@ def plot_estimation_errors(results: dict, title: str = ""):
         ax.set_ylabel(f"error of {labels[i]}")
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
-    axes[-1].set_xlabel("time (s)")
+    axes[-1].set_xlabel("time")
     if title:
         fig.suptitle(title)
     fig.tight_layout()

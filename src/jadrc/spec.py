@@ -21,23 +21,27 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import numpy as np
 
 from . import signals as _signals
 from ._schema import (
     BOOL,
     BOOLPAIR,
     INT1,
+    INTS,
     MATRIX,
     NONNEG,
     NUM,
     NUMLIST,
+    NUMS,
     POS,
     SpecError,
     check_table,
     format_keys,
 )
 from .controllers import FORMS, LADRC
-from .plants import InputDelay, LTIPlant, MotionStage, Nonlinear37
+from .ddc import DDC
+from .plants import CSTR, InputDelay, LTIPlant, MotionStage, Nonlinear37, WoodBerry
 
 __all__ = ["SpecError", "Spec", "load_spec", "parse_spec", "default_spec_text", "SCHEMA",
            "describe_schema"]
@@ -59,6 +63,25 @@ PLANT_KEYS = {
         "coulomb_velocity": (POS, 0.01, "tanh smoothing velocity of Coulomb friction, rad/s"),
         "dead_zone": (NUM, 0.5, "drive dead zone half-width, V"),
     },
+    "wood_berry": {
+        "gain_scale": (POS, 1.0, "multiplies every gain K_ij (robustness studies)"),
+        "tau_scale": (POS, 1.0, "multiplies every time constant T_ij"),
+        "k_scale": (NUMLIST, [1.0, 1.0, 1.0, 1.0], "per-element gain scales (11, 12, 21, 22)"),
+        "t_scale": (NUMLIST, [1.0, 1.0, 1.0, 1.0], "per-element time-constant scales"),
+        "delays": (BOOL, False, "the published dead times 1, 3, 7, 3 min (multiples of dt)"),
+        "K": (MATRIX, None, "2 x 2 gains (default Wood-Berry: 12.8, -18.9; 6.6, -19.4)"),
+        "T": (MATRIX, None, "2 x 2 time constants, min (default 16.7, 21; 10.9, 14.4)"),
+        "Kd": (NUMLIST, None, "feed-disturbance gains (default 3.8, 4.9)"),
+        "Td": (NUMLIST, None, "feed-disturbance time constants, min (default 14.9, 13.2)"),
+    },
+    "cstr": {k: (NUM, v, d) for k, v, d in (
+        ("V", 1.0, "reactor volume, m^3"), ("CA_in", 866.0, "feed concentration, kg/m^3"),
+        ("k0", 4.108e8, "rate constant, 1/s"), ("E", 6.14e4, "activation energy, J/mol"),
+        ("R", 8.314, "gas constant"), ("rho", 866.0, "density"), ("Cp", 1.791, "heat capacity"),
+        ("Tin", 293.0, "feed temperature, K"), ("U", 30.0, "heat transfer coefficient"),
+        ("A", 50.0, "heat transfer area, m^2"), ("MH", -140.0, "reaction enthalpy"),
+        ("Vj", 0.2, "jacket volume, m^3"), ("rho_w", 998.0, "coolant density"),
+        ("Cp_w", 4.181, "coolant heat capacity"), ("Tw", 290.0, "coolant inlet temperature, K"))},
     "lti": {
         "num": (NUMLIST, None, "SISO transfer function numerator, highest power first"),
         "den": (NUMLIST, None, "SISO transfer function denominator, highest power first"),
@@ -102,6 +125,20 @@ CONTROLLER_KEYS = {
                                  "plant's input_delay)"),
 }
 
+# [controller] of a square MIMO plant: one LADRC loop per output (jadrc.DDC)
+DDC_KEYS = {
+    "order": (INTS, 1, "loop orders n_i (one per loop; a number applies to every loop)"),
+    "b0": (NUMS, 1.0, "input gain estimates b0_ii, nonzero"),
+    "wc": (NUMS, None, "controller bandwidths, rad per time unit (required)"),
+    "wo": (NUMS, None, "observer bandwidths (required)"),
+    "dt": (POS, 0.001, "sample time"),
+    "continuous": (BOOL, False, "continuous-time loops"),
+    "discretization": ("'zoh' | 'euler'", "zoh", "discrete ESOs"),
+    "u_min": (NUMS, -math.inf, "lower limits per loop"),
+    "u_max": (NUMS, math.inf, "upper limits per loop"),
+    "pairing": (INTS, None, "input driven by each loop, 1-based (default 1, 2, ...)"),
+}
+
 SCENARIO_KEYS = {
     "t_final": (POS, 8.0, "horizon, s"),
     "dt": (POS, 0.001, "integration step for a continuous controller, s"),
@@ -132,11 +169,11 @@ _SIGNAL_CLASSES = {"constant": _signals.Constant, "step": _signals.Step,
                    "steps": _signals.Steps, "ramp": _signals.Ramp,
                    "smooth_step": _signals.SmoothStep, "pulse": _signals.PulseTrain,
                    "sine": _signals.Sine}
-NOISE_KEYS = {"std": (NUM, None, "per-sample standard deviation (>= 0)"),
-              "psd": (NUM, None, "two-sided PSD, units^2/Hz; variance psd/dt per sample")}
+NOISE_KEYS = {"std": (NUMS, None, "per-sample standard deviation (>= 0; a list: per output)"),
+              "psd": (NUMS, None, "two-sided PSD, units^2/Hz; variance psd/dt per sample")}
 
 SCHEMA = {"plant": {**PLANT_KEYS, "(any type)": INPUT_DELAY_KEY}, "controller": CONTROLLER_KEYS,
-          "scenario": SCENARIO_KEYS,
+          "controller (MIMO plants: DDC)": DDC_KEYS, "scenario": SCENARIO_KEYS,
           "scenario.reference / scenario.disturbance": SIGNAL_KEYS, "scenario.noise": NOISE_KEYS}
 
 
@@ -165,6 +202,10 @@ def _construct(path, fn, **kw):
 
 
 def _signal(path, data):
+    if isinstance(data, list):  # one signal per output of a MIMO plant
+        if not data:
+            raise SpecError(f"{path}: an empty list; give one signal table per output")
+        return _signals.Stack([_signal(f"{path}[{i}]", d) for i, d in enumerate(data)])
     if not isinstance(data, dict):
         raise SpecError(f"{path}: must be a table with a 'type' key")
     kind = data.get("type")
@@ -180,18 +221,24 @@ def _signal(path, data):
     return _construct(path, _SIGNAL_CLASSES[kind], **kw)
 
 
-def build_plant(kind: str, params: dict):
+def build_plant(kind: str, params: dict, dt=None):
     """A plant of spec type ``kind`` from its parameters (values may be traced arrays)."""
     if kind == "nonlinear37":
         return Nonlinear37(**params)
     if kind == "motion_stage":
         return MotionStage(**params)
+    if kind == "wood_berry":
+        kw = {k: v for k, v in params.items() if k != "delays"}
+        delays = bool(params.get("delays", False))
+        return WoodBerry(**kw, delays=delays, dt=dt if delays else None)
+    if kind == "cstr":
+        return CSTR(**params)
     if "num" in params:
         return LTIPlant.from_tf(num=params["num"], den=params["den"])
     return LTIPlant(A=params["A"], B=params["B"], C=params["C"], E=params.get("E"))
 
 
-def _plant(data):
+def _plant(data, dt=None):
     if not isinstance(data, dict):
         raise SpecError("plant: must be a table with a 'type' key")
     kind = data.get("type")
@@ -207,23 +254,15 @@ def _plant(data):
                                 "(and E)")
         elif not all(k in kw for k in "ABC"):
             raise SpecError("plant: an 'lti' plant needs num and den, or A, B and C")
-    return _construct("plant", build_plant, kind=kind, params=kw), kind, kw
+    if kind == "wood_berry":
+        for k, shape in (("K", (2, 2)), ("T", (2, 2)), ("Kd", (2,)), ("Td", (2,))):
+            if k in kw and np.shape(kw[k]) != shape:
+                raise SpecError(f"plant.{k}: must have shape {list(shape)}, got "
+                                f"{list(np.shape(kw[k]))}")
+    return _construct("plant", build_plant, kind=kind, params=kw, dt=dt), kind, kw
 
 
-def parse_spec(data: dict, source: str = "<spec>") -> Spec:
-    """Validate a parsed TOML document and build ``(plant, controller, simulate kwargs)``."""
-    if not isinstance(data, dict):
-        raise SpecError("spec: must be a TOML document with [plant], [controller], [scenario]")
-    unknown = sorted(set(data) - {"plant", "controller", "scenario", "tune", "sweep",
-                                 "description"})
-    if unknown:
-        raise SpecError(f"{unknown[0]}: unknown table; allowed: plant, controller, scenario, "
-                        f"tune, sweep, description")
-    if "plant" not in data:
-        raise SpecError("plant: missing table [plant]")
-    plant, plant_kind, plant_params = _plant(data["plant"])
-    if "controller" not in data:
-        raise SpecError("controller: missing table [controller]")
+def _siso_controller(data, plant):
     c = check_table("controller", data["controller"], CONTROLLER_KEYS)
     sc_raw = data.get("scenario", {})
     _bandwidths(c, sc_raw.get("settle_band", SCENARIO_KEYS["settle_band"][1])
@@ -240,7 +279,62 @@ def parse_spec(data: dict, source: str = "<spec>") -> Spec:
     for k in ("eso_fal_alpha", "sef_fal_alpha"):
         if k in c:
             c[k] = tuple(c[k])
-    controller = _construct("controller", LADRC, dt=dt, model=model, **c)
+    return _construct("controller", LADRC, dt=dt, model=model, **c), dt
+
+
+def _ddc_controller(raw, plant):
+    """``[controller]`` of a square MIMO plant: a :class:`jadrc.DDC` (lists, one per loop)."""
+    m = plant.n_outputs
+    if plant.n_inputs != m:
+        raise SpecError(f"controller: DDC needs a square plant, this one has {plant.n_inputs} "
+                        f"inputs and {m} outputs")
+    if isinstance(raw, dict):
+        extra = sorted(set(raw) - set(DDC_KEYS))
+        if extra:
+            raise SpecError(f"controller.{extra[0]}: not available for a {m}-loop (DDC) "
+                            f"controller; allowed: {', '.join(DDC_KEYS)}")
+    c = check_table("controller", raw, DDC_KEYS)
+    for req in ("wc", "wo"):
+        if req not in c:
+            raise SpecError(f"controller.{req}: required ({DDC_KEYS[req][2]})")
+    for k in ("order", "b0", "wc", "wo", "u_min", "u_max", "pairing"):
+        v = c.get(k)
+        if isinstance(v, list) and len(v) != m:
+            raise SpecError(f"controller.{k}: must have {m} values (one per loop), got {len(v)}")
+    orders = c["order"] if isinstance(c["order"], list) else [c["order"]] * m
+    pairing = None
+    if "pairing" in c:
+        p = c["pairing"] if isinstance(c["pairing"], list) else [c["pairing"]]
+        pairing = [v - 1 for v in p]
+    dt = None if c["continuous"] else c["dt"]
+    ctrl = _construct("controller", DDC, orders=orders, b0=c["b0"], wc=c["wc"], wo=c["wo"],
+                      dt=dt, discretization=c["discretization"], u_min=c["u_min"],
+                      u_max=c["u_max"], pairing=pairing)
+    return ctrl, dt
+
+
+def parse_spec(data: dict, source: str = "<spec>") -> Spec:
+    """Validate a parsed TOML document and build ``(plant, controller, simulate kwargs)``."""
+    if not isinstance(data, dict):
+        raise SpecError("spec: must be a TOML document with [plant], [controller], [scenario]")
+    unknown = sorted(set(data) - {"plant", "controller", "scenario", "tune", "sweep",
+                                 "description"})
+    if unknown:
+        raise SpecError(f"{unknown[0]}: unknown table; allowed: plant, controller, scenario, "
+                        f"tune, sweep, description")
+    if "plant" not in data:
+        raise SpecError("plant: missing table [plant]")
+    craw = data.get("controller")
+    craw = craw if isinstance(craw, dict) else {}
+    dt_hint = None if craw.get("continuous") else craw.get("dt", 0.001)
+    dt_hint = dt_hint if isinstance(dt_hint, (int, float)) and dt_hint > 0 else None
+    plant, plant_kind, plant_params = _plant(data["plant"], dt_hint)
+    if "controller" not in data:
+        raise SpecError("controller: missing table [controller]")
+    if plant.n_outputs > 1:
+        controller, dt = _ddc_controller(data["controller"], plant)
+    else:
+        controller, dt = _siso_controller(data, plant)
     delay = data["plant"].get("input_delay", 0.0)
     if delay:
         if dt is None:
@@ -272,8 +366,11 @@ def parse_spec(data: dict, source: str = "<spec>") -> Spec:
         if len(n) != 1:
             raise SpecError("scenario.noise: give exactly one of std or psd")
         (name, val), = n.items()
-        if val < 0:
+        if min(np.atleast_1d(val)) < 0:
             raise SpecError(f"scenario.noise.{name}: must be >= 0, got {val}")
+        if isinstance(val, list) and len(val) != plant.n_outputs:
+            raise SpecError(f"scenario.noise.{name}: must have {plant.n_outputs} values (one "
+                            f"per output), got {len(val)}")
         kw["noise"] = _signals.WhiteNoise(**n)
     kw["key"] = jax.random.PRNGKey(s["seed"])
     if kw["t_final"] < (dt or kw.get("dt")):
@@ -319,7 +416,7 @@ def _bandwidths(c, band):
 
 def make_plant(spec, params):
     """The spec's plant rebuilt from (possibly traced) parameters, input delay included."""
-    p = build_plant(spec.plant_kind, params)
+    p = build_plant(spec.plant_kind, params, dt=getattr(spec.plant, "dt", None))
     if isinstance(spec.plant, InputDelay):
         p = InputDelay(p, spec.plant.delay, spec.plant.dt)
     return p
@@ -356,6 +453,8 @@ def describe_schema() -> str:
         dump(f'[plant] type = "{kind}"', keys)
     dump("[plant] (any type)", INPUT_DELAY_KEY)
     dump("[controller]", CONTROLLER_KEYS)
+    dump("[controller] of a MIMO plant (wood_berry, cstr, lti with several outputs): DDC",
+         DDC_KEYS)
     dump("[scenario]", SCENARIO_KEYS)
     for kind, keys in SIGNAL_KEYS.items():
         dump(f'[scenario.reference] or [scenario.disturbance] type = "{kind}"', keys)

@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from ._params import param_names, set_params
 from ._schema import (
     BOOL,
     DIST_KEYS,
@@ -124,10 +125,10 @@ def targets(spec) -> dict:
     """The sweepable names of a spec: ``{"plant.a3": ..., "controller.wo": ...}`` -> meaning."""
     kw = spec.sim_kwargs
     out = {}
-    for n in _scalar_leaves(_inner_plant(spec.plant)):
-        if n in spec.plant_params or not spec.plant_params:
+    for n in param_names(_inner_plant(spec.plant)):
+        if n.split(".")[0] in spec.plant_params or not spec.plant_params:
             out[f"plant.{n}"] = "plant parameter"
-    for n in _scalar_leaves(spec.controller):
+    for n in param_names(spec.controller):
         out[f"controller.{n}"] = "controller parameter"
     for n, meaning in _DERIVED.items():
         out[f"controller.{n}"] = meaning
@@ -273,6 +274,12 @@ def _apply(spec, names, row):
             derived[leaf] = row[i]
             continue
         obj = parts[part]
+        if part == "controller":
+            parts[part] = set_params(obj, [leaf], [row[i]])
+            continue
+        if part == "plant" and "." in leaf:
+            parts[part] = set_params(obj, [leaf], [row[i]])
+            continue
         if part == "plant" and isinstance(obj, InputDelay):
             old = getattr(obj.plant, leaf)
             parts[part] = eqx.tree_at(lambda o, leaf=leaf: getattr(o.plant, leaf), obj,

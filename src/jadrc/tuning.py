@@ -37,12 +37,12 @@ import sys
 import time
 from dataclasses import dataclass, field
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
+from ._params import get_param, param_names, set_params
 from ._schema import (
     BOOL,
     DIST_KEYS,
@@ -161,9 +161,7 @@ class TuneConfig:
 
 
 def _controller_leaves(controller):
-    return [f.name for f in controller.__dataclass_fields__.values()
-            if isinstance(getattr(controller, f.name), jax.Array)
-            and getattr(controller, f.name).ndim == 0]
+    return param_names(controller)
 
 
 def parse_tune_table(data, *, plant_kind, plant_params, controller, has_noise):
@@ -200,7 +198,7 @@ def parse_tune_table(data, *, plant_kind, plant_params, controller, has_noise):
             if k not in names:
                 raise SpecError(f"tune.{t}.{k}: not a tuned parameter; tuned: {', '.join(names)}")
     for n in names:
-        v0 = float(np.asarray(getattr(controller, n)))
+        v0 = float(np.asarray(get_param(controller, n)))
         init[n] = check_value(f"tune.init.{n}", NUM, it[n]) if n in it else v0
         if n in bt:
             b = check_value(f"tune.bounds.{n}", NUMLIST, bt[n])
@@ -341,9 +339,7 @@ class Problem:
     # -- pieces
     def controller(self, theta):
         c = self.spec.controller
-        return eqx.tree_at(lambda cc: tuple(getattr(cc, n) for n in self.names), c,
-                           tuple(theta[i].astype(jnp.asarray(getattr(c, n)).dtype)
-                                 for i, n in enumerate(self.names)))
+        return set_params(c, self.names, [theta[i] for i in range(len(self.names))])
 
     def per_plant(self, theta, plant, key):
         cfg = self.cfg.cost

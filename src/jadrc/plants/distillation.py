@@ -31,7 +31,8 @@ class WoodBerry(Plant):
     published dead times (1, 3, 7, 3 min) are delay lines of whole samples of the loop's ``dt``
     (required) in the state, shifted once per sample (:meth:`sample_input`).  ``K``, ``T``,
     ``Kd``, ``Td`` are array leaves (``K`` and ``T`` 2 x 2): sweepable and differentiable;
-    ``gain_scale`` and ``tau_scale`` multiply every ``K_ij`` / ``T_ij`` (robustness studies).
+    ``gain_scale`` and ``tau_scale`` multiply every ``K_ij`` / ``T_ij``, ``k_scale`` and
+    ``t_scale`` (4 values, order 11, 12, 21, 22) each element's (robustness studies).
     """
 
     K: jax.Array
@@ -40,6 +41,8 @@ class WoodBerry(Plant):
     Td: jax.Array
     gain_scale: jax.Array
     tau_scale: jax.Array
+    k_scale: jax.Array
+    t_scale: jax.Array
     delay_steps: tuple = eqx.field(static=True)  # ((m11, m12), (m21, m22)) samples
     dt: float | None = eqx.field(static=True)
 
@@ -48,8 +51,8 @@ class WoodBerry(Plant):
     n_disturbances = 1
     divergence_bound = 1e4
 
-    def __init__(self, K=K, T=T, Kd=KD, Td=TD, gain_scale=1.0, tau_scale=1.0, delays=False,
-                 dt=None, theta=THETA):
+    def __init__(self, K=K, T=T, Kd=KD, Td=TD, gain_scale=1.0, tau_scale=1.0, k_scale=1.0,
+                 t_scale=1.0, delays=False, dt=None, theta=THETA):
         dtype = jnp.result_type(float)
         self.K = jnp.asarray(K, dtype).reshape(2, 2)
         self.T = jnp.asarray(T, dtype).reshape(2, 2)
@@ -57,6 +60,8 @@ class WoodBerry(Plant):
         self.Td = jnp.asarray(Td, dtype).reshape(2)
         self.gain_scale = jnp.asarray(gain_scale, dtype)
         self.tau_scale = jnp.asarray(tau_scale, dtype)
+        self.k_scale = jnp.broadcast_to(jnp.asarray(k_scale, dtype), (4,))
+        self.t_scale = jnp.broadcast_to(jnp.asarray(t_scale, dtype), (4,))
         if not isinstance(delays, bool):
             raise ValueError(f"delays must be True or False, got {delays!r}")
         if delays:
@@ -88,12 +93,16 @@ class WoodBerry(Plant):
 
     def dynamics(self, t, x, u, w):
         U = self._elements(x, jnp.asarray(u))
-        Kx = self.K * self.gain_scale
-        Tx = self.T * self.tau_scale
+        Kx, Tx = self.gains_and_time_constants()
         xe = x[:4].reshape(2, 2)
         dxe = (Kx * U - xe) / Tx
         dxd = (self.Kd * w[0] - x[4:6]) / self.Td
         return jnp.concatenate([dxe.reshape(-1), dxd, jnp.zeros((sum(self._line),), x.dtype)])
+
+    def gains_and_time_constants(self):
+        """The effective ``K`` and ``T`` (2 x 2) with every scale applied."""
+        return (self.K * self.gain_scale * self.k_scale.reshape(2, 2),
+                self.T * self.tau_scale * self.t_scale.reshape(2, 2))
 
     def output(self, x):
         xe = x[:4].reshape(2, 2)
@@ -130,12 +139,12 @@ class WoodBerry(Plant):
         """Unit-step responses ``S[k, i, j]`` of ``y_i`` to ``u_j`` at times ``t`` (with the
         dead times when ``delays=True``), for the DMC model."""
         t = np.asarray(t, dtype=float)
-        Kx = np.asarray(self.K * self.gain_scale)
-        Tx = np.asarray(self.T * self.tau_scale)
+        Kx, Tx = (np.asarray(a) for a in self.gains_and_time_constants())
         th = np.asarray(self.delay_steps, dtype=float) * (self.dt or 0.0)
         tt = t[:, None, None] - th[None]
         return np.where(tt > 0, Kx * (1 - np.exp(-np.maximum(tt, 0) / Tx)), 0.0)
 
     def high_frequency_gains(self):
         """``b_ij = K_ij / T_ij``: the first-order loops' input gains (b11 ~ 0.77, b22 ~ -1.35)."""
-        return np.asarray(self.K * self.gain_scale / (self.T * self.tau_scale))
+        Kx, Tx = self.gains_and_time_constants()
+        return np.asarray(Kx / Tx)
