@@ -9,14 +9,16 @@ on loop 1 and u2 on loop 2 (the wrong choice), DDC as in Figs. 7-8 (b0 = (0.8, -
 wc = 0.2, wo = 3); r = 0, the feed disturbance of 0.735 on 50-100 min; 0-300 min.
 
 The text reports that both loops still settle.  They do not here, and a short argument says why.
-With a fast ESO each loop cancels everything but ``b0_i u_i``, so the loop's high-frequency
-behaviour is that of ``y' = B B0^-1 v`` with ``v`` the loops' desired rates.  That is stable only
-if every eigenvalue of ``M = B B0^-1`` has a positive real part.  For ``b12 b21 = 25 b11 b22``,
-``M = [[1, 5 b11/b22], [5 b22/b11, 1]]`` has eigenvalues 1 +- 5, whatever the b0 of the right
-signs.  So the run diverges; it is flagged, frozen at the divergence bound, with no NaN.  The
-same DDC with the dominant pairing (u2 on loop 1, u1 on loop 2, b0 = the dominant gains, the
-choice the relative gain array makes) gives eigenvalues 1 +- 0.2 and settles; it is plotted
-beside it.
+Loop i cancels its estimate of the coupling ``b_ij u_j``, and that estimate lags the truth.  With
+``u = B0^-1 (v - fhat)`` the estimate obeys roughly ``fhat' = wo (f - fhat)`` with
+``f = F0 + (B - B0) u``, which gives ``fhat' = -wo B B0^-1 fhat + ...``.  That is stable only if
+every eigenvalue of ``M = B B0^-1`` has a positive real part; it is the MIMO form of the SISO
+condition ``b / b0 > 0``, and a faster observer only makes it diverge faster.  For
+``b12 b21 = 25 b11 b22``, ``M = [[1, 5 b11/b22], [5 b22/b11, 1]]`` has eigenvalues 1 +- 5, whatever
+the b0 of the right signs (-3.8 and 5.8 for b0 = (0.8, -1.4)).  So the run diverges; it is
+flagged, frozen at the divergence bound, with no NaN.  The same DDC with the dominant pairing (u2
+on loop 1, u1 on loop 2, b0 = the dominant gains, the choice the relative gain array makes) gives
+eigenvalues 1.2 and 0.8 and settles; it is plotted beside it.
 
 Writes wrong_pairing.png, wrong_pairing.npz (``t``, ``y``, ``u`` (T x 2) of the wrong pairing,
 ``y_dominant``, ``u_dominant`` of the dominant one; 1-min samples) and summary.json.

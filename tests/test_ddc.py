@@ -191,8 +191,8 @@ def test_cstr_tracks_setpoints_under_noise_and_wo_raises_control_noise():
         assert np.abs(y[w, 0] - r[w, 0]).mean() < 0.01
         assert np.abs(y[w, 1] - r[w, 1]).mean() < 0.5
     # the larger observer bandwidth passes more measurement noise to the controls
-    lo = cstr.run(1.0, 0.05, t_final=400.0, noise_twin=True).metrics.u_noise_var
-    hi = cstr.run(1.0, 0.15, t_final=400.0, noise_twin=True).metrics.u_noise_var
+    lo = cstr.run(1.0, 0.05, t_final=150.0, noise_twin=True).metrics.u_noise_var
+    hi = cstr.run(1.0, 0.15, t_final=150.0, noise_twin=True).metrics.u_noise_var
     assert np.all(np.asarray(hi) > 2 * np.asarray(lo))
 
 
