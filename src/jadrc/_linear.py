@@ -37,11 +37,11 @@ def charpoly(M):
 
 
 def law_gains(ctrl, dtype):
-    """``(K, kref)``: ``v = -K z + kref . rho`` with ``kref = [k_1, ..., k_n, 1] / b0``."""
+    """``K = [k_1, ..., k_n, 1] / b0``: ``v = -K z + K . rho`` (the reference weights equal the
+    feedback weights: ``k_i`` on ``r^(i-1)`` and 1 on the feedforward ``r^(n)``)."""
     k = ctrl.controller_gains().astype(dtype)
     b0 = jnp.asarray(ctrl.b0, dtype)
-    K = jnp.concatenate([k, jnp.ones((1,), dtype)]) / b0
-    return K, K  # the reference weights equal the feedback weights (k_i, and 1 for r^(n))
+    return jnp.concatenate([k, jnp.ones((1,), dtype)]) / b0
 
 
 def discrete_matrices(ctrl, dtype):
@@ -70,7 +70,7 @@ def difference_equation(ctrl, dtype):
     numerators are ``a(q) H(q)`` truncated, with ``H`` the Markov parameters ``-K Phi^j (.)``.
     """
     Phi, Gam, Ly0, Ly1 = discrete_matrices(ctrl, dtype)
-    K, _ = law_gains(ctrl, dtype)
+    K = law_gains(ctrl, dtype)
     N = Phi.shape[0]
     a = charpoly(Phi)  # [1, c_1, ..., c_N] = coefficients of det(I - q Phi) in q
     hy, hu = [], []

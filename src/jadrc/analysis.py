@@ -94,7 +94,7 @@ def controller_polynomials(ctrl):
         raise ValueError("controller_polynomials needs model=None")
     dtype = jnp.result_type(float, ctrl.wo)
     n = ctrl.order
-    K, _ = _linear.law_gains(ctrl, dtype)
+    K = _linear.law_gains(ctrl, dtype)
     b0 = jnp.asarray(ctrl.b0, dtype)
     k1 = ctrl.controller_gains().astype(dtype)[0]
     if ctrl.dt is None:

@@ -336,7 +336,7 @@ class LADRC(eqx.Module):
             v = self.control(xhat, rho0)
             return LADRCState(xhat=xhat[:n], u=u0, t=t0, td=td, ubuf=ubuf, v=v, rprev=rho0)
         if self.form == "transfer_function":
-            K, _ = _linear.law_gains(self, dtype)
+            K = _linear.law_gains(self, dtype)
             xfp = jnp.zeros((n + 1,), dtype).at[0].set(y0).at[n].set(-self.b0 * u0)
             N = n + 1
             hist = jnp.stack([jnp.full((N,), -K @ xfp), jnp.full((N,), y0), jnp.full((N,), u0)])
@@ -418,7 +418,7 @@ class LADRC(eqx.Module):
             w_h, y_h, u_h = state.hist
             w = ny[0] * y + sum(ny[j] * y_h[j - 1] + nu[j] * u_h[j - 1] - a[j] * w_h[j - 1]
                                 for j in range(1, n + 2))
-            _, kref = _linear.law_gains(self, dtype)
+            kref = _linear.law_gains(self, dtype)
             u = self._limit(w + kref @ rho, state.u)
             _, u_next, buf = self._plant_inputs(state, u)
             hist = jnp.stack([jnp.concatenate([w.reshape(1), w_h[:-1]]),
