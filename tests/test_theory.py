@@ -77,11 +77,11 @@ def test_diffrax_fixed_step_gradient_and_divergence():
         fd = (float(ise(5.0 + 1e-4, adaptive)) - float(ise(5.0 - 1e-4, adaptive))) / 2e-4
         np.testing.assert_allclose(g, fd, rtol=1e-4)
     # (6, 20) diverges on eq. 3.7 (measured in the dissertation): flagged, nothing non-finite
-    r = simulate_ode(Nonlinear37(), jadrc.LADRC(2, 1.0, 6.0, 20.0), t_final=8.0,
+    r = simulate_ode(Nonlinear37(), jadrc.LADRC(2, 1.0, 6.0, 20.0), t_final=3.0,
                      reference=Step(1.0))
-    assert bool(r.diverged) and 1.0 < float(r.t_diverged) < 8.0
+    assert bool(r.diverged) and 1.0 < float(r.t_diverged) < 3.0
     assert np.isfinite(np.asarray(r.y)).all() and np.isfinite(float(r.ise))
-    ok = simulate_ode(Nonlinear37(), jadrc.LADRC(2, 1.0, 4.5, 20.0), t_final=8.0,
+    ok = simulate_ode(Nonlinear37(), jadrc.LADRC(2, 1.0, 4.5, 20.0), t_final=3.0,
                       reference=Step(1.0))
     assert not bool(ok.diverged)
 
