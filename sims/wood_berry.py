@@ -7,7 +7,9 @@ Column (6.1) with the dead times set to zero as in the text (``--delays``: the p
 50 <= t < 100 min through D(s) = [3.8/(14.9s+1), 4.9/(13.2s+1)]; 0-180 min.
 
 * DDC: two first-order ADRC loops, wc = 0.2, wo = 3 (rad/min), b0 = (0.8, -1.4), sampled every
-  0.01 min (wo dt = 0.03).
+  0.01 min (wo dt = 0.03).  With ``--delays`` each loop's ESO is fed its control delayed by its
+  own channel's dead time (1 and 3 min; the delayed-input ESO): without that the DDC diverges at
+  this tuning.
 * DMC: model horizon 120, 1-min sampling, prediction horizon 90, control horizon 30, output
   weights [1, 1], move weights [0.1, 0.1] (MATLAB convention: inside the squares), output-bias
   feedback, the plant's own step responses as the model (no model error).
@@ -40,7 +42,8 @@ FEED = Steps(times=[50.0, 100.0], values=[0.735, 0.0])
 def run(delays=False, wc=0.2, wo=3.0, b0=(0.8, -1.4)):
     """Both loops; returns a dict of 1-min-sampled arrays and the IAE table."""
     plant_ddc = WoodBerry(delays=delays, dt=DT) if delays else WoodBerry()
-    ddc = jadrc.DDC([1, 1], b0=list(b0), wc=wc, wo=wo, dt=DT)
+    ddc = jadrc.DDC([1, 1], b0=list(b0), wc=wc, wo=wo, dt=DT,
+                    input_delays=(1.0, 3.0) if delays else None)
     every = int(round(1.0 / DT))
     rd = jadrc.simulate(plant_ddc, ddc, t_final=T_FINAL, reference=REFERENCE,
                         disturbance=FEED, save_every=every)

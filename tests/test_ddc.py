@@ -313,3 +313,17 @@ def test_ddc_autotune_and_sweep_per_loop_parameters():
     c = set_params(spec.controller, ["wo.2"], [r.params["controller.wo.2"][i]])
     m = jadrc.simulate(p, c, save="metrics", **spec.sim_kwargs).metrics
     np.testing.assert_allclose(r.metrics["iae"][i], np.asarray(m.iae), rtol=1e-9)
+
+
+def test_per_loop_delayed_input_esos_stabilize_the_column_with_dead_times():
+    plant = WoodBerry(delays=True, dt=0.05)
+    kw = dict(t_final=180.0, reference=Stack([Constant(0.0), Constant(1.0)]),
+              disturbance=Steps(times=[50.0, 100.0], values=[0.735, 0.0]), save="metrics")
+    plain = jadrc.simulate(plant, jadrc.DDC([1, 1], [0.8, -1.4], 0.1, 1.0, dt=0.05),
+                           **kw).metrics
+    fed = jadrc.simulate(plant, jadrc.DDC([1, 1], [0.8, -1.4], 0.1, 1.0, dt=0.05,
+                                          input_delays=(1.0, 3.0)), **kw).metrics
+    assert bool(plain.diverged)
+    assert not bool(fed.diverged) and np.all(np.asarray(fed.final_error) < 0.05)
+    with pytest.raises(ValueError, match="multiple of the sample time"):
+        jadrc.DDC([1, 1], [0.8, -1.4], 0.1, 1.0, dt=0.05, input_delays=(1.02, 3.0))

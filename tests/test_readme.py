@@ -37,6 +37,11 @@ def test_readme_documents_every_spec_key():
     for keys in (CONTROLLER_KEYS, SCENARIO_KEYS, INPUT_DELAY_KEY):
         for k in keys:
             assert re.search(rf"^#?\s*{k}\s*=", spec_block, re.M), k
+    from jadrc.spec import DDC_KEYS
+
+    section = text.split("## Spec format (TOML)", 1)[1].split("The `[tune]` table", 1)[0]
+    for k in DDC_KEYS:
+        assert re.search(rf"^#?\s*{k}\s*=|\b{k} =", section, re.M), k
 
 
 def test_readme_practical_features_block_runs():

@@ -10,8 +10,10 @@ total disturbance, estimated by its own ESO and cancelled (5.6)-(5.11).  Each lo
 ``n_i`` and an approximate ``b_ii`` are needed.
 
 ``pairing[i]`` is the plant input driven by loop ``i`` (output ``i``); the default is the
-identity.  ``b0``, ``wc``, ``wo``, ``u_min``, ``u_max`` are ``(m,)`` array leaves (tunable,
-sweepable, differentiable); orders, pairing and sample time are static.
+identity.  ``input_delays[i]`` (seconds or the plant's time unit, multiples of ``dt``) feeds
+loop ``i``'s ESO its control delayed by the dead time of its own channel (the delayed-input ESO
+of :class:`jadrc.LADRC`).  ``b0``, ``wc``, ``wo``, ``u_min``, ``u_max`` are ``(m,)`` array leaves
+(tunable, sweepable, differentiable); orders, pairing, delays and sample time are static.
 """
 
 from __future__ import annotations
@@ -49,9 +51,10 @@ class DDC(eqx.Module):
     dt: float | None = eqx.field(static=True)
     discretization: str = eqx.field(static=True)
     pairing: tuple = eqx.field(static=True)
+    input_delays: tuple = eqx.field(static=True)
 
     def __init__(self, orders, b0, wc, wo, dt=None, discretization="zoh", u_min=-jnp.inf,
-                 u_max=jnp.inf, pairing=None):
+                 u_max=jnp.inf, pairing=None, input_delays=None):
         try:
             orders = tuple(orders)
         except TypeError:
@@ -74,6 +77,13 @@ class DDC(eqx.Module):
             raise ValueError(f"pairing must be a permutation of 0..{m - 1} (the input each loop "
                              f"drives), got {pairing}")
         self.pairing = pairing
+        if input_delays is None:
+            input_delays = (0.0,) * m
+        input_delays = tuple(float(d) for d in input_delays)
+        if len(input_delays) != m:
+            raise ValueError(f"input_delays must have {m} values (one per loop), got "
+                             f"{len(input_delays)}")
+        self.input_delays = input_delays
         for i in range(m):  # validates every loop (limits order, discretization, ...)
             self.loop(i)
 
@@ -94,7 +104,7 @@ class DDC(eqx.Module):
         """Loop ``i`` as a SISO :class:`LADRC`."""
         return LADRC(self.orders[i], self.b0[i], self.wc[i], self.wo[i], dt=self.dt,
                      discretization=self.discretization, u_min=self.u_min[i],
-                     u_max=self.u_max[i])
+                     u_max=self.u_max[i], input_delay=self.input_delays[i])
 
     def _to_inputs(self, per_loop):
         out = [None] * len(self.orders)

@@ -137,6 +137,8 @@ DDC_KEYS = {
     "u_min": (NUMS, -math.inf, "lower limits per loop"),
     "u_max": (NUMS, math.inf, "upper limits per loop"),
     "pairing": (INTS, None, "input driven by each loop, 1-based (default 1, 2, ...)"),
+    "input_delays": (NUMLIST, None, "per loop: feed its ESO the control delayed by this much "
+                                    "(its channel's dead time; multiples of dt)"),
 }
 
 SCENARIO_KEYS = {
@@ -297,7 +299,7 @@ def _ddc_controller(raw, plant):
     for req in ("wc", "wo"):
         if req not in c:
             raise SpecError(f"controller.{req}: required ({DDC_KEYS[req][2]})")
-    for k in ("order", "b0", "wc", "wo", "u_min", "u_max", "pairing"):
+    for k in ("order", "b0", "wc", "wo", "u_min", "u_max", "pairing", "input_delays"):
         v = c.get(k)
         if isinstance(v, list) and len(v) != m:
             raise SpecError(f"controller.{k}: must have {m} values (one per loop), got {len(v)}")
@@ -309,7 +311,7 @@ def _ddc_controller(raw, plant):
     dt = None if c["continuous"] else c["dt"]
     ctrl = _construct("controller", DDC, orders=orders, b0=c["b0"], wc=c["wc"], wo=c["wo"],
                       dt=dt, discretization=c["discretization"], u_min=c["u_min"],
-                      u_max=c["u_max"], pairing=pairing)
+                      u_max=c["u_max"], pairing=pairing, input_delays=c.get("input_delays"))
     return ctrl, dt
 
 
