@@ -435,12 +435,13 @@ class LADRC(eqx.Module):
             law_at = new
         else:
             law_at = full
-        v = self.control(law_at, rho)
         if self.form == "incremental":
             # the increment of the law, from the change of the estimate and of the reference
             dv = (self._sef(rho[:n] - law_at[:n]) - self._sef(state.rprev[:n] - full[:n])
                   + rho[n] - state.rprev[n] - (law_at[n] - full[n])) / self.b0
             v = state.v + dv
+        else:
+            v = self.control(law_at, rho)
         u = self._limit(v, state.u)
         _, u_next, buf = self._plant_inputs(state, u)
         if self.discretization == "euler":

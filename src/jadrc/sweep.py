@@ -109,13 +109,6 @@ class SweepConfig:
 
 # -- targets ------------------------------------------------------------------------------------
 
-def _scalar_leaves(obj):
-    if obj is None:
-        return []
-    return [f for f in obj.__dataclass_fields__
-            if isinstance(getattr(obj, f, None), jax.Array) and getattr(obj, f).ndim == 0]
-
-
 def _inner_plant(plant):
     """The plant whose parameters are swept (inside an input-delay wrapper)."""
     return plant.plant if isinstance(plant, InputDelay) else plant
@@ -133,7 +126,7 @@ def targets(spec) -> dict:
     for n, meaning in _DERIVED.items():
         out[f"controller.{n}"] = meaning
     for part in ("reference", "disturbance", "noise"):
-        for n in _scalar_leaves(kw.get(part)):
+        for n in param_names(kw.get(part)):
             out[f"{part}.{n}"] = f"{part} parameter"
     return out
 
@@ -274,20 +267,11 @@ def _apply(spec, names, row):
             derived[leaf] = row[i]
             continue
         obj = parts[part]
-        if part == "controller":
+        if part == "plant" and isinstance(obj, InputDelay):  # the wrapped plant's parameter
+            parts[part] = eqx.tree_at(lambda o: o.plant, obj,
+                                      set_params(obj.plant, [leaf], [row[i]]))
+        else:
             parts[part] = set_params(obj, [leaf], [row[i]])
-            continue
-        if part == "plant" and "." in leaf:
-            parts[part] = set_params(obj, [leaf], [row[i]])
-            continue
-        if part == "plant" and isinstance(obj, InputDelay):
-            old = getattr(obj.plant, leaf)
-            parts[part] = eqx.tree_at(lambda o, leaf=leaf: getattr(o.plant, leaf), obj,
-                                      row[i].astype(old.dtype))
-            continue
-        old = getattr(obj, leaf)
-        parts[part] = eqx.tree_at(lambda o, leaf=leaf: getattr(o, leaf), obj,
-                                  row[i].astype(old.dtype))
     c = parts["controller"]
     if "b0_scale" in derived:
         c = eqx.tree_at(lambda o: o.b0, c, (derived["b0_scale"] * spec.controller.b0)
