@@ -17,7 +17,8 @@ def is_concrete(x) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
 
-def as_param(name: str, value, *, positive=False, nonzero=False, finite=True, allow_inf=False):
+def as_param(name: str, value, *, positive=False, nonzero=False, finite=True, allow_inf=False,
+             nonnegative=False):
     """Convert ``value`` to a float array leaf, checking it when it is concrete."""
     if isinstance(value, (str, bytes)) or value is None or isinstance(value, bool):
         raise ValueError(f"{name} must be a number, got {value!r}")
@@ -32,6 +33,8 @@ def as_param(name: str, value, *, positive=False, nonzero=False, finite=True, al
             raise ValueError(f"{name} must be finite, got {value!r}")
         if positive and not (arr > 0).all():
             raise ValueError(f"{name} must be > 0, got {_show(value)}")
+        if nonnegative and not (arr >= 0).all():
+            raise ValueError(f"{name} must be >= 0, got {_show(value)}")
         if nonzero and (arr == 0).any():
             raise ValueError(f"{name} must be nonzero, got {_show(value)}")
     out = jnp.asarray(value)

@@ -163,6 +163,106 @@ def _report_md(spec, res, problem) -> str:
     return "\n".join(lines)
 
 
+def _is_rate_spec(path) -> bool:
+    import tomllib
+
+    try:
+        return "gyro" in tomllib.loads(Path(path).read_text())
+    except (OSError, tomllib.TOMLDecodeError):
+        return False  # load_spec reports it
+
+
+def _rate_report_md(res) -> str:
+    lines = [f"# jadrc autotune report: {res['spec']} (MEMS rate estimator)", "",
+             "Objective: mean over the runs of the mean-square instantaneous rate error after "
+             f"t_rate; {res['iterations']} iterations in {res['wall_s']:.1f} s.", "",
+             "| estimator | " + " | ".join(res["params"]) + " | objective | mean RMS err. (%) "
+             "| max peak err. (%) | diverged runs |", "|---" * (len(res["params"]) + 5) + "|"]
+    rows = [("dissertation (tau 6.7e-5, 2 stages)", res["dissertation_params"],
+             res["dissertation"]),
+            ("initial", res["initial_params"], res["initial"]),
+            ("tuned", res["final_params"], res["final"])]
+    for name, params, summ in rows:
+        vals = " | ".join(f"{params.get(k, float('nan')):.4g}" for k in res["params"])
+        lines.append(f"| {name} | {vals} | {summ['objective']:.4g} | "
+                     f"{summ['mean_rms_err_pct']:.3f} | {summ['max_peak_err_pct']:.3f} | "
+                     f"{summ['diverged_runs']} |")
+    lines += ["", "Per run (tuned | dissertation): RMS / peak instantaneous error in % of the "
+              "rate amplitude.", "", "| f_rate | plant | tuned RMS | tuned peak | diss. RMS | "
+              "diss. peak |", "|---|---|---|---|---|---|"]
+    for a, b in zip(res["final"]["runs"], res["dissertation"]["runs"]):
+        lines.append(f"| {a['frate']:g} Hz | {a['plant']} | {a['rate_rms_err_pct']:.3f} | "
+                     f"{a['rate_peak_err_pct']:.3f} | {b['rate_rms_err_pct']:.3f} | "
+                     f"{b['rate_peak_err_pct']:.3f} |")
+    lines += ["", "lead is in units of tau.  Figures: loss.png, rate.png.", ""]
+    return "\n".join(lines)
+
+
+def cmd_autotune_rate(args) -> int:
+    import numpy as np
+
+    from . import _io, gyro
+    from .gyro_tune import autotune_rate, load_rate_spec
+
+    spec = load_rate_spec(args.spec)
+    if args.iterations is not None:
+        if args.iterations < 0:
+            raise ValueError(f"--iterations must be >= 0, got {args.iterations}")
+        spec.iterations = args.iterations
+    if args.seed is not None:
+        spec.seed = args.seed
+    res = autotune_rate(spec, progress=not args.quiet)
+    out = Path(args.out)
+    _io.atomic_write_json(out / "result.json", res)
+    if not args.no_figures:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        from .gyro_tune import RateProblem
+        from .plants import MEMSGyro
+
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        ax.semilogy([h["cost"] for h in res["history"]], marker=".")
+        ax.set(xlabel="iteration", ylabel="mean-square rate error (rad/s)^2")
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        _io.atomic_savefig(fig, out / "loss.png", dpi=110)
+        plt.close(fig)
+        problem = RateProblem(spec)
+        f_hi = max(spec.frates)
+        plant = MEMSGyro.perturbed(f_rate=f_hi) if "perturbed" in spec.plants else \
+            MEMSGyro(f_rate=f_hi)
+        fig, ax = plt.subplots(figsize=(7, 3.8))
+        for name, e in (("dissertation", res["dissertation_params"]),
+                        ("tuned", res["estimator"])):
+            ctrl, est = problem.build({**res["estimator"], **e})
+            r = gyro.simulate_gyro(plant, ctrl, est, t_final=spec.t_final, noise=problem.noise,
+                                   key=problem.keys[0], save_every=20, t_rate=spec.t_rate)
+            t = np.asarray(r.t)
+            if name == "dissertation":
+                ax.plot(t * 1e3, np.asarray(r.omega), "k", lw=1.2, label="actual")
+            ax.plot(t * 1e3, np.asarray(r.omega_hat), lw=0.8, label=f"estimate, {name}")
+        ax.set(xlabel="time (ms)", ylabel="Omega (rad/s)",
+               title=f"{f_hi:g} Hz, {'perturbed' if 'perturbed' in spec.plants else 'nominal'}"
+               " plant")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        _io.atomic_savefig(fig, out / "rate.png", dpi=110)
+        plt.close(fig)
+    _io.atomic_write_text(out / "report.md", _rate_report_md(res))
+    d, f = res["dissertation"], res["final"]
+    print(f"jadrc autotune: {spec.source}: mean-square rate error {res['initial_cost']:.4g} -> "
+          f"{res['final_cost']:.4g} with "
+          f"{', '.join(f'{k}={v:.4g}' for k, v in res['final_params'].items())}; mean RMS error "
+          f"{d['mean_rms_err_pct']:.3f} % (dissertation) -> {f['mean_rms_err_pct']:.3f} %, max "
+          f"peak {d['max_peak_err_pct']:.3f} % -> {f['max_peak_err_pct']:.3f} % "
+          f"({res['wall_s']:.1f} s); wrote {out}/")
+    return 0
+
+
 def cmd_autotune(args) -> int:
     import numpy as np
 
@@ -171,6 +271,8 @@ def cmd_autotune(args) -> int:
     from .spec import load_spec
     from .tuning import Problem, autotune
 
+    if args.spec is not None and _is_rate_spec(args.spec):
+        return cmd_autotune_rate(args)
     spec = load_spec(args.spec)
     if spec.tune is None:
         raise ValueError(f"spec: {spec.source} has no [tune] table (see jadrc autotune --help)")

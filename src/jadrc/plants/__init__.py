@@ -5,10 +5,11 @@ from .cstr import CSTR as CSTR
 from .delay import InputDelay as InputDelay
 from .distillation import WoodBerry as WoodBerry
 from .lti import LTIPlant as LTIPlant
+from .mems import MEMSGyro as MEMSGyro
 from .motion import MotionStage as MotionStage
 from .nonlinear import ChainPlant as ChainPlant
 from .nonlinear import Nonlinear37 as Nonlinear37
 from .nonlinear import Nonlinear37Model as Nonlinear37Model
 
-__all__ = ["Plant", "CSTR", "InputDelay", "LTIPlant", "MotionStage", "ChainPlant", "Nonlinear37",
-           "Nonlinear37Model", "WoodBerry"]
+__all__ = ["Plant", "CSTR", "InputDelay", "LTIPlant", "MEMSGyro", "MotionStage", "ChainPlant",
+           "Nonlinear37", "Nonlinear37Model", "WoodBerry"]

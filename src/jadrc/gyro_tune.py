@@ -1,0 +1,344 @@
+"""Tuning the gyroscope's rate estimator by gradients through the closed loop (beyond ch. 7).
+
+A spec with a ``[gyro]`` table (``tuning/mems_rate.toml``) names the runs (rate frequencies x
+plants, :func:`jadrc.gyro.simulate_gyro` with the noise of :class:`jadrc.gyro.GyroNoise`), the
+initial estimator (the dissertation's: ``tau = 6.7e-5``, 2 stages, no lead, no phase
+correction, sense ``wo = 2e7``) and a ``[tune]`` table: which of ``tau``, ``lead``, ``phase``,
+``wo_sense``, ``wc_sense`` to tune, their bounds, the optimizer's iterations and step.
+
+Objective: the mean over all runs of the mean-square *instantaneous* rate error
+``(Omega_hat - Omega)^2`` for ``t >= t_rate`` (a diverged run costs ``diverged_penalty``).
+``tau``, ``wo_sense`` and ``wc_sense`` are optimized in log space, ``lead`` (in units of
+``tau``, i.e. ``lead = lead_ratio tau`` is what is tuned) and ``phase`` (rad) linearly; Adam
+with a cosine-decayed step (to 10 %) and a projection onto the bounds.  The gradient is taken
+in forward mode (one tangent per tuned parameter; as exact as the reverse pass and cheaper for
+a handful of parameters).   The runs are one ``vmap``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import gyro
+from .plants.mems import MEMSGyro
+
+__all__ = ["RateTuneSpec", "load_rate_spec", "parse_rate_spec", "RateProblem", "autotune_rate",
+           "is_rate_spec", "PARAMS"]
+
+#: tunable names -> (log-space?, default bounds)
+PARAMS = {"tau": (True, (1e-6, 1e-2)), "wo_sense": (True, (1e5, 1e9)),
+          "wc_sense": (True, (1e4, 1e7)), "lead": (False, (0.0, 4.0)),
+          "phase": (False, (-0.5, 0.5))}
+#: the estimator of §7.5
+DISSERTATION = {"tau": 6.7e-5, "stages": 2, "lead": 0.0, "phase": 0.0, "wo_sense": 2e7,
+                "wc_sense": 5e5}
+GYRO_KEYS = {"dt", "t_final", "t_rate", "frates", "plants", "u_limit", "noise", "estimator",
+             "seed"}
+NOISE_KEYS = {"units", "psd_drive", "psd_sense", "psd_meas", "scale"}
+EST_KEYS = {"tau", "stages", "lead", "phase", "wo_sense", "wc_sense"}
+TUNE_KEYS = {"params", "iterations", "learning_rate", "bounds", "diverged_penalty"}
+PLANTS = ("nominal", "perturbed")
+
+
+@dataclass
+class RateTuneSpec:
+    """A parsed ``[gyro]`` + ``[tune]`` spec (see module)."""
+
+    source: str = "<spec>"
+    description: str = ""
+    dt: float = 1e-7
+    t_final: float = 0.0525
+    t_rate: float = 2.5e-3
+    frates: tuple = (20.0, 50.0, 100.0, 200.0)
+    plants: tuple = PLANTS
+    u_limit: float | None = 100.0
+    noise: dict | None = None
+    seed: int = 0
+    estimator: dict = field(default_factory=lambda: dict(DISSERTATION))
+    params: tuple = ("tau", "wo_sense")
+    iterations: int = 40
+    learning_rate: float = 0.05
+    bounds: dict = field(default_factory=dict)
+    diverged_penalty: float = 1.0
+
+
+def _num(where, v, *, positive=False, nonneg=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ValueError(f"{where} must be a finite number, got {v!r}")
+    if positive and v <= 0:
+        raise ValueError(f"{where} must be > 0, got {v!r}")
+    if nonneg and v < 0:
+        raise ValueError(f"{where} must be >= 0, got {v!r}")
+    return float(v)
+
+
+def _keys(where, table, allowed):
+    if not isinstance(table, dict):
+        raise ValueError(f"{where} must be a table")
+    bad = sorted(set(table) - allowed)
+    if bad:
+        raise ValueError(f"{where}: unknown key(s) {', '.join(bad)}; allowed: "
+                         f"{', '.join(sorted(allowed))}")
+
+
+def is_rate_spec(data: dict) -> bool:
+    return "gyro" in data
+
+
+def parse_rate_spec(data: dict, source="<spec>") -> RateTuneSpec:
+    """Validate a ``[gyro]`` spec (clear errors naming the key and what is allowed)."""
+    _keys("spec", data, {"description", "gyro", "tune"})
+    g = data["gyro"]
+    _keys("[gyro]", g, GYRO_KEYS)
+    s = RateTuneSpec(source=source, description=str(data.get("description", "")))
+    for k in ("dt", "t_final", "t_rate"):
+        if k in g:
+            setattr(s, k, _num(f"gyro.{k}", g[k], positive=(k != "t_rate"), nonneg=True))
+    if s.t_rate >= s.t_final:
+        raise ValueError(f"gyro.t_rate={s.t_rate} must be below gyro.t_final={s.t_final}")
+    if "frates" in g:
+        fr = g["frates"]
+        if not isinstance(fr, list) or not fr:
+            raise ValueError("gyro.frates must be a non-empty list of rate frequencies (Hz)")
+        s.frates = tuple(_num("gyro.frates[]", f, positive=True) for f in fr)
+    if "plants" in g:
+        pl = g["plants"]
+        if not isinstance(pl, list) or not pl or any(p not in PLANTS for p in pl):
+            raise ValueError(f"gyro.plants must be a non-empty list of {PLANTS}, got {pl!r}")
+        s.plants = tuple(pl)
+    if "u_limit" in g:
+        s.u_limit = None if g["u_limit"] == 0 else _num("gyro.u_limit", g["u_limit"],
+                                                        positive=True)
+    if "seed" in g:
+        if isinstance(g["seed"], bool) or not isinstance(g["seed"], int):
+            raise ValueError(f"gyro.seed must be an integer, got {g['seed']!r}")
+        s.seed = g["seed"]
+    if "noise" in g:
+        n = g["noise"]
+        _keys("[gyro.noise]", n, NOISE_KEYS)
+        units = n.get("units", "physical")
+        if units not in gyro.NOISE_UNITS:
+            raise ValueError(f"gyro.noise.units must be one of {gyro.NOISE_UNITS}, got {units!r}")
+        s.noise = {"units": units, **{k: _num(f"gyro.noise.{k}", v, nonneg=True)
+                                      for k, v in n.items() if k != "units"}}
+    if "estimator" in g:
+        e = g["estimator"]
+        _keys("[gyro.estimator]", e, EST_KEYS)
+        for k, v in e.items():
+            if k == "stages":
+                if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                    raise ValueError(f"gyro.estimator.stages must be an integer >= 1, got {v!r}")
+                s.estimator["stages"] = v
+            else:
+                s.estimator[k] = _num(f"gyro.estimator.{k}", v,
+                                      positive=k in ("tau", "wo_sense", "wc_sense"))
+    t = data.get("tune", {})
+    _keys("[tune]", t, TUNE_KEYS)
+    if "params" in t:
+        ps = t["params"]
+        if not isinstance(ps, list) or not ps or any(p not in PARAMS for p in ps):
+            raise ValueError(f"tune.params must be a non-empty list of {tuple(PARAMS)}, got {ps!r}")
+        s.params = tuple(ps)
+    if "iterations" in t:
+        if isinstance(t["iterations"], bool) or not isinstance(t["iterations"], int) or \
+                t["iterations"] < 0:
+            raise ValueError(f"tune.iterations must be an integer >= 0, got {t['iterations']!r}")
+        s.iterations = t["iterations"]
+    if "learning_rate" in t:
+        s.learning_rate = _num("tune.learning_rate", t["learning_rate"], positive=True)
+    if "diverged_penalty" in t:
+        s.diverged_penalty = _num("tune.diverged_penalty", t["diverged_penalty"], positive=True)
+    bounds = t.get("bounds", {})
+    _keys("[tune.bounds]", bounds, set(PARAMS))
+    for k, v in bounds.items():
+        if not isinstance(v, list) or len(v) != 2:
+            raise ValueError(f"tune.bounds.{k} must be [low, high]")
+        lo, hi = (_num(f"tune.bounds.{k}", x) for x in v)
+        if not lo < hi or (PARAMS[k][0] and lo <= 0):
+            raise ValueError(f"tune.bounds.{k} must be low < high"
+                             + (" with low > 0" if PARAMS[k][0] else "") + f", got {v}")
+        s.bounds[k] = (lo, hi)
+    for k in s.params:
+        s.bounds.setdefault(k, PARAMS[k][1])
+        lo, hi = s.bounds[k]
+        v = s.estimator[k]
+        if not lo <= v <= hi:
+            raise ValueError(f"the initial {k} = {v} is outside tune.bounds.{k} = [{lo}, {hi}]")
+    return s
+
+
+def load_rate_spec(path) -> RateTuneSpec:
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"spec file not found: {path}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"spec: {path} is not valid TOML: {e}") from None
+    return parse_rate_spec(data, str(path))
+
+
+class RateProblem:
+    """The objective of a :class:`RateTuneSpec` over normalized coordinates ``z``."""
+
+    def __init__(self, spec: RateTuneSpec):
+        self.spec = spec
+        self.names = spec.params
+        self.steps = int(round(spec.t_final / spec.dt))
+        plants = []
+        for f in spec.frates:
+            for p in spec.plants:
+                plants.append(MEMSGyro.perturbed(f_rate=f) if p == "perturbed"
+                              else MEMSGyro(f_rate=f))
+        self.runs = [(f, p) for f in spec.frates for p in spec.plants]
+        self.plants = jax.tree.map(lambda *a: jnp.stack(a), *plants)
+        self.noise = None if spec.noise is None else gyro.GyroNoise(**spec.noise)
+        self.keys = jax.random.split(jax.random.PRNGKey(spec.seed), len(plants))
+        self._vg = jax.jit(self._value_and_grad_fwd)
+        self._vg_rev = jax.jit(jax.value_and_grad(self._objective, has_aux=True))
+
+    # -- coordinates: log for positive parameters, lead in units of tau, phase in rad --
+    def z_of(self, params):
+        return jnp.asarray([math.log(params[k]) if PARAMS[k][0] else params[k]
+                            for k in self.names], jnp.result_type(float))
+
+    def params(self, z):
+        z = np.asarray(z, dtype=float)
+        return {k: float(math.exp(v) if PARAMS[k][0] else v) for k, v in zip(self.names, z)}
+
+    def project(self, z):
+        lo = [math.log(self.spec.bounds[k][0]) if PARAMS[k][0] else self.spec.bounds[k][0]
+              for k in self.names]
+        hi = [math.log(self.spec.bounds[k][1]) if PARAMS[k][0] else self.spec.bounds[k][1]
+              for k in self.names]
+        return jnp.clip(z, jnp.asarray(lo), jnp.asarray(hi))
+
+    def _values(self, z):
+        e = dict(self.spec.estimator)
+        for i, k in enumerate(self.names):
+            e[k] = jnp.exp(z[i]) if PARAMS[k][0] else z[i]
+        return e
+
+    def build(self, e):
+        """``(controller, estimator)`` for estimator values ``e`` (numbers or tracers)."""
+        ctrl = gyro.dissertation_controller(self.spec.dt, u_limit=self.spec.u_limit)
+        wc = jnp.stack([ctrl.wc[0], jnp.asarray(e["wc_sense"], ctrl.wc.dtype)])
+        wo = jnp.stack([ctrl.wo[0], jnp.asarray(e["wo_sense"], ctrl.wo.dtype)])
+        ctrl = eqx.tree_at(lambda c: (c.wc, c.wo), ctrl, (wc, wo))
+        est = gyro.RateEstimator(tau=e["tau"], stages=e["stages"], lead=e["lead"] * e["tau"],
+                                 phase=e["phase"])
+        return ctrl, est
+
+    def _metrics(self, e, *, checkpoint):
+        ctrl, est = self.build(e)
+
+        def one(plant, key):
+            return gyro.simulate_gyro(plant, ctrl, est, t_final=self.spec.t_final,
+                                      noise=self.noise, key=key, t_rate=self.spec.t_rate,
+                                      checkpoint=checkpoint).metrics
+
+        return jax.vmap(one)(self.plants, self.keys)
+
+    def _objective(self, z, checkpoint=True):
+        m = self._metrics(self._values(z), checkpoint=checkpoint)
+        per = jnp.where(m.diverged, self.spec.diverged_penalty, m.rate_rms_err**2)
+        return jnp.mean(per), m
+
+    def _value_and_grad_fwd(self, z):
+        # forward mode: one pass carrying a tangent per tuned parameter (few parameters, no
+        # stored trajectory at all); about 3x cheaper here than the checkpointed reverse pass
+        def f(zz):
+            return self._objective(zz, checkpoint=False)
+
+        basis = jnp.eye(z.shape[0], dtype=z.dtype)
+        (J, m), dJ = jax.vmap(lambda v: jax.jvp(f, (z,), (v,)), out_axes=((None, None), 0))(basis)
+        return (J, m), dJ[0]
+
+    def value_and_grad(self, z, *, mode="forward"):
+        """``(J, dJ/dz, metrics)``; ``mode="reverse"`` uses the checkpointed reverse pass."""
+        (J, m), g = (self._vg if mode == "forward" else self._vg_rev)(z)
+        return float(J), np.asarray(g), m
+
+    def evaluate(self, params):
+        """Per-run metrics (numpy) for estimator values ``params`` (any of the tuned names and
+        ``stages``; the rest from the spec).  One compilation per ``stages``."""
+        e = dict(self.spec.estimator)
+        e.update(params)
+        stages = int(e.pop("stages"))
+        vals = {k: jnp.asarray(float(v), jnp.result_type(float)) for k, v in e.items()}
+        return jax.tree.map(np.asarray, self._eval(vals, stages))
+
+    @eqx.filter_jit
+    def _eval(self, vals, stages):
+        return self._metrics({**vals, "stages": stages}, checkpoint=False)
+
+
+def _summary(problem, m):
+    om0 = 0.1
+    rows = []
+    for i, (f, p) in enumerate(problem.runs):
+        rows.append({"frate": f, "plant": p, "diverged": bool(m.diverged[i]),
+                     "rate_rms_err_pct": 100 * float(m.rate_rms_err[i]) / om0,
+                     "rate_peak_err_pct": 100 * float(m.rate_peak_err[i]) / om0,
+                     "rate_amp_err_pct": 100 * (float(m.rate_amp[i]) - om0) / om0,
+                     "rate_lag_rad": float(m.rate_lag[i]),
+                     "rate_offset": float(m.rate_offset[i]),
+                     "sense_peak": float(m.sense_peak[i]),
+                     "us_peak_after_1ms": float(m.u_peak_after[i, 1])})
+    per = [problem.spec.diverged_penalty if r["diverged"] else (r["rate_rms_err_pct"] * om0 / 100)
+           ** 2 for r in rows]
+    return {"runs": rows, "objective": float(np.mean(per)),
+            "mean_rms_err_pct": float(np.mean([r["rate_rms_err_pct"] for r in rows])),
+            "max_peak_err_pct": float(np.max([r["rate_peak_err_pct"] for r in rows])),
+            "diverged_runs": int(sum(r["diverged"] for r in rows))}
+
+
+def autotune_rate(spec: RateTuneSpec, *, progress=False):
+    """Run the optimizer; returns a JSON-ready dict (initial, final, history, summaries)."""
+    import optax
+
+    problem = RateProblem(spec)
+    init = {k: spec.estimator[k] for k in problem.names}
+    z = problem.project(problem.z_of(init))
+    sched = optax.cosine_decay_schedule(spec.learning_rate, max(spec.iterations, 1), alpha=0.1)
+    opt = optax.adam(sched)
+    state = opt.init(z)
+    t0 = time.perf_counter()
+    history = []
+    best = (math.inf, z)
+    J0 = None
+    for it in range(spec.iterations + 1):
+        J, g, _ = problem.value_and_grad(z)
+        if J0 is None:
+            J0 = J
+        history.append({"iteration": it, "cost": J, "params": problem.params(z)})
+        if progress:
+            print(f"  [{it:3d}] mse {J:.4e} (rms {math.sqrt(J):.4g} rad/s) "
+                  + " ".join(f"{k}={v:.4g}" for k, v in problem.params(z).items()), flush=True)
+        if J < best[0]:
+            best = (J, z)
+        if it == spec.iterations or not np.all(np.isfinite(g)):
+            break
+        upd, state = opt.update(jnp.asarray(g), state, z)
+        z = problem.project(optax.apply_updates(z, upd))
+    wall = time.perf_counter() - t0
+    final = problem.params(best[1])
+    m_init = problem.evaluate(init)
+    m_final = problem.evaluate(final)
+    m_diss = problem.evaluate(DISSERTATION)
+    return {"spec": spec.source, "params": list(problem.names), "initial_params": init,
+            "final_params": final, "initial_cost": J0, "final_cost": best[0],
+            "wall_s": wall, "iterations": len(history) - 1, "history": history,
+            "initial": _summary(problem, m_init), "final": _summary(problem, m_final),
+            "dissertation": _summary(problem, m_diss),
+            "estimator": {**spec.estimator, **final}, "dissertation_params": dict(DISSERTATION),
+            "lead_note": "lead is in units of tau (the filter zero is at lead * tau seconds)"}
