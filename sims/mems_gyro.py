@@ -15,7 +15,8 @@ Writes, per run, ``{tag}_drive.png`` (Figs. 15 / 19), ``{tag}_sense.png`` (16 / 
 ``{tag}_rate.png`` (17 / 21 / 22 / 23), ``{tag}_controls.png`` (18), ``{tag}.npz`` (``t``, ``x``,
 ``y``, ``rx``, ``ud``, ``us``, ``omega``, ``omega_hat``, decimated by ``--save-every`` = 10: one
 sample per 1 us) and ``{tag}_metrics.json``; ``--all`` also writes ``metrics.json`` and
-``metrics.md`` (the table beside the dissertation's claims).
+``metrics.md`` (the table beside the dissertation's claims).  ``--estimator RESULT_JSON`` runs
+a tuned estimator (``jadrc autotune tuning/mems_rate.toml``'s result.json; tags ``tuned_*``).
 """
 
 import argparse
@@ -204,17 +205,28 @@ def main(argv=None):
     ap.add_argument("--t-final", type=float, default=0.1)
     ap.add_argument("--save-every", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--estimator", default=None, metavar="RESULT_JSON",
+                    help="a tuned estimator: the result.json of `jadrc autotune "
+                    "tuning/mems_rate.toml` (default: the dissertation's)")
     ap.add_argument("--no-figures", action="store_true")
     ap.add_argument("--out", default="out/mems_gyro")
     args = ap.parse_args(argv)
     out = Path(args.out)
     combos = ([(f, v) for v in VARIATIONS for f in FRATES] if args.all
               else [(args.frate, args.variation)])
+    ctrl = est = None
+    prefix = ""
+    if args.estimator is not None:
+        from jadrc.gyro_tune import build
+
+        values = json.loads(Path(args.estimator).read_text())["estimator"]
+        ctrl, est = build(values, args.dt)
+        prefix = "tuned_"
     rows = []
     for f, v in combos:
         res, m = run(f, v, noise=args.noise, dt=args.dt, t_final=args.t_final,
-                     save_every=args.save_every, seed=args.seed)
-        tag = f"{v}_{f}hz"
+                     save_every=args.save_every, seed=args.seed, estimator=est, controller=ctrl)
+        tag = f"{prefix}{v}_{f}hz"
         save_run(res, m, tag, out, with_figures=not args.no_figures)
         rows.append(m)
         print(f"{tag}: drive amp err {m['drive_amp_err_pct']:.3f} % (within 1 % from "

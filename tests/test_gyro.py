@@ -18,6 +18,8 @@ from jadrc.plants.mems import LENGTH_UNIT, MASS
 
 ROOT = Path(__file__).resolve().parents[1]
 DT = 1e-7
+T = 3e-3  # one horizon (and save_every=10, literal noise) for most runs: one compilation each
+LIT = gyro.GyroNoise(units="literal")
 
 
 @pytest.fixture(autouse=True)
@@ -83,8 +85,8 @@ def drive_runs():
         out = {}
         for v in ("nominal", "perturbed"):
             plant = MEMSGyro() if v == "nominal" else MEMSGyro.perturbed()
-            res = _run(plant, t_final=3e-3, save_every=5)
-            opened = _run(plant, t_final=3e-3, sense_open=True)
+            res = _run(plant, t_final=T, save_every=10, noise=LIT)
+            opened = _run(plant, t_final=T, sense_open=True, noise=LIT)
             out[v] = (res, opened)
         return out
 
@@ -118,7 +120,7 @@ def test_perturbed_plant_needs_more_than_the_limit(drive_runs):
     assert float(res.metrics.u_peak_after[0]) == pytest.approx(100.0)
     assert 0.005 * 50 < float(res.metrics.drive_amp_err) < 0.05 * 50
     # without the limit the perturbed drive is held as well as the nominal one
-    free = _run(MEMSGyro.perturbed(), t_final=3e-3,
+    free = _run(MEMSGyro.perturbed(), t_final=T,
                 controller=gyro.dissertation_controller(DT, u_limit=None))
     assert float(free.metrics.drive_amp_err) < 0.005 * 50
     assert float(free.metrics.u_peak_after[0]) == pytest.approx(need, rel=0.02)
@@ -149,14 +151,16 @@ def test_rate_estimate_within_tolerance(variation):
 
 def test_rate_phase_correction_removes_quadrature_leak():
     # with Omega = 0 the estimate is the quadrature leak through the sense ESO's phase lag
-    plant = MEMSGyro(omega0=0.0)
-    base = _run(plant, t_final=4e-3).metrics
+    plant = MEMSGyro(omega0=0.0, f_rate=500.0)  # f_rate: the fit's basis over [1 ms, T]
+    base = _run(plant, t_final=T, t_rate=1e-3).metrics
     assert abs(float(base.rate_offset)) > 2e-4
     # qhat ~ wxy A cos(w t - lag): the demodulated offset is -wxy sin(phase + lag) / (2 w), so
     # lag = asin(-2 w offset / wxy), and phase = -lag cancels it
     lag = math.asin(-2 * gyro.DRIVE_FREQUENCY * float(base.rate_offset) / 6000.0)
-    assert 0 < lag < 3 * gyro.DRIVE_FREQUENCY / 2e7  # below the continuous ESO's 3 w / wo
-    fixed = _run(plant, t_final=4e-3, estimator=gyro.RateEstimator(phase=-lag)).metrics
+    # about the continuous ESO's 3 w / wo, plus up to a sample's delay (the discrete ESO)
+    assert 3 * gyro.DRIVE_FREQUENCY / 2e7 < lag < 3 * gyro.DRIVE_FREQUENCY / 2e7 + \
+        gyro.DRIVE_FREQUENCY * DT
+    fixed = _run(plant, t_final=T, t_rate=1e-3, estimator=gyro.RateEstimator(phase=-lag)).metrics
     assert abs(float(fixed.rate_offset)) < 0.05 * abs(float(base.rate_offset))
 
 
@@ -165,7 +169,7 @@ def test_thermal_noise_floor_matches_closed_form():
     plant = MEMSGyro(omega0=0.0)
     nz = gyro.GyroNoise(psd_drive=0.0, psd_meas=0.0)
     tau = 6.7e-5
-    m = _run(plant, t_final=12e-3, t_rate=2e-3, noise=nz,
+    m = _run(plant, t_final=10e-3, t_rate=2e-3, noise=nz,
              estimator=gyro.RateEstimator(tau=tau)).metrics
     S = float(nz.accel_psd()[1])
     pred = math.sqrt(S / 2 / (4 * tau)) / (50 * gyro.DRIVE_FREQUENCY)
@@ -174,17 +178,18 @@ def test_thermal_noise_floor_matches_closed_form():
 
 
 def test_vmap_equals_loop_and_dt_convergence():
-    plants = [MEMSGyro(f_rate=100.0), MEMSGyro.perturbed(f_rate=200.0)]
+    plants = [MEMSGyro(f_rate=500.0), MEMSGyro.perturbed(f_rate=200.0)]  # 500 Hz: a period in T
     ctrl = gyro.dissertation_controller(DT)
     batch = jax.tree.map(lambda *a: jnp.stack(a), *plants)
-    mb = jax.vmap(lambda p: gyro.simulate_gyro(p, ctrl, t_final=2e-3).metrics)(batch)
+    mb = jax.vmap(lambda p: gyro.simulate_gyro(p, ctrl, t_final=T).metrics)(batch)
     for i, p in enumerate(plants):
-        mi = gyro.simulate_gyro(p, ctrl, t_final=2e-3).metrics
+        mi = gyro.simulate_gyro(p, ctrl, t_final=T).metrics
         for a, b in zip(jax.tree.leaves(mi), jax.tree.leaves(mb)):
             np.testing.assert_allclose(np.asarray(b)[i], np.asarray(a), rtol=1e-9, atol=1e-15)
     # halving dt changes the rate metrics by < 1 % (dt = 1e-7 is converged)
-    fine = gyro.simulate_gyro(plants[0], gyro.dissertation_controller(DT / 2), t_final=5e-3)
-    coarse = gyro.simulate_gyro(plants[0], ctrl, t_final=5e-3)
+    fine = gyro.simulate_gyro(plants[0], gyro.dissertation_controller(DT / 2), t_final=T,
+                              t_rate=1e-3)
+    coarse = gyro.simulate_gyro(plants[0], ctrl, t_final=T, t_rate=1e-3)
     np.testing.assert_allclose(fine.metrics.rate_rms_err, coarse.metrics.rate_rms_err, rtol=0.01)
     np.testing.assert_allclose(fine.metrics.rate_lag, coarse.metrics.rate_lag, rtol=0.01)
 
@@ -197,7 +202,7 @@ def test_gradients_forward_reverse_checkpoint_fd():
         tau, wo = jnp.exp(theta[0]), jnp.exp(theta[1])
         c = eqx.tree_at(lambda c: c.wo, ctrl, jnp.stack([ctrl.wo[0], wo]))
         est = gyro.RateEstimator(tau=tau, lead=theta[2] * tau)
-        m = gyro.simulate_gyro(plant, c, est, t_final=2.5e-3, t_rate=1e-3,
+        m = gyro.simulate_gyro(plant, c, est, t_final=T, t_rate=1e-3,
                                checkpoint=checkpoint).metrics
         return m.rate_rms_err**2
 
@@ -215,7 +220,7 @@ def test_gradients_forward_reverse_checkpoint_fd():
 
 def test_divergence_is_flagged_not_nan():
     bad = gyro.dissertation_controller(DT, b0=-0.8338 / 2e-9, u_limit=None)  # wrong sign of b0
-    m = _run(MEMSGyro(), controller=bad, t_final=1e-3).metrics
+    m = _run(MEMSGyro(), controller=bad, t_final=T).metrics
     assert bool(m.diverged)
     assert all(np.all(np.isfinite(np.asarray(v))) for v in jax.tree.leaves(m))
 
@@ -275,7 +280,7 @@ def test_autotune_cli_rate_spec(tmp_path):
     # the tuned estimator beats the dissertation's on the instantaneous error
     assert res["final"]["mean_rms_err_pct"] < res["dissertation"]["mean_rms_err_pct"]
     assert {"report.md", "loss.png", "rate.png"} <= {p.name for p in out.iterdir()}
-    assert "dissertation (tau 6.7e-5, 2 stages)" in (out / "report.md").read_text()
+    assert "| dissertation | 2 stages |" in (out / "report.md").read_text()
     bad = tmp_path / "bad.toml"
     bad.write_text("[gyro]\nframes = [50.0]\n")
     assert main(["autotune", str(bad), "--out", str(out)]) == 2
@@ -314,3 +319,50 @@ def test_readme_mems_block_runs_and_documents_the_rate_spec():
     toml = re.search(r"```toml\n(.*?)```", section, re.S).group(1)
     for k in GYRO_KEYS | NOISE_KEYS | EST_KEYS | TUNE_KEYS:
         assert re.search(rf"\b{k}\b", toml), k
+
+
+def test_new_values_do_not_recompile():
+    traces = []
+    ctrl = gyro.dissertation_controller(DT)
+
+    @eqx.filter_jit
+    def run(plant, ctrl, est):
+        traces.append(1)
+        return gyro.simulate_gyro(plant, ctrl, est, t_final=T).metrics
+
+    run(MEMSGyro(), ctrl, gyro.RateEstimator())
+    c2 = eqx.tree_at(lambda c: c.wo, ctrl, jnp.array([3e6, 1e7]))
+    run(MEMSGyro.perturbed(f_rate=123.0), c2, gyro.RateEstimator(tau=3e-5, lead=1e-5, phase=0.1))
+    assert len(traces) == 1
+    run(MEMSGyro(), ctrl, gyro.RateEstimator(stages=3))  # structure is static: a new trace
+    assert len(traces) == 2
+
+
+@pytest.mark.parametrize("x64", [True, False])
+def test_estimator_filter_matches_its_transfer_function(x64):
+    # the exactly discretized filter reproduces |F(jw)| of (1 + lead s) N(s) / (tau s + 1)^2, in
+    # float64 and float32 (the notch realization is scaled so that its expm is accurate)
+    tau, lead, b = 2e-5, 1e-5, 3e4
+    w2 = 2 * gyro.DRIVE_FREQUENCY
+    with jax.enable_x64(x64):
+        for notch in (False, True):
+            est = gyro.RateEstimator(tau=tau, lead=lead, notch=notch, notch_width=b)
+            Ad, Bd = est.discretize(DT)
+            for w in (1257.0, 5e4, w2):
+                n = 60000
+                t = jnp.arange(n) * DT
+                d = jnp.sin(w * t)
+
+                def body(z, dk, Ad=Ad, Bd=Bd, est=est):
+                    return jnp.sum(Ad * z, axis=1) + Bd * dk, est.output(z, dk)
+
+                _, y = jax.lax.scan(body, jnp.zeros(est.n_states, d.dtype), d)
+                tt, yy = np.asarray(t[n // 2:], float), np.asarray(y[n // 2:], float)
+                c = np.linalg.lstsq(np.stack([np.sin(w * tt), np.cos(w * tt)], 1), yy,
+                                    rcond=None)[0]
+                s = 1j * w
+                H = (1 + lead * s) / (tau * s + 1) ** 2
+                if notch:
+                    H *= (s * s + w2**2) / (s * s + b * s + w2**2)
+                # the ZOH input adds a half-sample delay: |H| is unchanged, the depth is ~1e-5
+                assert abs(np.hypot(*c) - abs(H)) < (2e-5 if x64 else 2e-4), (notch, w)

@@ -176,15 +176,17 @@ def _rate_report_md(res) -> str:
     lines = [f"# jadrc autotune report: {res['spec']} (MEMS rate estimator)", "",
              "Objective: mean over the runs of the mean-square instantaneous rate error after "
              f"t_rate; {res['iterations']} iterations in {res['wall_s']:.1f} s.", "",
-             "| estimator | " + " | ".join(res["params"]) + " | objective | mean RMS err. (%) "
-             "| max peak err. (%) | diverged runs |", "|---" * (len(res["params"]) + 5) + "|"]
-    rows = [("dissertation (tau 6.7e-5, 2 stages)", res["dissertation_params"],
-             res["dissertation"]),
-            ("initial", res["initial_params"], res["initial"]),
-            ("tuned", res["final_params"], res["final"])]
-    for name, params, summ in rows:
+             "| estimator | filter | " + " | ".join(res["params"]) + " | objective | mean RMS "
+             "err. (%) | max peak err. (%) | diverged runs |",
+             "|---" * (len(res["params"]) + 6) + "|"]
+    est = res["estimator"]
+    structure = f"{est['stages']} stages" + (" + notch" if est.get("notch") else "")
+    rows = [("dissertation", "2 stages", res["dissertation_params"], res["dissertation"]),
+            ("initial", structure, res["initial_params"], res["initial"]),
+            ("tuned", structure, res["final_params"], res["final"])]
+    for name, filt, params, summ in rows:
         vals = " | ".join(f"{params.get(k, float('nan')):.4g}" for k in res["params"])
-        lines.append(f"| {name} | {vals} | {summ['objective']:.4g} | "
+        lines.append(f"| {name} | {filt} | {vals} | {summ['objective']:.4g} | "
                      f"{summ['mean_rms_err_pct']:.3f} | {summ['max_peak_err_pct']:.3f} | "
                      f"{summ['diverged_runs']} |")
     lines += ["", "Per run (tuned | dissertation): RMS / peak instantaneous error in % of the "
@@ -224,7 +226,8 @@ def cmd_autotune_rate(args) -> int:
         from .plants import MEMSGyro
 
         fig, ax = plt.subplots(figsize=(6, 3.5))
-        ax.semilogy([h["cost"] for h in res["history"]], marker=".")
+        ax.semilogy([h["cost"] if h["cost"] is not None else float("nan")
+                     for h in res["history"]], marker=".")
         ax.set(xlabel="iteration", ylabel="mean-square rate error (rad/s)^2")
         ax.grid(alpha=0.3)
         fig.tight_layout()
@@ -239,7 +242,7 @@ def cmd_autotune_rate(args) -> int:
                         ("tuned", res["estimator"])):
             ctrl, est = problem.build({**res["estimator"], **e})
             r = gyro.simulate_gyro(plant, ctrl, est, t_final=spec.t_final, noise=problem.noise,
-                                   key=problem.keys[0], save_every=20, t_rate=spec.t_rate)
+                                   key=problem.keys[0], save_every=10, t_rate=spec.t_rate)
             t = np.asarray(r.t)
             if name == "dissertation":
                 ax.plot(t * 1e3, np.asarray(r.omega), "k", lw=1.2, label="actual")

@@ -119,32 +119,48 @@ class GyroNoise(eqx.Module):
 class RateEstimator(eqx.Module):
     """Demodulation of the ESO's Coriolis estimate (7.15)-(7.17), with optional extensions.
 
-    ``Omega_hat = F(-qhat sin(w t + phase) / (A w))``, ``F(s) = (1 + lead s) / (tau s + 1)^N``.
-    The dissertation's estimator is ``tau = 6.7e-5``, ``stages = N = 2``, ``lead = 0``,
-    ``phase = 0``.  ``zeta_y`` and ``wy`` are the *model* values used in (7.15) (nominal, also
-    when the plant is perturbed).  ``tau``, ``lead``, ``phase`` are array leaves (tunable);
-    ``stages`` is static.
+    ``Omega_hat = F(-qhat sin(w t + phase) / (A w))`` with
+    ``F(s) = N(s) (1 + lead s) / (tau s + 1)^stages``.  ``N(s)`` is 1, or with
+    ``notch=True`` the notch ``(s^2 + (2w)^2) / (s^2 + notch_width s + (2w)^2)`` at twice the
+    drive frequency, where demodulation puts the quadrature term and the rate's own image
+    (7.13): it removes them without the LPF's lag, so ``tau`` can be small.  The dissertation's
+    estimator is ``tau = 6.7e-5``, ``stages = 2``, ``lead = 0``, ``phase = 0``, no notch.
+    ``zeta_y`` and ``wy`` are the *model* values used in (7.15) (nominal, also when the plant is
+    perturbed).  ``tau``, ``lead`` (s), ``phase`` (rad), ``notch_width`` (rad/s) are array
+    leaves (tunable); ``stages`` and ``notch`` are static.  The filter is discretized exactly
+    for its input held over each sample.
     """
 
     tau: jax.Array
     lead: jax.Array
     phase: jax.Array
+    notch_width: jax.Array
     amplitude: jax.Array
     omega: jax.Array
     zeta_y: jax.Array
     wy: jax.Array
     stages: int = eqx.field(static=True)
+    notch: bool = eqx.field(static=True)
 
-    def __init__(self, tau=6.7e-5, stages=2, lead=0.0, phase=0.0, amplitude=DRIVE_AMPLITUDE,
-                 omega=DRIVE_FREQUENCY, zeta_y=3.125e-4, wy=80864.6):
+    def __init__(self, tau=6.7e-5, stages=2, lead=0.0, phase=0.0, notch=False,
+                 notch_width=2e4, amplitude=DRIVE_AMPLITUDE, omega=DRIVE_FREQUENCY,
+                 zeta_y=3.125e-4, wy=80864.6):
         self.tau = as_param("tau", tau, positive=True)
         self.lead = as_param("lead", lead)
         self.phase = as_param("phase", phase)
+        self.notch_width = as_param("notch_width", notch_width, positive=True)
         self.amplitude = as_param("amplitude", amplitude, positive=True)
         self.omega = as_param("omega", omega, positive=True)
         self.zeta_y = as_param("zeta_y", zeta_y)
         self.wy = as_param("wy", wy, positive=True)
         self.stages = check_positive_int("stages", stages)
+        if not isinstance(notch, bool):
+            raise ValueError(f"notch must be True or False, got {notch!r}")
+        self.notch = notch
+
+    @property
+    def n_states(self):
+        return self.stages + (2 if self.notch else 0)
 
     def qhat(self, xhat_sense):
         """(7.15) from the sense ESO's ``[yhat, yhat', fhat]``."""
@@ -154,23 +170,47 @@ class RateEstimator(eqx.Module):
     def demodulate(self, t, qhat):
         return -qhat * jnp.sin(self.omega * t + self.phase) / (self.amplitude * self.omega)
 
-    def discretize(self, dt):
-        """``(Ad, Bd)`` of the filter chain ``tau z_i' = z_(i-1) - z_i`` (``z_0 = d`` held)."""
-        N = self.stages
+    def _continuous(self):
+        """``(A, B)`` of the filter state ``[notch x1, x2 (if any), z_1..z_N]`` driven by d."""
+        N, K = self.stages, self.n_states
         dtype = jnp.result_type(float)
         a = 1.0 / self.tau
-        M = jnp.zeros((N + 1, N + 1), dtype)
-        idx = jnp.arange(N)
-        M = M.at[idx, idx].set(-a)
-        M = M.at[idx[1:], idx[:-1]].set(a)
-        M = M.at[0, N].set(a)
+        A = jnp.zeros((K, K), dtype)
+        B = jnp.zeros((K,), dtype)
+        o = 0
+        if self.notch:
+            # x2 = b s / (s^2 + b s + w^2) d (balanced, scaled by b: every entry of A dt is
+            # small, so the matrix exponential is accurate in float32); notch output d - x2
+            w = 2 * self.omega
+            b = self.notch_width
+            A = A.at[0, 1].set(w).at[1, 0].set(-w).at[1, 1].set(-b)
+            B = B.at[1].set(b)
+            o = 2
+            A = A.at[o, 1].set(-a)  # z_1' = a (d - x2 - z_1)
+        idx = o + jnp.arange(N)
+        A = A.at[idx, idx].set(-a)
+        A = A.at[idx[1:], idx[:-1]].set(a)
+        B = B.at[o].set(a)
+        return A, B
+
+    def discretize(self, dt):
+        """``(Ad, Bd)``: the exact discretization of the filter for ``d`` held over ``dt``."""
+        A, B = self._continuous()
+        K = self.n_states
+        M = jnp.zeros((K + 1, K + 1), A.dtype).at[:K, :K].set(A).at[:K, K].set(B)
         E = jax.scipy.linalg.expm(M * dt)
-        return E[:N, :N], E[:N, N]
+        return E[:K, :K], E[:K, K]
 
     def output(self, z, d):
-        """``Omega_hat = z_N + lead z_N'``."""
-        prev = d if self.stages == 1 else z[-2]
-        return z[-1] + self.lead * (prev - z[-1]) / self.tau
+        """``Omega_hat = z_N + lead z_N'`` (``z_0`` the notch output or ``d``)."""
+        zl = z[2:] if self.notch else z
+        if self.stages > 1:
+            prev = zl[-2]
+        elif self.notch:
+            prev = d - z[1]
+        else:
+            prev = d
+        return zl[-1] + self.lead * (prev - zl[-1]) / self.tau
 
 
 class GyroMetrics(eqx.Module):
@@ -225,15 +265,17 @@ class GyroResult(eqx.Module):
 def simulate_gyro(plant: MEMSGyro, controller: DDC, estimator: RateEstimator | None = None, *,
                   t_final=0.1, noise: GyroNoise | None = None, key=None, save_every=None,
                   checkpoint=False, t_drive=1e-3, t_rate=2.5e-3, sense_open=False,
-                  amplitude=DRIVE_AMPLITUDE, omega=DRIVE_FREQUENCY, unroll=4):
+                  amplitude=DRIVE_AMPLITUDE, omega=DRIVE_FREQUENCY, unroll=1):
     """Simulate the gyroscope loop over ``[0, t_final)`` at the controller's sample time.
 
     ``save_every``: keep every k-th sample of the trajectories (None: metrics only, O(1)
     memory).  ``sense_open=True`` applies ``us = 0`` (the uncontrolled sense axis, the reference
     of the sense residual).  ``amplitude``, ``omega``: the drive reference ``A cos(w t)``.
     ``t_drive``, ``t_rate``: start of the drive / sense and of the rate metrics windows.
-    Works under ``jit``, ``vmap`` (over plant, controller, estimator, noise pytrees) and
-    ``grad``.
+    ``unroll``: scan unrolling (4 runs ~10 % faster but compiles twice as long).  The number of
+    samples (``t_final / dt``), ``save_every`` and the structure of the pytrees are static (a
+    new value compiles); every numeric parameter is a traced leaf.  Works under ``jit``,
+    ``vmap`` (over plant, controller, estimator, noise pytrees) and ``grad``.
     """
     if not isinstance(controller, DDC) or controller.orders != (2, 2):
         raise ValueError("controller must be a 2-loop jadrc.DDC of orders (2, 2) (drive, sense), "
@@ -283,7 +325,7 @@ def _simulate_gyro(plant, controller, est, noise, key, t_drive, t_rate, A, w, *,
     x0 = plant.initial_state()
     cs0 = controller.init(jnp.zeros((2,), dtype),
                           r0=jnp.stack([jnp.stack([A, 0.0 * A, -A * w**2]), jnp.zeros(3, dtype)]))
-    z0 = jnp.zeros((est.stages,), dtype)
+    z0 = jnp.zeros((est.n_states,), dtype)
     zero = jnp.zeros((), dtype)
     acc0 = dict(amp=zero, track=zero, ypk=zero, ysq=zero, ny=zero, epk=zero, esq=zero,
                 ne=zero, G=jnp.zeros((3, 3), dtype), h=jnp.zeros((3,), dtype),
@@ -310,8 +352,8 @@ def _simulate_gyro(plant, controller, est, noise, key, t_drive, t_rate, A, w, *,
         om_hat = est.output(z, d)
         z_new = jnp.sum(Ad * z, axis=1) + Bd * d  # (a tiny dot is slower on CPU)
         x_new = _rk4(lambda tt, xx: plant.dynamics(tt, xx, u, wk), x, t, dt)
-        ok = jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.abs(x_new) < bound) & jnp.all(
-            jnp.isfinite(u))
+        ok = (jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.abs(x_new) < bound)
+              & jnp.all(jnp.isfinite(u)) & jnp.all(jnp.isfinite(z_new)))
         active = valid & ~div
         newly = active & ~ok
         keep = active & ok

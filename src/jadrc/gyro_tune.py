@@ -2,17 +2,19 @@
 
 A spec with a ``[gyro]`` table (``tuning/mems_rate.toml``) names the runs (rate frequencies x
 plants, :func:`jadrc.gyro.simulate_gyro` with the noise of :class:`jadrc.gyro.GyroNoise`), the
-initial estimator (the dissertation's: ``tau = 6.7e-5``, 2 stages, no lead, no phase
-correction, sense ``wo = 2e7``) and a ``[tune]`` table: which of ``tau``, ``lead``, ``phase``,
-``wo_sense``, ``wc_sense`` to tune, their bounds, the optimizer's iterations and step.
+initial estimator (default the dissertation's: ``tau = 6.7e-5``, 2 stages, no lead, no phase
+correction, no notch, sense ``wo = 2e7``) and a ``[tune]`` table: which of ``tau``, ``lead``,
+``phase``, ``notch_width``, ``wo_sense``, ``wc_sense`` to tune, their bounds, the optimizer's
+iterations and step.
 
 Objective: the mean over all runs of the mean-square *instantaneous* rate error
 ``(Omega_hat - Omega)^2`` for ``t >= t_rate`` (a diverged run costs ``diverged_penalty``).
-``tau``, ``wo_sense`` and ``wc_sense`` are optimized in log space, ``lead`` (in units of
-``tau``, i.e. ``lead = lead_ratio tau`` is what is tuned) and ``phase`` (rad) linearly; Adam
-with a cosine-decayed step (to 10 %) and a projection onto the bounds.  The gradient is taken
-in forward mode (one tangent per tuned parameter; as exact as the reverse pass and cheaper for
-a handful of parameters).   The runs are one ``vmap``.
+``tau``, ``notch_width``, ``wo_sense`` and ``wc_sense`` are optimized in log space; ``lead``
+(in units of ``tau``: the filter's zero is at ``lead * tau`` seconds) and ``phase`` (rad)
+linearly.  Adam with a cosine-decayed step (to 10 %) and a projection onto the bounds; a
+non-finite candidate is rejected (half the step back).  The gradient is taken in forward mode
+(one tangent per tuned parameter; as exact as the reverse pass and cheaper for a handful of
+parameters).  The runs are one ``vmap``.
 """
 
 from __future__ import annotations
@@ -31,20 +33,21 @@ import numpy as np
 from . import gyro
 from .plants.mems import MEMSGyro
 
-__all__ = ["RateTuneSpec", "load_rate_spec", "parse_rate_spec", "RateProblem", "autotune_rate",
-           "is_rate_spec", "PARAMS"]
+__all__ = ["build", "RateTuneSpec", "load_rate_spec", "parse_rate_spec", "RateProblem",
+           "autotune_rate", "is_rate_spec", "PARAMS"]
 
 #: tunable names -> (log-space?, default bounds)
 PARAMS = {"tau": (True, (1e-6, 1e-2)), "wo_sense": (True, (1e5, 1e9)),
           "wc_sense": (True, (1e4, 1e7)), "lead": (False, (0.0, 4.0)),
-          "phase": (False, (-0.5, 0.5))}
+          "phase": (False, (-0.5, 0.5)), "notch_width": (True, (1e2, 1e6))}
 #: the estimator of §7.5
 DISSERTATION = {"tau": 6.7e-5, "stages": 2, "lead": 0.0, "phase": 0.0, "wo_sense": 2e7,
-                "wc_sense": 5e5}
+                "wc_sense": 5e5, "notch": False, "notch_width": 2e4}
+STATIC = ("stages", "notch")
 GYRO_KEYS = {"dt", "t_final", "t_rate", "frates", "plants", "u_limit", "noise", "estimator",
              "seed"}
 NOISE_KEYS = {"units", "psd_drive", "psd_sense", "psd_meas", "scale"}
-EST_KEYS = {"tau", "stages", "lead", "phase", "wo_sense", "wc_sense"}
+EST_KEYS = {"tau", "stages", "lead", "phase", "wo_sense", "wc_sense", "notch", "notch_width"}
 TUNE_KEYS = {"params", "iterations", "learning_rate", "bounds", "diverged_penalty"}
 PLANTS = ("nominal", "perturbed")
 
@@ -138,9 +141,14 @@ def parse_rate_spec(data: dict, source="<spec>") -> RateTuneSpec:
                 if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                     raise ValueError(f"gyro.estimator.stages must be an integer >= 1, got {v!r}")
                 s.estimator["stages"] = v
+            elif k == "notch":
+                if not isinstance(v, bool):
+                    raise ValueError(f"gyro.estimator.notch must be true or false, got {v!r}")
+                s.estimator["notch"] = v
             else:
                 s.estimator[k] = _num(f"gyro.estimator.{k}", v,
-                                      positive=k in ("tau", "wo_sense", "wc_sense"))
+                                      positive=k in ("tau", "wo_sense", "wc_sense",
+                                                     "notch_width"))
     t = data.get("tune", {})
     _keys("[tune]", t, TUNE_KEYS)
     if "params" in t:
@@ -187,6 +195,21 @@ def load_rate_spec(path) -> RateTuneSpec:
     return parse_rate_spec(data, str(path))
 
 
+def build(e, dt=1e-7, u_limit=100.0):
+    """``(controller, estimator)`` from estimator values ``e`` (the keys of ``[gyro.estimator]``,
+    e.g. ``result.json``'s ``"estimator"``; ``lead`` in units of ``tau``): the dissertation's
+    DDC with the sense loop's ``wc_sense`` / ``wo_sense``, and the :class:`RateEstimator`."""
+    e = {**DISSERTATION, **e}
+    ctrl = gyro.dissertation_controller(dt, u_limit=u_limit)
+    wc = jnp.stack([ctrl.wc[0], jnp.asarray(e["wc_sense"], ctrl.wc.dtype)])
+    wo = jnp.stack([ctrl.wo[0], jnp.asarray(e["wo_sense"], ctrl.wo.dtype)])
+    ctrl = eqx.tree_at(lambda c: (c.wc, c.wo), ctrl, (wc, wo))
+    est = gyro.RateEstimator(tau=e["tau"], stages=int(e["stages"]), lead=e["lead"] * e["tau"],
+                             phase=e["phase"], notch=bool(e["notch"]),
+                             notch_width=e["notch_width"])
+    return ctrl, est
+
+
 class RateProblem:
     """The objective of a :class:`RateTuneSpec` over normalized coordinates ``z``."""
 
@@ -230,13 +253,7 @@ class RateProblem:
 
     def build(self, e):
         """``(controller, estimator)`` for estimator values ``e`` (numbers or tracers)."""
-        ctrl = gyro.dissertation_controller(self.spec.dt, u_limit=self.spec.u_limit)
-        wc = jnp.stack([ctrl.wc[0], jnp.asarray(e["wc_sense"], ctrl.wc.dtype)])
-        wo = jnp.stack([ctrl.wo[0], jnp.asarray(e["wo_sense"], ctrl.wo.dtype)])
-        ctrl = eqx.tree_at(lambda c: (c.wc, c.wo), ctrl, (wc, wo))
-        est = gyro.RateEstimator(tau=e["tau"], stages=e["stages"], lead=e["lead"] * e["tau"],
-                                 phase=e["phase"])
-        return ctrl, est
+        return build(e, self.spec.dt, self.spec.u_limit)
 
     def _metrics(self, e, *, checkpoint):
         ctrl, est = self.build(e)
@@ -270,16 +287,16 @@ class RateProblem:
 
     def evaluate(self, params):
         """Per-run metrics (numpy) for estimator values ``params`` (any of the tuned names and
-        ``stages``; the rest from the spec).  One compilation per ``stages``."""
+        ``stages`` / ``notch``; the rest from the spec).  One compilation per structure."""
         e = dict(self.spec.estimator)
         e.update(params)
-        stages = int(e.pop("stages"))
+        static = tuple((k, e.pop(k)) for k in STATIC)
         vals = {k: jnp.asarray(float(v), jnp.result_type(float)) for k, v in e.items()}
-        return jax.tree.map(np.asarray, self._eval(vals, stages))
+        return jax.tree.map(np.asarray, self._eval(vals, static))
 
     @eqx.filter_jit
-    def _eval(self, vals, stages):
-        return self._metrics({**vals, "stages": stages}, checkpoint=False)
+    def _eval(self, vals, static):
+        return self._metrics({**vals, **dict(static)}, checkpoint=False)
 
 
 def _summary(problem, m):
@@ -316,18 +333,33 @@ def autotune_rate(spec: RateTuneSpec, *, progress=False):
     history = []
     best = (math.inf, z)
     J0 = None
+    prev = None  # (z, optimizer state) of the last finite point
+    rejected = 0
     for it in range(spec.iterations + 1):
         J, g, _ = problem.value_and_grad(z)
         if J0 is None:
             J0 = J
-        history.append({"iteration": it, "cost": J, "params": problem.params(z)})
+        ok = math.isfinite(J) and bool(np.all(np.isfinite(g)))
+        history.append({"iteration": it, "cost": J if ok else None, "params": problem.params(z),
+                        "rejected": not ok})
         if progress:
-            print(f"  [{it:3d}] mse {J:.4e} (rms {math.sqrt(J):.4g} rad/s) "
-                  + " ".join(f"{k}={v:.4g}" for k, v in problem.params(z).items()), flush=True)
+            print(f"  [{it:3d}] mse {J:.4e} (rms {math.sqrt(J) if J >= 0 else J:.4g} rad/s) "
+                  + " ".join(f"{k}={v:.4g}" for k, v in problem.params(z).items())
+                  + ("" if ok else "  rejected: not finite, half the step back"), flush=True)
+        if not ok:
+            # a non-finite candidate (a diverged loop that escaped the freeze, an overflow):
+            # go back halfway towards the last finite point
+            rejected += 1
+            if prev is None or rejected > 5 or it == spec.iterations:
+                break
+            z = problem.project(0.5 * (z + prev[0]))
+            continue
+        rejected = 0
         if J < best[0]:
             best = (J, z)
-        if it == spec.iterations or not np.all(np.isfinite(g)):
+        if it == spec.iterations:
             break
+        prev = (z, state)
         upd, state = opt.update(jnp.asarray(g), state, z)
         z = problem.project(optax.apply_updates(z, upd))
     wall = time.perf_counter() - t0
