@@ -237,7 +237,7 @@ def cmd_autotune_rate(args) -> int:
         f_hi = max(spec.frates)
         plant = MEMSGyro.perturbed(f_rate=f_hi) if "perturbed" in spec.plants else \
             MEMSGyro(f_rate=f_hi)
-        fig, ax = plt.subplots(figsize=(7, 3.8))
+        fig, (ax, ax2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
         for name, e in (("dissertation", res["dissertation_params"]),
                         ("tuned", res["estimator"])):
             ctrl, est = problem.build({**res["estimator"], **e})
@@ -247,11 +247,15 @@ def cmd_autotune_rate(args) -> int:
             if name == "dissertation":
                 ax.plot(t * 1e3, np.asarray(r.omega), "k", lw=1.2, label="actual")
             ax.plot(t * 1e3, np.asarray(r.omega_hat), lw=0.8, label=f"estimate, {name}")
-        ax.set(xlabel="time (ms)", ylabel="Omega (rad/s)",
+            late = t >= spec.t_rate
+            ax2.plot(t[late] * 1e3, np.asarray(r.omega_hat - r.omega)[late], lw=0.8, label=name)
+        ax.set(ylabel="Omega (rad/s)",
                title=f"{f_hi:g} Hz, {'perturbed' if 'perturbed' in spec.plants else 'nominal'}"
                " plant")
-        ax.legend(fontsize=8)
-        ax.grid(alpha=0.3)
+        ax2.set(xlabel="time (ms)", ylabel="estimate - actual (rad/s)")
+        for a in (ax, ax2):
+            a.legend(fontsize=8)
+            a.grid(alpha=0.3)
         fig.tight_layout()
         _io.atomic_savefig(fig, out / "rate.png", dpi=110)
         plt.close(fig)
