@@ -50,11 +50,13 @@ def make_noise(kind):
 
 
 def settle_time(t, err, tol):
-    """First time after which ``|err|`` stays below ``tol`` (NaN if it never does)."""
+    """First time after which ``|err|`` stays below ``tol`` (NaN if it does not for the last
+    2 % of the run)."""
     bad = np.nonzero(np.abs(err) >= tol)[0]
     if len(bad) == 0:
         return float(t[0])
-    return float(t[bad[-1] + 1]) if bad[-1] + 1 < len(t) else float("nan")
+    i = bad[-1] + 1
+    return float(t[i]) if i < len(t) - max(1, len(t) // 50) else float("nan")
 
 
 def run(frate, variation, *, noise="literal", dt=1e-7, t_final=0.1, save_every=10, seed=0,
@@ -178,6 +180,10 @@ def save_run(res, metrics, tag, out, *, with_figures=True):
         figures(res, tag, metrics["frate"], metrics["variation"], out)
 
 
+def _ms(t):
+    return "never" if not np.isfinite(t) else f"{1e3 * t:.2f}"
+
+
 def table(rows):
     lines = ["| f_rate | plant | noise | drive amp. err. after 1 ms (% of A) | amp. within 1 % "
              "from (ms) | sense residual (% of uncontrolled) | rate amp. err. (%) | rate lag "
@@ -186,7 +192,7 @@ def table(rows):
     for r in rows:
         lines.append(
             f"| {r['frate']} Hz | {r['variation']} | {r['noise']} | "
-            f"{r['drive_amp_err_pct']:.3f} | {1e3 * r['drive_amp_within_1pct_from_s']:.2f} | "
+            f"{r['drive_amp_err_pct']:.3f} | {_ms(r['drive_amp_within_1pct_from_s'])} | "
             f"{r['sense_residual_pct']:.4f} | {r['rate_amp_err_pct']:+.2f} | "
             f"{r['rate_lag_rad']:.3f} / {r['rate_lag_ms']:.3f} | {r['rate_peak_err_pct']:.2f} | "
             f"{r['rate_rms_err_pct']:.2f} | {max(r['u_peak_after_1ms']):.1f} |")
@@ -230,7 +236,7 @@ def main(argv=None):
         save_run(res, m, tag, out, with_figures=not args.no_figures)
         rows.append(m)
         print(f"{tag}: drive amp err {m['drive_amp_err_pct']:.3f} % (within 1 % from "
-              f"{1e3 * m['drive_amp_within_1pct_from_s']:.2f} ms), sense residual "
+              f"{_ms(m['drive_amp_within_1pct_from_s'])} ms), sense residual "
               f"{m['sense_residual_pct']:.4f} %, rate amp err {m['rate_amp_err_pct']:+.2f} %, lag "
               f"{m['rate_lag_rad']:.3f} rad, peak inst. err {m['rate_peak_err_pct']:.2f} %, RMS "
               f"{m['rate_rms_err_pct']:.2f} % ({m['steps']} steps in {m['wall_s']:.1f} s)")

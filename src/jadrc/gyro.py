@@ -49,6 +49,7 @@ __all__ = ["GyroNoise", "RateEstimator", "GyroMetrics", "GyroResult", "simulate_
 DRIVE_AMPLITUDE = 50.0
 DRIVE_FREQUENCY = 84194.7
 NOISE_UNITS = ("physical", "literal")
+GROUP = 10  # samples per innermost scan (short inner loops run faster on CPU here)
 
 
 def dissertation_controller(dt=1e-7, *, wc=(4.95e5, 5e5), wo=(2.45e6, 2e7), b0=None,
@@ -332,14 +333,15 @@ def _simulate_gyro(plant, controller, est, noise, key, t_drive, t_rate, A, w, *,
                 upk=jnp.zeros((2,), dtype), upk2=jnp.zeros((2,), dtype))
     carry0 = (x0, cs0, z0, acc0, jnp.array(False))
 
-    def step(carry, k):
+    def step(carry, inp):
+        k, wv = inp
         x, cs, z, acc, div = carry
         t = k.astype(dtype) * dt
         valid = k < steps
         c, s = jnp.cos(w * t), jnp.sin(w * t)
         r = jnp.stack([jnp.stack([A * c, -A * w * s, -A * w**2 * c]), jnp.zeros(3, dtype)])
         if noise is not None:
-            wk, vk = noise.sample(key, k, dt)
+            wk, vk = wv
         else:
             wk, vk = jnp.zeros((2,), dtype), zero
         y_meas = jnp.stack([x[0], x[2] + vk])
@@ -396,20 +398,29 @@ def _simulate_gyro(plant, controller, est, noise, key, t_drive, t_rate, A, w, *,
                        q=plant.coriolis_quadrature(t, x), qhat=qh, xhat=xh)
         return (x_next, cs_next, z_next, acc, div | newly), out
 
-    if save_every is not None:
-        block = save_every
-    elif checkpoint:
+    # blocks of samples: the noise of a block is drawn at once, vectorized over its sample
+    # indices (sample k still comes from fold_in(key, k)); saved outputs are every save_every-th
+    # sample of a block; under checkpoint a block of ~sqrt(T) samples is rematerialized
+    if checkpoint:
         block = max(1, int(math.ceil(math.sqrt(steps))))
     else:
-        block = min(steps, 10000)
+        block = min(steps, 10000 if save_every is None else 2000)
+    block = (save_every or GROUP) * max(1, -(-block // (save_every or GROUP)))
     n_blocks = -(-steps // block)
     ks = jnp.arange(n_blocks * block).reshape((n_blocks, block))
 
     def run_block(carry, kb):
-        carry, outs = jax.lax.scan(step, carry, kb, unroll=unroll)
-        if outs is not None:
-            outs = jax.tree.map(lambda a: a[0], outs)
-        return carry, outs
+        wv = None
+        if noise is not None:
+            wv = jax.vmap(lambda k: noise.sample(key, k, dt))(kb)
+        g = save_every if save_every is not None else GROUP
+
+        def group(c, inp):  # g samples; with save_every, the first one's outputs kept
+            c, o = jax.lax.scan(step, c, inp, unroll=unroll)
+            return c, None if o is None else jax.tree.map(lambda a: a[0], o)
+
+        split = jax.tree.map(lambda a: a.reshape((-1, g) + a.shape[1:]), (kb, wv))
+        return jax.lax.scan(group, carry, split)
 
     if checkpoint:
         run_block = jax.checkpoint(run_block)
@@ -427,7 +438,7 @@ def _simulate_gyro(plant, controller, est, noise, key, t_drive, t_rate, A, w, *,
     if outs is None:
         return GyroResult(None, None, None, None, None, None, None, None, None, None, metrics)
     n_save = -(-steps // save_every)
-    outs = jax.tree.map(lambda a: a[:n_save], outs)
+    outs = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:])[:n_save], outs)
     return GyroResult(t=outs["t"], x=outs["x"], y_meas=outs["y_meas"], rx=outs["rx"],
                       u=outs["u"], omega=outs["omega"], omega_hat=outs["omega_hat"],
                       q=outs["q"], qhat=outs["qhat"], xhat=outs["xhat"], metrics=metrics)
