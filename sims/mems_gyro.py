@@ -188,7 +188,7 @@ def table(rows):
     lines = ["| f_rate | plant | noise | drive amp. err. after 1 ms (% of A) | amp. within 1 % "
              "from (ms) | sense residual (% of uncontrolled) | rate amp. err. (%) | rate lag "
              "(rad / ms) | rate peak inst. err. after 2.5 ms (%) | rate RMS err. (%) | max "
-             "abs u after 1 ms |", "|---" * 10 + "|"]
+             "abs u after 1 ms |", "|---" * 11 + "|"]
     for r in rows:
         lines.append(
             f"| {r['frate']} Hz | {r['variation']} | {r['noise']} | "
