@@ -166,8 +166,10 @@ def _report_md(spec, res, problem) -> str:
 def _is_rate_spec(path) -> bool:
     import tomllib
 
+    from .gyro_tune import is_rate_spec
+
     try:
-        return "gyro" in tomllib.loads(Path(path).read_text())
+        return is_rate_spec(tomllib.loads(Path(path).read_text()))
     except (OSError, tomllib.TOMLDecodeError):
         return False  # load_spec reports it
 
@@ -204,7 +206,7 @@ def cmd_autotune_rate(args) -> int:
     import numpy as np
 
     from . import _io, gyro
-    from .gyro_tune import autotune_rate, load_rate_spec
+    from .gyro_tune import RateProblem, autotune_rate, load_rate_spec
 
     spec = load_rate_spec(args.spec)
     if args.iterations is not None:
@@ -213,7 +215,8 @@ def cmd_autotune_rate(args) -> int:
         spec.iterations = args.iterations
     if args.seed is not None:
         spec.seed = args.seed
-    res = autotune_rate(spec, progress=not args.quiet)
+    problem = RateProblem(spec)
+    res = autotune_rate(spec, progress=not args.quiet, problem=problem)
     out = Path(args.out)
     _io.atomic_write_json(out / "result.json", res)
     if not args.no_figures:
@@ -222,7 +225,6 @@ def cmd_autotune_rate(args) -> int:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        from .gyro_tune import RateProblem
         from .plants import MEMSGyro
 
         fig, ax = plt.subplots(figsize=(6, 3.5))
@@ -233,7 +235,6 @@ def cmd_autotune_rate(args) -> int:
         fig.tight_layout()
         _io.atomic_savefig(fig, out / "loss.png", dpi=110)
         plt.close(fig)
-        problem = RateProblem(spec)
         f_hi = max(spec.frates)
         plant = MEMSGyro.perturbed(f_rate=f_hi) if "perturbed" in spec.plants else \
             MEMSGyro(f_rate=f_hi)
@@ -266,8 +267,8 @@ def cmd_autotune_rate(args) -> int:
           f"{', '.join(f'{k}={v:.4g}' for k, v in res['final_params'].items())}; mean RMS error "
           f"{d['mean_rms_err_pct']:.3f} % (dissertation) -> {f['mean_rms_err_pct']:.3f} %, max "
           f"peak {d['max_peak_err_pct']:.3f} % -> {f['max_peak_err_pct']:.3f} % "
-          f"({res['wall_s']:.1f} s); wrote {out}/")
-    return 0
+          f"({res['wall_s']:.1f} s){' [interrupted]' if res['interrupted'] else ''}; wrote {out}/")
+    return 130 if res["interrupted"] else 0
 
 
 def cmd_autotune(args) -> int:
@@ -468,6 +469,9 @@ def build_parser():
         format_keys("[tune.robust.vary.<plant parameter>]", VARY_KEYS),
         format_keys("[tune.baselines]", BASELINE_KEYS),
         "Outputs in --out: result.json, report.md, loss.png, responses.png, tradeoff.png.",
+        "A spec with a [gyro] table tunes the MEMS gyroscope's rate estimator instead",
+        "(tuning/mems_rate.toml; keys in the README, MEMS gyroscope; outputs result.json,",
+        "report.md, loss.png, rate.png; the dissertation's estimator is the baseline).",
         "Exit codes: 0 ok, 2 bad input, 130 interrupted (best result so far written)."])
     a = sub.add_parser(
         "autotune", help="tune ADRC parameters by gradients through the closed loop",

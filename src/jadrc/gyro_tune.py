@@ -319,11 +319,13 @@ def _summary(problem, m):
             "diverged_runs": int(sum(r["diverged"] for r in rows))}
 
 
-def autotune_rate(spec: RateTuneSpec, *, progress=False):
-    """Run the optimizer; returns a JSON-ready dict (initial, final, history, summaries)."""
+def autotune_rate(spec: RateTuneSpec, *, progress=False, problem: RateProblem | None = None):
+    """Run the optimizer; returns a JSON-ready dict (initial, final, history, summaries).
+    ``problem``: the spec's :class:`RateProblem` if the caller already has one."""
     import optax
 
-    problem = RateProblem(spec)
+    if problem is None:
+        problem = RateProblem(spec)
     init = {k: spec.estimator[k] for k in problem.names}
     z = problem.project(problem.z_of(init))
     sched = optax.cosine_decay_schedule(spec.learning_rate, max(spec.iterations, 1), alpha=0.1)
@@ -333,35 +335,39 @@ def autotune_rate(spec: RateTuneSpec, *, progress=False):
     history = []
     best = (math.inf, z)
     J0 = None
-    prev = None  # (z, optimizer state) of the last finite point
+    prev = None  # the last finite point
     rejected = 0
-    for it in range(spec.iterations + 1):
-        J, g, _ = problem.value_and_grad(z)
-        if J0 is None:
-            J0 = J
-        ok = math.isfinite(J) and bool(np.all(np.isfinite(g)))
-        history.append({"iteration": it, "cost": J if ok else None, "params": problem.params(z),
-                        "rejected": not ok})
-        if progress:
-            print(f"  [{it:3d}] mse {J:.4e} (rms {math.sqrt(J) if J >= 0 else J:.4g} rad/s) "
-                  + " ".join(f"{k}={v:.4g}" for k, v in problem.params(z).items())
-                  + ("" if ok else "  rejected: not finite, half the step back"), flush=True)
-        if not ok:
-            # a non-finite candidate (a diverged loop that escaped the freeze, an overflow):
-            # go back halfway towards the last finite point
-            rejected += 1
-            if prev is None or rejected > 5 or it == spec.iterations:
+    interrupted = False
+    try:
+        for it in range(spec.iterations + 1):
+            J, g, _ = problem.value_and_grad(z)
+            if J0 is None:
+                J0 = J
+            ok = math.isfinite(J) and bool(np.all(np.isfinite(g)))
+            history.append({"iteration": it, "cost": J if ok else None, "params": problem.params(z),
+                            "rejected": not ok})
+            if progress:
+                print(f"  [{it:3d}] mse {J:.4e} (rms {math.sqrt(J) if J >= 0 else J:.4g} rad/s) "
+                      + " ".join(f"{k}={v:.4g}" for k, v in problem.params(z).items())
+                      + ("" if ok else "  rejected: not finite, half the step back"), flush=True)
+            if not ok:
+                # a non-finite candidate (a diverged loop that escaped the freeze, an overflow):
+                # go back halfway towards the last finite point
+                rejected += 1
+                if prev is None or rejected > 5 or it == spec.iterations:
+                    break
+                z = problem.project(0.5 * (z + prev))
+                continue
+            rejected = 0
+            if J < best[0]:
+                best = (J, z)
+            if it == spec.iterations:
                 break
-            z = problem.project(0.5 * (z + prev[0]))
-            continue
-        rejected = 0
-        if J < best[0]:
-            best = (J, z)
-        if it == spec.iterations:
-            break
-        prev = (z, state)
-        upd, state = opt.update(jnp.asarray(g), state, z)
-        z = problem.project(optax.apply_updates(z, upd))
+            prev = z
+            upd, state = opt.update(jnp.asarray(g), state, z)
+            z = problem.project(optax.apply_updates(z, upd))
+    except KeyboardInterrupt:  # keep the best so far (the CLI exits 130)
+        interrupted = True
     wall = time.perf_counter() - t0
     final = problem.params(best[1])
     m_init = problem.evaluate(init)
@@ -370,6 +376,7 @@ def autotune_rate(spec: RateTuneSpec, *, progress=False):
     return {"spec": spec.source, "params": list(problem.names), "initial_params": init,
             "final_params": final, "initial_cost": J0, "final_cost": best[0],
             "wall_s": wall, "iterations": len(history) - 1, "history": history,
+            "interrupted": interrupted,
             "initial": _summary(problem, m_init), "final": _summary(problem, m_final),
             "dissertation": _summary(problem, m_diss),
             "estimator": {**spec.estimator, **final}, "dissertation_params": dict(DISSERTATION),
