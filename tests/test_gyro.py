@@ -243,17 +243,17 @@ def _spec(**tune):
 
 
 def test_rate_spec_errors():
-    with pytest.raises(ValueError, match=r"\[gyro\]: unknown key\(s\) dtt"):
+    with pytest.raises(ValueError, match=r"gyro.dtt: unknown key; allowed: dt, estimator"):
         parse_rate_spec({"gyro": {"dtt": 1e-7}})
-    with pytest.raises(ValueError, match="gyro.t_rate=0.01 must be below"):
+    with pytest.raises(ValueError, match="gyro.t_rate: must be below gyro.t_final = 0.005"):
         parse_rate_spec({"gyro": {"t_final": 0.005, "t_rate": 0.01}})
-    with pytest.raises(ValueError, match="gyro.noise.units must be one of"):
+    with pytest.raises(ValueError, match="gyro.noise.units: must be one of 'physical', 'literal'"):
         parse_rate_spec({"gyro": {"noise": {"units": "si"}}})
-    with pytest.raises(ValueError, match="tune.params must be a non-empty list of"):
+    with pytest.raises(ValueError, match="tune.params: must be a non-empty list of 'tau'"):
         parse_rate_spec({"gyro": {}, "tune": {"params": ["wc"]}})
     with pytest.raises(ValueError, match="the initial tau = 6.7e-05 is outside"):
         parse_rate_spec({"gyro": {}, "tune": {"params": ["tau"], "bounds": {"tau": [1e-4, 1e-3]}}})
-    with pytest.raises(ValueError, match="gyro.plants must be"):
+    with pytest.raises(ValueError, match="gyro.plants: must be a non-empty list of 'nominal'"):
         parse_rate_spec({"gyro": {"plants": ["worst"]}})
     s = parse_rate_spec(_spec())
     assert s.params == ("tau", "lead") and s.bounds["lead"] == (0.0, 4.0)
@@ -307,7 +307,7 @@ def test_sims_script_writes_everything(tmp_path):
 def test_readme_mems_block_runs_and_documents_the_rate_spec():
     import re
 
-    from jadrc.gyro_tune import EST_KEYS, GYRO_KEYS, NOISE_KEYS, TUNE_KEYS
+    from jadrc.gyro_tune import EST_KEYS, GYRO_EXTRA, GYRO_KEYS, NOISE_KEYS, TUNE_EXTRA, TUNE_KEYS
 
     text = (ROOT / "README.md").read_text()
     section = text.split("## MEMS gyroscope (chapter 7)", 1)[1].split("## Auto-tuning", 1)[0]
@@ -317,7 +317,7 @@ def test_readme_mems_block_runs_and_documents_the_rate_spec():
     assert not bool(ns["m"].diverged) and ns["res"].t.shape == (10000,)
     assert ns["mb"].rate_lag.shape == (3,)
     toml = re.search(r"```toml\n(.*?)```", section, re.S).group(1)
-    for k in GYRO_KEYS | NOISE_KEYS | EST_KEYS | TUNE_KEYS:
+    for k in [*GYRO_KEYS, *GYRO_EXTRA, *NOISE_KEYS, *EST_KEYS, *TUNE_KEYS, *TUNE_EXTRA]:
         assert re.search(rf"\b{k}\b", toml), k
 
 

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import gyro
+from ._schema import BOOL, INT1, NONNEG, NUM, NUMLIST, POS, SpecError, check_table, check_value
 from .plants.mems import MEMSGyro
 
 __all__ = ["build", "RateTuneSpec", "load_rate_spec", "parse_rate_spec", "RateProblem",
@@ -44,11 +45,41 @@ PARAMS = {"tau": (True, (1e-6, 1e-2)), "wo_sense": (True, (1e5, 1e9)),
 DISSERTATION = {"tau": 6.7e-5, "stages": 2, "lead": 0.0, "phase": 0.0, "wo_sense": 2e7,
                 "wc_sense": 5e5, "notch": False, "notch_width": 2e4}
 STATIC = ("stages", "notch")
-GYRO_KEYS = {"dt", "t_final", "t_rate", "frates", "plants", "u_limit", "noise", "estimator",
-             "seed"}
-NOISE_KEYS = {"units", "psd_drive", "psd_sense", "psd_meas", "scale"}
-EST_KEYS = {"tau", "stages", "lead", "phase", "wo_sense", "wc_sense", "notch", "notch_width"}
-TUNE_KEYS = {"params", "iterations", "learning_rate", "bounds", "diverged_penalty"}
+# key: (kind, default, help) for jadrc._schema.check_table
+GYRO_KEYS = {
+    "dt": (POS, 1e-7, "s, the loop's sample time"),
+    "t_final": (POS, 0.0225, "s per run"),
+    "t_rate": (NONNEG, 2.5e-3, "s: the rate error counts from here"),
+    "frates": (NUMLIST, None, "Hz (default 25, 50, 100, 200)"),
+    "u_limit": (NONNEG, 100.0, "both controls within +-u_limit (0: none)"),
+    "seed": ("integer >= 0", 0, "noise key"),
+}
+#: [gyro] keys checked by hand: plants (a list of names) and the two sub-tables
+GYRO_EXTRA = ("plants", "noise", "estimator")
+NOISE_KEYS = {
+    "units": ("'physical'|'literal'", "physical", "how the PSDs enter (jadrc.gyro.GyroNoise)"),
+    "psd_drive": (NONNEG, 2.4e-28, "N^2 s"),
+    "psd_sense": (NONNEG, 1.63e-27, "N^2 s"),
+    "psd_meas": (NONNEG, 1.49e-27, "m^2 s (physical)"),
+    "scale": (NONNEG, 1.0, "multiplies the three PSDs"),
+}
+EST_KEYS = {
+    "tau": (POS, None, "s, LPF time constant"),
+    "stages": (INT1, None, "LPF stages (static)"),
+    "lead": (NUM, None, "the lead zero in units of tau"),
+    "phase": (NUM, None, "rad, demodulation phase"),
+    "notch": (BOOL, None, "the 2-omega notch (static)"),
+    "notch_width": (POS, None, "rad/s"),
+    "wo_sense": (POS, None, "sense observer bandwidth"),
+    "wc_sense": (POS, None, "sense controller bandwidth"),
+}
+TUNE_KEYS = {
+    "iterations": ("integer >= 0", 40, "Adam iterations"),
+    "learning_rate": (POS, 0.05, "Adam step, cosine-decayed to 10 %"),
+    "diverged_penalty": (POS, 1.0, "cost of a diverged run"),
+}
+#: [tune] keys checked by hand: params (a list of names) and the bounds table
+TUNE_EXTRA = ("params", "bounds")
 PLANTS = ("nominal", "perturbed")
 
 
@@ -74,113 +105,59 @@ class RateTuneSpec:
     diverged_penalty: float = 1.0
 
 
-def _num(where, v, *, positive=False, nonneg=False):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ValueError(f"{where} must be a finite number, got {v!r}")
-    if positive and v <= 0:
-        raise ValueError(f"{where} must be > 0, got {v!r}")
-    if nonneg and v < 0:
-        raise ValueError(f"{where} must be >= 0, got {v!r}")
-    return float(v)
-
-
-def _keys(where, table, allowed):
-    if not isinstance(table, dict):
-        raise ValueError(f"{where} must be a table")
-    bad = sorted(set(table) - allowed)
-    if bad:
-        raise ValueError(f"{where}: unknown key(s) {', '.join(bad)}; allowed: "
-                         f"{', '.join(sorted(allowed))}")
-
-
 def is_rate_spec(data: dict) -> bool:
     return "gyro" in data
 
 
+def _list_of(path, value, allowed):
+    if not isinstance(value, list) or not value or any(v not in allowed for v in value):
+        raise SpecError(f"{path}: must be a non-empty list of {', '.join(map(repr, allowed))}, "
+                        f"got {value!r}")
+    return tuple(value)
+
+
 def parse_rate_spec(data: dict, source="<spec>") -> RateTuneSpec:
-    """Validate a ``[gyro]`` spec (clear errors naming the key and what is allowed)."""
-    _keys("spec", data, {"description", "gyro", "tune"})
-    g = data["gyro"]
-    _keys("[gyro]", g, GYRO_KEYS)
+    """Validate a ``[gyro]`` spec (errors name the key path and what is allowed)."""
+    check_table("spec", data, {}, extra=("description", "gyro", "tune"))
+    g = check_table("gyro", data["gyro"], GYRO_KEYS, extra=GYRO_EXTRA)
     s = RateTuneSpec(source=source, description=str(data.get("description", "")))
-    for k in ("dt", "t_final", "t_rate"):
-        if k in g:
-            setattr(s, k, _num(f"gyro.{k}", g[k], positive=(k != "t_rate"), nonneg=True))
+    for k in ("dt", "t_final", "t_rate", "seed"):
+        setattr(s, k, g[k])
     if s.t_rate >= s.t_final:
-        raise ValueError(f"gyro.t_rate={s.t_rate} must be below gyro.t_final={s.t_final}")
+        raise SpecError(f"gyro.t_rate: must be below gyro.t_final = {s.t_final}, got {s.t_rate}")
     if "frates" in g:
-        fr = g["frates"]
-        if not isinstance(fr, list) or not fr:
-            raise ValueError("gyro.frates must be a non-empty list of rate frequencies (Hz)")
-        s.frates = tuple(_num("gyro.frates[]", f, positive=True) for f in fr)
-    if "plants" in g:
-        pl = g["plants"]
-        if not isinstance(pl, list) or not pl or any(p not in PLANTS for p in pl):
-            raise ValueError(f"gyro.plants must be a non-empty list of {PLANTS}, got {pl!r}")
-        s.plants = tuple(pl)
-    if "u_limit" in g:
-        s.u_limit = None if g["u_limit"] == 0 else _num("gyro.u_limit", g["u_limit"],
-                                                        positive=True)
-    if "seed" in g:
-        if isinstance(g["seed"], bool) or not isinstance(g["seed"], int):
-            raise ValueError(f"gyro.seed must be an integer, got {g['seed']!r}")
-        s.seed = g["seed"]
-    if "noise" in g:
-        n = g["noise"]
-        _keys("[gyro.noise]", n, NOISE_KEYS)
-        units = n.get("units", "physical")
-        if units not in gyro.NOISE_UNITS:
-            raise ValueError(f"gyro.noise.units must be one of {gyro.NOISE_UNITS}, got {units!r}")
-        s.noise = {"units": units, **{k: _num(f"gyro.noise.{k}", v, nonneg=True)
-                                      for k, v in n.items() if k != "units"}}
-    if "estimator" in g:
-        e = g["estimator"]
-        _keys("[gyro.estimator]", e, EST_KEYS)
-        for k, v in e.items():
-            if k == "stages":
-                if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                    raise ValueError(f"gyro.estimator.stages must be an integer >= 1, got {v!r}")
-                s.estimator["stages"] = v
-            elif k == "notch":
-                if not isinstance(v, bool):
-                    raise ValueError(f"gyro.estimator.notch must be true or false, got {v!r}")
-                s.estimator["notch"] = v
-            else:
-                s.estimator[k] = _num(f"gyro.estimator.{k}", v,
-                                      positive=k in ("tau", "wo_sense", "wc_sense",
-                                                     "notch_width"))
-    t = data.get("tune", {})
-    _keys("[tune]", t, TUNE_KEYS)
-    if "params" in t:
-        ps = t["params"]
-        if not isinstance(ps, list) or not ps or any(p not in PARAMS for p in ps):
-            raise ValueError(f"tune.params must be a non-empty list of {tuple(PARAMS)}, got {ps!r}")
-        s.params = tuple(ps)
-    if "iterations" in t:
-        if isinstance(t["iterations"], bool) or not isinstance(t["iterations"], int) or \
-                t["iterations"] < 0:
-            raise ValueError(f"tune.iterations must be an integer >= 0, got {t['iterations']!r}")
-        s.iterations = t["iterations"]
-    if "learning_rate" in t:
-        s.learning_rate = _num("tune.learning_rate", t["learning_rate"], positive=True)
-    if "diverged_penalty" in t:
-        s.diverged_penalty = _num("tune.diverged_penalty", t["diverged_penalty"], positive=True)
-    bounds = t.get("bounds", {})
-    _keys("[tune.bounds]", bounds, set(PARAMS))
+        if not g["frates"] or min(g["frates"]) <= 0:
+            raise SpecError(f"gyro.frates: must be a non-empty list of rates > 0 (Hz), got "
+                            f"{g['frates']}")
+        s.frates = tuple(g["frates"])
+    if "plants" in data["gyro"]:
+        s.plants = _list_of("gyro.plants", data["gyro"]["plants"], PLANTS)
+    s.u_limit = None if g["u_limit"] == 0 else g["u_limit"]
+    if "noise" in data["gyro"]:
+        s.noise = check_table("gyro.noise", data["gyro"]["noise"], NOISE_KEYS)
+    if "estimator" in data["gyro"]:
+        s.estimator.update(check_table("gyro.estimator", data["gyro"]["estimator"], EST_KEYS))
+    t = check_table("tune", data.get("tune", {}), TUNE_KEYS, extra=TUNE_EXTRA)
+    for k in ("iterations", "learning_rate", "diverged_penalty"):
+        setattr(s, k, t[k])
+    if "params" in data.get("tune", {}):
+        s.params = _list_of("tune.params", data["tune"]["params"], tuple(PARAMS))
+    bounds = data.get("tune", {}).get("bounds", {})
+    check_table("tune.bounds", bounds, {}, extra=tuple(PARAMS))
     for k, v in bounds.items():
         if not isinstance(v, list) or len(v) != 2:
-            raise ValueError(f"tune.bounds.{k} must be [low, high]")
-        lo, hi = (_num(f"tune.bounds.{k}", x) for x in v)
+            raise SpecError(f"tune.bounds.{k}: must be [low, high], got {v!r}")
+        lo, hi = (check_value(f"tune.bounds.{k}", NUM, x) for x in v)
         if not lo < hi or (PARAMS[k][0] and lo <= 0):
-            raise ValueError(f"tune.bounds.{k} must be low < high"
-                             + (" with low > 0" if PARAMS[k][0] else "") + f", got {v}")
+            raise SpecError(f"tune.bounds.{k}: must be [low, high] with low < high"
+                            + (" and low > 0" if PARAMS[k][0] else "") + f", got {v}")
         s.bounds[k] = (lo, hi)
     for k in s.params:
         s.bounds.setdefault(k, PARAMS[k][1])
         lo, hi = s.bounds[k]
         v = s.estimator[k]
         if not lo <= v <= hi:
-            raise ValueError(f"the initial {k} = {v} is outside tune.bounds.{k} = [{lo}, {hi}]")
+            raise SpecError(f"the initial {k} = {v} is outside tune.bounds.{k} = [{lo}, {hi}]")
     return s
 
 
