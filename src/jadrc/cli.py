@@ -455,6 +455,7 @@ def build_parser():
     s.add_argument("--out", default="out", help="output directory (default: ./out)")
     s.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     s.set_defaults(func=cmd_simulate)
+    from . import gyro_tune as gt
     from ._schema import format_keys
     from .tuning import BASELINE_KEYS, COST_KEYS, ROBUST_KEYS, TUNE_KEYS, VARY_KEYS
 
@@ -470,8 +471,13 @@ def build_parser():
         format_keys("[tune.baselines]", BASELINE_KEYS),
         "Outputs in --out: result.json, report.md, loss.png, responses.png, tradeoff.png.",
         "A spec with a [gyro] table tunes the MEMS gyroscope's rate estimator instead",
-        "(tuning/mems_rate.toml; keys in the README, MEMS gyroscope; outputs result.json,",
-        "report.md, loss.png, rate.png; the dissertation's estimator is the baseline).",
+        "(tuning/mems_rate.toml; outputs result.json, report.md, loss.png, rate.png; the",
+        "dissertation's estimator is the baseline):",
+        format_keys("[gyro]  (also plants = [\"nominal\", \"perturbed\"])", gt.GYRO_KEYS),
+        format_keys("[gyro.noise]", gt.NOISE_KEYS),
+        format_keys("[gyro.estimator]  (default: the dissertation's estimator)", gt.EST_KEYS),
+        format_keys(f"[tune]  (params: any of {', '.join(gt.PARAMS)}; [tune.bounds] name = "
+                    "[low, high])", gt.TUNE_KEYS),
         "Exit codes: 0 ok, 2 bad input, 130 interrupted (best result so far written)."])
     a = sub.add_parser(
         "autotune", help="tune ADRC parameters by gradients through the closed loop",
