@@ -41,6 +41,7 @@ import jax.numpy as jnp
 from ._validate import as_param, check_choice, check_dt, check_positive_int
 from .ddc import DDC
 from .plants.mems import LENGTH_UNIT, MASS, MEMSGyro
+from .simulate import _rk4_tree
 
 __all__ = ["GyroNoise", "RateEstimator", "GyroMetrics", "GyroResult", "simulate_gyro",
            "dissertation_controller", "DRIVE_AMPLITUDE", "DRIVE_FREQUENCY", "measure_psd"]
@@ -306,14 +307,6 @@ def simulate_gyro(plant: MEMSGyro, controller: DDC, estimator: RateEstimator | N
                           unroll=int(unroll))
 
 
-def _rk4(f, x, t, h):
-    k1 = f(t, x)
-    k2 = f(t + h / 2, x + h / 2 * k1)
-    k3 = f(t + h / 2, x + h / 2 * k2)
-    k4 = f(t + h, x + h * k3)
-    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-
-
 @eqx.filter_jit
 def _simulate_gyro(plant, controller, est, noise, key, t_drive, t_rate, A, w, *, dt, steps,
                    save_every, checkpoint, sense_open, unroll):
@@ -353,7 +346,7 @@ def _simulate_gyro(plant, controller, est, noise, key, t_drive, t_rate, A, w, *,
         d = est.demodulate(t, qh)
         om_hat = est.output(z, d)
         z_new = jnp.sum(Ad * z, axis=1) + Bd * d  # (a tiny dot is slower on CPU)
-        x_new = _rk4(lambda tt, xx: plant.dynamics(tt, xx, u, wk), x, t, dt)
+        x_new = _rk4_tree(lambda tt, xx: plant.dynamics(tt, xx, u, wk), x, t, dt)
         ok = (jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.abs(x_new) < bound)
               & jnp.all(jnp.isfinite(u)) & jnp.all(jnp.isfinite(z_new)))
         active = valid & ~div
@@ -372,7 +365,6 @@ def _simulate_gyro(plant, controller, est, noise, key, t_drive, t_rate, A, w, *,
         in_r = active & (t >= t_rate)
         amp = jnp.sqrt(x[0] ** 2 + (x[1] / w) ** 2)
         ph = jnp.stack([jnp.sin(two_pi_f * t), jnp.cos(two_pi_f * t), jnp.ones((), dtype)])
-        fz = jnp.asarray(0.0, dtype)
 
         def mx(old, new, on):
             return jnp.where(on, jnp.maximum(old, new), old)
@@ -381,13 +373,13 @@ def _simulate_gyro(plant, controller, est, noise, key, t_drive, t_rate, A, w, *,
             amp=mx(acc["amp"], jnp.abs(amp - A), in_d),
             track=mx(acc["track"], jnp.abs(x[0] - A * c), in_d),
             ypk=mx(acc["ypk"], jnp.abs(x[2]), in_d),
-            ysq=acc["ysq"] + jnp.where(in_d, x[2] ** 2, fz),
-            ny=acc["ny"] + jnp.where(in_d, 1.0, fz),
+            ysq=acc["ysq"] + jnp.where(in_d, x[2] ** 2, zero),
+            ny=acc["ny"] + jnp.where(in_d, 1.0, zero),
             epk=mx(acc["epk"], jnp.abs(err), in_r),
-            esq=acc["esq"] + jnp.where(in_r, err**2, fz),
-            ne=acc["ne"] + jnp.where(in_r, 1.0, fz),
-            G=acc["G"] + jnp.where(in_r, jnp.outer(ph, ph), fz),
-            h=acc["h"] + jnp.where(in_r, ph * om_hat, fz),
+            esq=acc["esq"] + jnp.where(in_r, err**2, zero),
+            ne=acc["ne"] + jnp.where(in_r, 1.0, zero),
+            G=acc["G"] + jnp.where(in_r, jnp.outer(ph, ph), zero),
+            h=acc["h"] + jnp.where(in_r, ph * om_hat, zero),
             upk=mx(acc["upk"], jnp.abs(u), active),
             upk2=mx(acc["upk2"], jnp.abs(u), in_d),
         )
