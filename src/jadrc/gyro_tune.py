@@ -50,7 +50,7 @@ GYRO_KEYS = {
     "dt": (POS, 1e-7, "s, the loop's sample time"),
     "t_final": (POS, 0.0225, "s per run"),
     "t_rate": (NONNEG, 2.5e-3, "s: the rate error counts from here"),
-    "frates": (NUMLIST, None, "Hz (default 25, 50, 100, 200)"),
+    "frates": (NUMLIST, None, "Hz (default 25, 50, 100, 200: FRATES)"),
     "u_limit": (NONNEG, 100.0, "both controls within +-u_limit (0: none)"),
     "seed": ("integer >= 0", 0, "noise key"),
 }
@@ -81,6 +81,7 @@ TUNE_KEYS = {
 #: [tune] keys checked by hand: params (a list of names) and the bounds table
 TUNE_EXTRA = ("params", "bounds")
 PLANTS = ("nominal", "perturbed")
+FRATES = (25.0, 50.0, 100.0, 200.0)
 
 
 @dataclass
@@ -89,20 +90,20 @@ class RateTuneSpec:
 
     source: str = "<spec>"
     description: str = ""
-    dt: float = 1e-7
-    t_final: float = 0.0525
-    t_rate: float = 2.5e-3
-    frates: tuple = (20.0, 50.0, 100.0, 200.0)
+    dt: float = GYRO_KEYS["dt"][1]
+    t_final: float = GYRO_KEYS["t_final"][1]
+    t_rate: float = GYRO_KEYS["t_rate"][1]
+    frates: tuple = FRATES
     plants: tuple = PLANTS
-    u_limit: float | None = 100.0
+    u_limit: float | None = GYRO_KEYS["u_limit"][1]
     noise: dict | None = None
-    seed: int = 0
+    seed: int = GYRO_KEYS["seed"][1]
     estimator: dict = field(default_factory=lambda: dict(DISSERTATION))
     params: tuple = ("tau", "wo_sense")
-    iterations: int = 40
-    learning_rate: float = 0.05
+    iterations: int = TUNE_KEYS["iterations"][1]
+    learning_rate: float = TUNE_KEYS["learning_rate"][1]
     bounds: dict = field(default_factory=dict)
-    diverged_penalty: float = 1.0
+    diverged_penalty: float = TUNE_KEYS["diverged_penalty"][1]
 
 
 def is_rate_spec(data: dict) -> bool:
@@ -244,8 +245,7 @@ class RateProblem:
 
     def _objective(self, z, checkpoint=True):
         m = self._metrics(self._values(z), checkpoint=checkpoint)
-        per = jnp.where(m.diverged, self.spec.diverged_penalty, m.rate_rms_err**2)
-        return jnp.mean(per), m
+        return jnp.mean(_run_costs(m, self.spec.diverged_penalty)), m
 
     def _value_and_grad_fwd(self, z):
         # forward mode: one pass carrying a tangent per tuned parameter (few parameters, no
@@ -276,21 +276,25 @@ class RateProblem:
         return self._metrics({**vals, **dict(static)}, checkpoint=False)
 
 
+def _run_costs(m, penalty):
+    """The objective's per-run terms: the mean-square rate error, or ``penalty`` if diverged."""
+    return jnp.where(m.diverged, penalty, m.rate_rms_err**2)
+
+
 def _summary(problem, m):
-    om0 = 0.1
+    om0 = np.asarray(problem.plants.omega0)
     rows = []
     for i, (f, p) in enumerate(problem.runs):
         rows.append({"frate": f, "plant": p, "diverged": bool(m.diverged[i]),
-                     "rate_rms_err_pct": 100 * float(m.rate_rms_err[i]) / om0,
-                     "rate_peak_err_pct": 100 * float(m.rate_peak_err[i]) / om0,
-                     "rate_amp_err_pct": 100 * (float(m.rate_amp[i]) - om0) / om0,
+                     "rate_rms_err_pct": 100 * float(m.rate_rms_err[i] / om0[i]),
+                     "rate_peak_err_pct": 100 * float(m.rate_peak_err[i] / om0[i]),
+                     "rate_amp_err_pct": 100 * float((m.rate_amp[i] - om0[i]) / om0[i]),
                      "rate_lag_rad": float(m.rate_lag[i]),
                      "rate_offset": float(m.rate_offset[i]),
                      "sense_peak": float(m.sense_peak[i]),
                      "us_peak_after_1ms": float(m.u_peak_after[i, 1])})
-    per = [problem.spec.diverged_penalty if r["diverged"] else (r["rate_rms_err_pct"] * om0 / 100)
-           ** 2 for r in rows]
-    return {"runs": rows, "objective": float(np.mean(per)),
+    return {"runs": rows,
+            "objective": float(jnp.mean(_run_costs(m, problem.spec.diverged_penalty))),
             "mean_rms_err_pct": float(np.mean([r["rate_rms_err_pct"] for r in rows])),
             "max_peak_err_pct": float(np.max([r["rate_peak_err_pct"] for r in rows])),
             "diverged_runs": int(sum(r["diverged"] for r in rows))}
