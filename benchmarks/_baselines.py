@@ -20,8 +20,8 @@ T_STEP, AMPLITUDE, PERIOD, WIDTH, DELAY = 0.1, 5.0, 0.4, 0.05, 0.5
 
 
 def _model(dtype=float):
-    L = np.asarray(jadrc.gains.discrete_observer_gains(2, 20.0, DT), dtype)
-    Ad, Bd, _ = jadrc.gains.zoh_extended_model(2, DT)
+    L = np.asarray(jadrc.control.gains.discrete_observer_gains(2, 20.0, DT), dtype)
+    Ad, Bd, _ = jadrc.control.gains.zoh_extended_model(2, DT)
     return np.asarray(Ad, dtype), np.asarray(Bd, dtype), L
 
 

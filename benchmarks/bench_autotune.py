@@ -18,8 +18,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jadrc.spec import load_spec
-from jadrc.tuning import Problem
+from jadrc.config.spec import load_spec
+from jadrc.tune import Problem
 
 ROOT = Path(__file__).resolve().parents[1]
 

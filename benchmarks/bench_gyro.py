@@ -17,7 +17,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from jadrc import gyro
+from jadrc.apps import gyro
 from jadrc.plants import MEMSGyro
 
 

@@ -45,7 +45,7 @@ from _baselines import (  # noqa: E402
 )
 
 from jadrc import sweep as sw  # noqa: E402
-from jadrc.spec import parse_spec  # noqa: E402
+from jadrc.config.spec import parse_spec  # noqa: E402
 
 SPEC = """
 [plant]

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jadrc
-from jadrc import _io
+from jadrc.io import files
 from jadrc.plants import CSTR
 from jadrc.signals import Stack, Steps, WhiteNoise
 
@@ -84,8 +84,8 @@ def main(argv=None):
                          "u_range": [arrays[f"u_{name}"].min(0).tolist(),
                                      arrays[f"u_{name}"].max(0).tolist()]}
     summary["diverged"] = diverged
-    _io.atomic_savez(out / "cstr.npz", **arrays)
-    _io.atomic_write_json(out / "summary.json", summary)
+    files.atomic_savez(out / "cstr.npz", **arrays)
+    files.atomic_write_json(out / "summary.json", summary)
     if not args.no_figures:
         import matplotlib
 
@@ -115,7 +115,7 @@ def main(argv=None):
         for ax in axes.ravel():
             ax.grid(alpha=0.3)
         fig.tight_layout()
-        _io.atomic_savefig(fig, out / "cstr.png", dpi=110)
+        files.atomic_savefig(fig, out / "cstr.png", dpi=110)
         plt.close(fig)
     for k, v in summary.items():
         print(f"{k}: {v}")

@@ -16,7 +16,7 @@ import jax
 import numpy as np
 
 import jadrc
-from jadrc import _io, plotting
+from jadrc.io import files, plotting
 from jadrc.plants import Nonlinear37
 from jadrc.signals import PulseTrain, Step
 
@@ -62,15 +62,15 @@ def main(argv=None):
             "peak_abs_u": float(r.metrics.peak_u[0]),
             "diverged": bool(r.metrics.diverged),
         }
-    _io.atomic_savez(out / "eso_model_info.npz", **arrays)
-    _io.atomic_write_json(out / "summary.json", summary)
+    files.atomic_savez(out / "eso_model_info.npz", **arrays)
+    files.atomic_write_json(out / "summary.json", summary)
     named = {"ESO1": runs["eso1"], "ESO2": runs["eso2"], "ESO3": runs["eso3"]}
     for fname, fn, title in (
             ("fig1_estimation_errors.png", plotting.plot_estimation_errors,
              "Fig. 1: errors between actual and estimated states"),
             ("fig2_performance.png", plotting.plot_response, "Fig. 2: LADRC with different ESOs")):
         fig = fn(named, title=title)
-        _io.atomic_savefig(fig, out / fname, dpi=110)
+        files.atomic_savefig(fig, out / fname, dpi=110)
         plotting.close(fig)
     for k, s in summary.items():
         print(f"{k}: max|e_y| {s['max_abs_error_y']:.4f}  max|e_ydot| {s['max_abs_error_ydot']:.3f}"

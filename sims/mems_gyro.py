@@ -9,7 +9,7 @@ controls within +-100), sampled every dt = 1e-7 s (ZOH ESOs), drive reference 50
 sense reference 0, and the rate estimator (7.15)-(7.17) with tau = 6.7e-5 s.  ``perturbed``:
 wn +10 %, wy +20 %, wxy +20 %, controller and estimator unchanged.  ``--noise``: ``literal``
 (default; the printed PSDs used as they are in simulation units, the dissertation's setting),
-``physical`` (scaled to simulation units, see jadrc.gyro) or ``none``.
+``physical`` (scaled to simulation units, see jadrc.apps.gyro) or ``none``.
 
 Writes, per run, ``{tag}_drive.png`` (Figs. 15 / 19), ``{tag}_sense.png`` (16 / 20),
 ``{tag}_rate.png`` (17 / 21 / 22 / 23), ``{tag}_controls.png`` (18), ``{tag}.npz`` (``t``, ``x``,
@@ -27,7 +27,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jadrc import _io, gyro
+from jadrc.apps import gyro
+from jadrc.io import files
 from jadrc.plants import MEMSGyro
 
 jax.config.update("jax_enable_x64", True)
@@ -165,17 +166,17 @@ def _save(fig, path):
     for a in fig.axes:
         a.grid(alpha=0.3)
     fig.tight_layout()
-    _io.atomic_savefig(fig, path, dpi=100)
+    files.atomic_savefig(fig, path, dpi=100)
     plt.close(fig)
 
 
 def save_run(res, metrics, tag, out, *, with_figures=True):
     x = np.asarray(res.x)
     u = np.asarray(res.u)
-    _io.atomic_savez(out / f"{tag}.npz", t=np.asarray(res.t), x=x[:, 0], y=x[:, 2],
+    files.atomic_savez(out / f"{tag}.npz", t=np.asarray(res.t), x=x[:, 0], y=x[:, 2],
                      rx=np.asarray(res.rx), ud=u[:, 0], us=u[:, 1], omega=np.asarray(res.omega),
                      omega_hat=np.asarray(res.omega_hat))
-    _io.atomic_write_json(out / f"{tag}_metrics.json", metrics)
+    files.atomic_write_json(out / f"{tag}_metrics.json", metrics)
     if with_figures:
         figures(res, tag, metrics["frate"], metrics["variation"], out)
 
@@ -223,7 +224,7 @@ def main(argv=None):
     ctrl = est = None
     prefix = ""
     if args.estimator is not None:
-        from jadrc.gyro_tune import build
+        from jadrc.apps.gyro.tune import build
 
         values = json.loads(Path(args.estimator).read_text())["estimator"]
         ctrl, est = build(values, args.dt)
@@ -241,8 +242,8 @@ def main(argv=None):
               f"{m['rate_lag_rad']:.3f} rad, peak inst. err {m['rate_peak_err_pct']:.2f} %, RMS "
               f"{m['rate_rms_err_pct']:.2f} % ({m['steps']} steps in {m['wall_s']:.1f} s)")
     if args.all:
-        _io.atomic_write_json(out / "metrics.json", rows)
-        _io.atomic_write_text(out / "metrics.md", table(rows))
+        files.atomic_write_json(out / "metrics.json", rows)
+        files.atomic_write_text(out / "metrics.md", table(rows))
         print(table(rows))
     print(f"wrote {out}/ ; dissertation: {json.dumps(CLAIMS)}")
     return 0

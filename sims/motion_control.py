@@ -23,9 +23,10 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from matplotlib.figure import Figure
 
 import jadrc
-from jadrc import _io, plotting
+from jadrc.io import files, plotting
 from jadrc.plants import MotionStage
 from jadrc.signals import Signal, SmoothStep, Step
 
@@ -80,7 +81,7 @@ def main(argv=None):
               "y_perturbed_step": np.asarray(s5p.y[:, 0]),
               "u_nominal_step": np.asarray(s5n.u[:, 0]),
               "u_perturbed_step": np.asarray(s5p.u[:, 0])}
-    _io.atomic_savez(out / "motion_control.npz", **arrays)
+    files.atomic_savez(out / "motion_control.npz", **arrays)
     e_n = arrays["r"] - arrays["y_nominal"]
     e_p = arrays["r"] - arrays["y_perturbed"]
     acc = np.gradient(np.gradient(arrays["y_comp"], t), t)
@@ -102,9 +103,10 @@ def main(argv=None):
                                 "perturbed": float(arrays["y_perturbed_step"].max() - 1)},
         "diverged": [bool(r.metrics.diverged) for r in (r4, r5n, r5p, s5n, s5p)],
     }
-    _io.atomic_write_json(out / "summary.json", summary)
+    files.atomic_write_json(out / "summary.json", summary)
 
-    fig, axes = plotting.plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
+    fig = Figure(figsize=(7, 5.5))
+    axes = fig.subplots(2, 1, sharex=True)
     axes[0].plot(t, arrays["y_ideal"], "k--", label="ideal double integrator")
     axes[0].plot(t, arrays["y_comp"], label="stage + ESO compensation (b0=25, wo=300)")
     axes[0].set_ylabel("output")
@@ -114,15 +116,15 @@ def main(argv=None):
     axes[1].set_xlabel("time (s)")
     fig.suptitle("Fig. 4: compensated stage vs ideal double integrator")
     fig.tight_layout()
-    _io.atomic_savefig(fig, out / "fig4_compensation.png", dpi=110)
+    files.atomic_savefig(fig, out / "fig4_compensation.png", dpi=110)
     plotting.close(fig)
     fig = plotting.plot_response({"nominal": r5n, "inertia x2 + 15 % torque at 2 s": r5p},
                                  title="Fig. 5: LADRC wc=50, wo=100, nominal vs perturbed")
-    _io.atomic_savefig(fig, out / "fig5_robustness.png", dpi=110)
+    files.atomic_savefig(fig, out / "fig5_robustness.png", dpi=110)
     plotting.close(fig)
     fig = plotting.plot_response({"nominal": s5n, "inertia x2 + 15 % torque at 2 s": s5p},
                                  title="Fig. 5 with a raw unit step (control saturates at 3.5 V)")
-    _io.atomic_savefig(fig, out / "fig5_step.png", dpi=110)
+    files.atomic_savefig(fig, out / "fig5_step.png", dpi=110)
     plotting.close(fig)
     for k, v in summary.items():
         print(f"{k}: {v}")

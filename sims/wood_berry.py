@@ -26,8 +26,8 @@ import jax
 import numpy as np
 
 import jadrc
-from jadrc import _io
-from jadrc.mpc import DMC
+from jadrc.control.dmc import DMC
+from jadrc.io import files
 from jadrc.plants import WoodBerry
 from jadrc.signals import Constant, Stack, Steps
 
@@ -72,12 +72,12 @@ def main(argv=None):
     args = ap.parse_args(argv)
     out = Path(args.out)
     arrays, iae, diverged = run(delays=args.delays)
-    _io.atomic_savez(out / "wood_berry.npz", **arrays)
+    files.atomic_savez(out / "wood_berry.npz", **arrays)
     summary = {"delays": args.delays, "diverged": diverged, **{k: v for k, v in iae.items()},
                "peak_u_ddc": np.abs(arrays["u_ddc"]).max(0).tolist(),
                "peak_u_mpc": np.abs(arrays["u_mpc"]).max(0).tolist(),
                "range_y_ddc": [arrays["y_ddc"].min(0).tolist(), arrays["y_ddc"].max(0).tolist()]}
-    _io.atomic_write_json(out / "summary.json", summary)
+    files.atomic_write_json(out / "summary.json", summary)
     if not args.no_figures:
         import matplotlib
 
@@ -105,7 +105,7 @@ def main(argv=None):
         fig.suptitle("Wood-Berry column" + (" with dead times" if args.delays else "")
                      + ": feed disturbance on 50-100 min (shaded)")
         fig.tight_layout()
-        _io.atomic_savefig(fig, out / "wood_berry.png", dpi=110)
+        files.atomic_savefig(fig, out / "wood_berry.png", dpi=110)
         plt.close(fig)
     for k, v in summary.items():
         print(f"{k}: {v}")

@@ -31,8 +31,8 @@ import jax
 import numpy as np
 
 import jadrc
-from jadrc import _io
-from jadrc.ddc import relative_gains
+from jadrc.control.ddc import relative_gains
+from jadrc.io import files
 from jadrc.plants import WoodBerry
 from jadrc.plants.distillation import K, T
 from jadrc.signals import Steps
@@ -89,8 +89,8 @@ def main(argv=None):
                      "eig_M": [str(v) for v in np.linalg.eigvals(loop_matrix(B, b0_dom,
                                                                              (1, 0)))]},
     }
-    _io.atomic_savez(out / "wrong_pairing.npz", **arrays)
-    _io.atomic_write_json(out / "summary.json", summary)
+    files.atomic_savez(out / "wrong_pairing.npz", **arrays)
+    files.atomic_write_json(out / "summary.json", summary)
     if not args.no_figures:
         import matplotlib
 
@@ -116,7 +116,7 @@ def main(argv=None):
         fig.suptitle(f"Fig. 9: the non-dominant pairing diverges at t = {tdiv:.1f} min "
                      f"(eig(B B0^-1) = {ev}); the dominant pairing settles")
         fig.tight_layout()
-        _io.atomic_savefig(fig, out / "wrong_pairing.png", dpi=110)
+        files.atomic_savefig(fig, out / "wrong_pairing.png", dpi=110)
         plt.close(fig)
     for k, v in summary.items():
         print(f"{k}: {v}")

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import jadrc
-from jadrc.mpc import DMC, dmc_gain
+from jadrc.control.dmc import DMC, dmc_gain
 from jadrc.plants import WoodBerry
 from jadrc.signals import Constant, Stack, Step, Steps
 
@@ -257,7 +257,7 @@ def _spec_data(name, **over):
 
 
 def test_mimo_specs_parse_and_match_the_python_objects():
-    from jadrc.spec import SpecError, parse_spec
+    from jadrc.config.spec import SpecError, parse_spec
 
     spec = parse_spec(_spec_data("wood_berry.toml"))
     c = spec.controller
@@ -283,8 +283,8 @@ def test_mimo_specs_parse_and_match_the_python_objects():
 
 def test_ddc_autotune_and_sweep_per_loop_parameters():
     from jadrc import sweep as sw
-    from jadrc.spec import parse_spec
-    from jadrc.tuning import autotune
+    from jadrc.config.spec import parse_spec
+    from jadrc.tune import autotune
 
     data = _spec_data("wood_berry.toml", scenario={"t_final": 60.0},
                       tune={"optimizer": "adam", "iterations": 4, "learning_rate": 0.2})

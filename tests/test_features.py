@@ -10,16 +10,15 @@ import numpy as np
 import pytest
 
 import jadrc
-from jadrc import han
 from jadrc.analysis import controller_polynomials
-from jadrc.design import (
-    identify_step,
-    load_step_csv,
+from jadrc.analysis.design import (
     pid_equivalent,
     settling_time_factor,
     wc_from_settling_time,
     wo_from_ratio,
 )
+from jadrc.analysis.identify import identify_step, load_step_csv
+from jadrc.control import han
 from jadrc.plants import InputDelay, LTIPlant, Nonlinear37
 from jadrc.signals import Step, WhiteNoise
 
@@ -445,7 +444,7 @@ def test_pid_equivalent_closed_form_and_frequency_response():
     np.testing.assert_allclose(p.ki, wc * wo**2 / (b0 * (2 * wo + wc)), rtol=1e-12)
     np.testing.assert_allclose(p.filter, [1 / (2 * wo + wc)], rtol=1e-12)
     assert p.kd == 0.0
-    from jadrc import gains
+    from jadrc.control import gains
 
     for half in ((False, False), (True, True)):
         c = jadrc.LADRC(2, b0, wc, wo, half_gain=half)
@@ -480,7 +479,7 @@ def _dead_time_spec(**over):
 
 
 def test_spec_keys_build_the_options():
-    from jadrc.spec import parse_spec
+    from jadrc.config.spec import parse_spec
 
     spec = parse_spec(_dead_time_spec())
     c = spec.controller
@@ -511,7 +510,7 @@ def test_spec_keys_build_the_options():
     ({"controller": {"eso_fal_alpha": [1.0]}}, "eso_fal_alpha needs eso_fal_delta"),
 ])
 def test_spec_option_errors(over, match):
-    from jadrc.spec import SpecError, parse_spec
+    from jadrc.config.spec import SpecError, parse_spec
 
     with pytest.raises(SpecError, match=match):
         parse_spec(_dead_time_spec(**over))
@@ -519,8 +518,8 @@ def test_spec_option_errors(over, match):
 
 def test_options_in_autotune_and_sweep():
     from jadrc import sweep as sw
-    from jadrc.spec import parse_spec
-    from jadrc.tuning import autotune
+    from jadrc.config.spec import parse_spec
+    from jadrc.tune import autotune
 
     data = _dead_time_spec(tune={"optimizer": "adam", "iterations": 4, "learning_rate": 0.1,
                                  "params": ["wc", "td_speed", "rate_limit"],

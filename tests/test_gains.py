@@ -3,7 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from jadrc import ESO, gains
+from jadrc import ESO
+from jadrc.control import gains
 
 
 def _poly_from_gains(g):

@@ -11,8 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jadrc import gyro
-from jadrc.gyro_tune import parse_rate_spec
+from jadrc.apps import gyro
+from jadrc.apps.gyro.tune import parse_rate_spec
 from jadrc.plants import MEMSGyro
 from jadrc.plants.mems import LENGTH_UNIT, MASS
 
@@ -232,7 +232,7 @@ def test_input_errors():
         gyro.simulate_gyro(MEMSGyro(), gyro.dissertation_controller(DT), t_final=1e-8)
     with pytest.raises(ValueError, match="tau must be > 0"):
         gyro.RateEstimator(tau=0.0)
-    with pytest.raises(ValueError, match="noise must be a jadrc.gyro.GyroNoise"):
+    with pytest.raises(ValueError, match="noise must be a jadrc.apps.gyro.GyroNoise"):
         gyro.simulate_gyro(MEMSGyro(), gyro.dissertation_controller(DT), t_final=1e-3, noise=1.0)
 
 
@@ -307,7 +307,14 @@ def test_sims_script_writes_everything(tmp_path):
 def test_readme_mems_block_runs_and_documents_the_rate_spec():
     import re
 
-    from jadrc.gyro_tune import EST_KEYS, GYRO_EXTRA, GYRO_KEYS, NOISE_KEYS, TUNE_EXTRA, TUNE_KEYS
+    from jadrc.apps.gyro.tune import (
+        EST_KEYS,
+        GYRO_EXTRA,
+        GYRO_KEYS,
+        NOISE_KEYS,
+        TUNE_EXTRA,
+        TUNE_KEYS,
+    )
 
     text = (ROOT / "README.md").read_text()
     section = text.split("## MEMS gyroscope (chapter 7)", 1)[1].split("## Auto-tuning", 1)[0]

@@ -30,14 +30,14 @@ def test_readme_has_two_setup_commands():
 
 
 def test_readme_documents_every_spec_key():
-    from jadrc.spec import CONTROLLER_KEYS, INPUT_DELAY_KEY, SCENARIO_KEYS
+    from jadrc.config.spec import CONTROLLER_KEYS, INPUT_DELAY_KEY, SCENARIO_KEYS
 
     text = README.read_text()
     spec_block = text.split("## Spec format (TOML)", 1)[1].split("```toml", 1)[1].split("```")[0]
     for keys in (CONTROLLER_KEYS, SCENARIO_KEYS, INPUT_DELAY_KEY):
         for k in keys:
             assert re.search(rf"^#?\s*{k}\s*=", spec_block, re.M), k
-    from jadrc.spec import DDC_KEYS
+    from jadrc.config.spec import DDC_KEYS
 
     section = text.split("## Spec format (TOML)", 1)[1].split("The `[tune]` table", 1)[0]
     for k in DDC_KEYS:
@@ -54,8 +54,8 @@ def test_readme_practical_features_block_runs():
 
 
 def test_readme_documents_every_tune_key_and_plant_and_signal_parameter():
-    from jadrc.spec import NOISE_KEYS, PLANT_KEYS, SIGNAL_KEYS
-    from jadrc.tuning import BASELINE_KEYS, COST_KEYS, ROBUST_KEYS, TUNE_KEYS
+    from jadrc.config.spec import NOISE_KEYS, PLANT_KEYS, SIGNAL_KEYS
+    from jadrc.tune import BASELINE_KEYS, COST_KEYS, ROBUST_KEYS, TUNE_KEYS
 
     text = README.read_text()
     tune_block = text.split("The `[tune]` table", 1)[1].split("```toml", 1)[1].split("```")[0]
@@ -76,7 +76,7 @@ def test_readme_documents_every_tune_key_and_plant_and_signal_parameter():
 
 
 def test_readme_documents_every_cli_command():
-    from jadrc.cli import build_parser
+    from jadrc.cli.main import build_parser
 
     text = README.read_text()
     cli = text.split("## Command line", 1)[1].split("\n## ", 1)[0]

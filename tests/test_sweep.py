@@ -15,7 +15,7 @@ import pytest
 import jadrc
 from jadrc import sweep as sw
 from jadrc.cli import main
-from jadrc.spec import SpecError, parse_spec
+from jadrc.config.spec import SpecError, parse_spec
 
 EQ37 = """
 [plant]

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 import jadrc
-from jadrc import bounds as bd
+from jadrc.analysis import bounds as bd
 from jadrc.analysis import equivalent_controller, loop_analysis, plant_polynomials
-from jadrc.continuous import simulate_ode
 from jadrc.plants import ChainPlant, LTIPlant, Nonlinear37
 from jadrc.signals import Sine, SmoothStep, Step
+from jadrc.sim.ode import simulate_ode
 
 PLANT = LTIPlant.from_tf([2.0], [1.0, 3.0, 2.0])
 REF = SmoothStep(t0=0.2, duration=0.5)

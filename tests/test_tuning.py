@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from jadrc import cli
-from jadrc.spec import SpecError, default_spec_text, parse_spec
-from jadrc.tuning import Problem, autotune
+from jadrc.config.spec import SpecError, default_spec_text, parse_spec
+from jadrc.tune import Problem, autotune
 
 B, LAM = 2.0, 0.04  # plant b/s; J(wc) = 1/(2 wc) + LAM wc/(2 B^2) -> wc* = B / sqrt(LAM) = 10
 
@@ -203,16 +203,22 @@ def test_jax_float64_enabled_for_reference_tests():
     assert jax.config.jax_enable_x64
 
 
-def test_tuning_default_is_the_embedded_default():
+def test_default_spec_is_stored_once_and_show_spec_prints_it(capsys):
     from pathlib import Path
 
+    from jadrc.cli import main
+
     repo = Path(__file__).resolve().parents[1]
-    assert (repo / "tuning" / "default.toml").read_text() == default_spec_text()
+    assert not (repo / "tuning" / "default.toml").exists()  # one copy: the packaged spec
+    assert main(["show-spec"]) == 0
+    assert capsys.readouterr().out == default_spec_text()
+    assert parse_spec(tomllib.loads(default_spec_text())).tune is not None
     for name in ("motion_stage.toml", "motion_stage_robust.toml"):
-        from jadrc.spec import load_spec
+        from jadrc.config.spec import load_spec
 
         spec = load_spec(repo / "tuning" / name)
-        assert spec.tune is not None and spec.tune.hand == {"wc": 50.0, "wo": 100.0, "b0": 25.0}
+        assert spec.tune is not None
+        assert spec.tune.baselines.hand == {"wc": 50.0, "wo": 100.0, "b0": 25.0}
 
 
 def test_ctrl_c_keeps_the_best_so_far(monkeypatch):

@@ -11,9 +11,9 @@ import pytest
 
 import jadrc
 from jadrc import cli
+from jadrc.config.spec import SpecError, load_spec, parse_spec
 from jadrc.plants import MotionStage, Nonlinear37
 from jadrc.signals import PulseTrain, WhiteNoise
-from jadrc.spec import SpecError, load_spec, parse_spec
 
 REPO = Path(__file__).resolve().parents[1]
 

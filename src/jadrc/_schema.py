@@ -1,7 +1,15 @@
-"""Small validation helpers for TOML tables: typed keys, defaults, errors naming the key path."""
+"""The one definition of every spec key, and the validation of TOML tables against it.
+
+A feature declares its table as a frozen dataclass whose fields are :func:`key` s (kind, default
+and help in the field's metadata); :func:`keys_of` turns it into the ``{key: (kind, default,
+help)}`` table that :func:`check_table` validates against and :func:`format_keys` prints for
+``--help`` (the README's key tables are tested against the same tables).  Kinds are the
+constants below or a :class:`Choice`.  Errors are :class:`SpecError` naming the key path.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 
@@ -19,6 +27,32 @@ NUMS = "number or list of numbers"
 INTS = "integer >= 1 or list of them"
 BOOLPAIR = "[boolean, boolean]"
 MATRIX = "list of lists of numbers"
+INT0 = "integer >= 0"
+
+
+class Choice(tuple):
+    """A kind: one of the given strings (prints as ``'a' | 'b'``)."""
+
+    def __new__(cls, *options):
+        return super().__new__(cls, options)
+
+    def __str__(self):
+        return " | ".join(repr(o) for o in self)
+
+
+def key(kind, default=None, help: str = ""):
+    """A spec key as a dataclass field: ``kind``, ``default`` (None: optional / required) and
+    ``help`` in the metadata.  List defaults are copied per instance."""
+    meta = {"kind": kind, "help": help, "default": default}
+    if isinstance(default, (list, dict)):
+        return dataclasses.field(default_factory=lambda: type(default)(default), metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def keys_of(cls, *, exclude=()) -> dict:
+    """``{name: (kind, default, help)}`` of the :func:`key` fields of dataclass ``cls``."""
+    return {f.name: (f.metadata["kind"], f.metadata["default"], f.metadata["help"])
+            for f in dataclasses.fields(cls) if "kind" in f.metadata and f.name not in exclude}
 
 
 def check_value(path, kind, value):
@@ -59,7 +93,7 @@ def check_value(path, kind, value):
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
             bad("an integer >= 1")
         return value
-    if kind == "integer >= 0":
+    if kind == INT0:
         if not isinstance(value, int) or isinstance(value, bool) or value < 0:
             bad("an integer >= 0")
         return value
@@ -79,10 +113,9 @@ def check_value(path, kind, value):
                 for r in value):
             bad("a list of lists of numbers")
         return [[float(v) for v in r] for r in value]
-    if kind.startswith("'"):
-        allowed = [a.strip().strip("'") for a in kind.split("|")]
-        if value not in allowed:
-            bad("one of " + ", ".join(repr(a) for a in allowed))
+    if isinstance(kind, Choice):
+        if value not in kind:
+            bad("one of " + ", ".join(repr(a) for a in kind))
         return value
     raise AssertionError(kind)  # pragma: no cover
 
@@ -104,7 +137,7 @@ def check_table(path, data, keys, *, extra=()):
 
 
 DIST_KEYS = {
-    "dist": ("'uniform' | 'normal' | 'loguniform'", "uniform", "distribution"),
+    "dist": (Choice("uniform", "normal", "loguniform"), "uniform", "distribution"),
     "low": (NUM, None, "uniform / loguniform lower end"),
     "high": (NUM, None, "uniform / loguniform upper end"),
     "mean": (NUM, None, "normal mean"),
@@ -133,5 +166,5 @@ def format_keys(header: str, keys: dict) -> str:
     rows = [header]
     for k, (kind, default, help_) in keys.items():
         d = "" if default is None else f" (default {default})"
-        rows.append(f"  {k:<17} {kind}{d}  {help_}".rstrip())
+        rows.append(f"  {k:<17} {kind!s}{d}  {help_}".rstrip())
     return "\n".join(rows)

@@ -78,3 +78,26 @@ def check_choice(name: str, value, allowed):
     if value not in allowed:
         raise ValueError(f"{name} must be one of {', '.join(map(repr, allowed))}, got {value!r}")
     return value
+
+
+def delay_samples(name: str, delay, dt: float) -> int:
+    """``delay / dt`` as an integer number of samples (it must be a multiple of ``dt``)."""
+    m = delay / dt
+    k = int(round(m))
+    if abs(m - k) > 1e-9 * max(1.0, m):
+        raise ValueError(f"{name}={delay} must be a multiple of the sample time dt={dt} "
+                         f"(got {m:.6g} samples)")
+    return k
+
+
+def check_bool_pair(name: str, value, meaning: str) -> tuple[bool, bool]:
+    """A pair of booleans (one boolean applies to both); ``meaning`` names the two."""
+    if isinstance(value, (bool, np.bool_)):
+        return (bool(value), bool(value))
+    try:
+        a, b = value
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be {meaning}, a pair of booleans, got {value!r}") from None
+    if not all(isinstance(v, (bool, np.bool_)) for v in (a, b)):
+        raise ValueError(f"{name} must be a pair of booleans, got {value!r}")
+    return (bool(a), bool(b))

@@ -1,6 +1,8 @@
 """Plants: pure continuous-time dynamics with parameters as array leaves."""
 
-from ._base import Plant as Plant
+from .base import AbstractPlant as AbstractPlant
+from .base import AbstractSampledPlant as AbstractSampledPlant
+from .base import Plant as Plant
 from .cstr import CSTR as CSTR
 from .delay import InputDelay as InputDelay
 from .distillation import WoodBerry as WoodBerry
@@ -11,5 +13,6 @@ from .nonlinear import ChainPlant as ChainPlant
 from .nonlinear import Nonlinear37 as Nonlinear37
 from .nonlinear import Nonlinear37Model as Nonlinear37Model
 
-__all__ = ["Plant", "CSTR", "InputDelay", "LTIPlant", "MEMSGyro", "MotionStage", "ChainPlant",
+__all__ = ["AbstractPlant", "AbstractSampledPlant", "Plant",
+           "CSTR", "InputDelay", "LTIPlant", "MEMSGyro", "MotionStage", "ChainPlant",
            "Nonlinear37", "Nonlinear37Model", "WoodBerry"]

@@ -5,12 +5,12 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ._base import Plant
+from .base import AbstractPlant
 
 __all__ = ["CSTR"]
 
 
-class CSTR(Plant):
+class CSTR(AbstractPlant):
     """Irreversible exothermic first-order reaction A -> B in a cooled, constant-volume tank.
 
     State ``x = [CA, T, Tj]`` (kg/m^3, K, K), input ``u = [Fin, Fw]`` (feed m^3/s, coolant

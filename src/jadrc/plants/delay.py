@@ -5,13 +5,13 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
-from .._validate import check_dt
-from ._base import Plant
+from .._validate import check_dt, delay_samples
+from .base import AbstractPlant, AbstractSampledPlant
 
 __all__ = ["InputDelay"]
 
 
-class InputDelay(Plant):
+class InputDelay(AbstractSampledPlant):
     """``plant`` driven by ``u(t - delay)``: a delay line of ``m = delay / dt`` samples.
 
     The loop holds each control sample for ``dt`` (ZOH), so a dead time of whole samples is exact:
@@ -22,15 +22,13 @@ class InputDelay(Plant):
     ``dt`` must be the loop's sample time (``simulate`` checks it).
     """
 
-    plant: Plant
+    plant: AbstractPlant
     delay: float = eqx.field(static=True)
     dt: float = eqx.field(static=True)
     steps: int = eqx.field(static=True)
 
     def __init__(self, plant, delay, dt):
-        from ..controllers import delay_samples
-
-        if not isinstance(plant, Plant):
+        if not isinstance(plant, AbstractPlant):
             raise ValueError(f"plant must be a jadrc plant, got {plant!r}")
         self.dt = check_dt("dt", dt, allow_none=False)
         if isinstance(delay, bool) or not isinstance(delay, (int, float)) or not delay > 0:
@@ -87,6 +85,14 @@ class InputDelay(Plant):
         """The full state from a state of the wrapped plant and a constant past input."""
         xp = jnp.asarray(xp, jnp.result_type(float)).reshape((self.plant.n_states,))
         return jnp.concatenate([xp, jnp.full((self.steps * self.plant.n_inputs,), u0, xp.dtype)])
+
+    def parameter_names(self):
+        """The wrapped plant's parameters (the delay is structure)."""
+        return self.plant.parameter_names()
+
+    def with_params(self, names, values):
+        """The wrapped plant's parameters set (the delay line is unchanged)."""
+        return eqx.tree_at(lambda o: o.plant, self, self.plant.with_params(names, values))
 
     def output_derivatives(self, t, x, u, w, order: int):
         """Derivatives with the input the plant actually receives now (``u_(k-m)``)."""

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._validate import check_dt
-from ._base import Plant
+from .base import AbstractSampledPlant
 
 __all__ = ["WoodBerry"]
 
@@ -20,7 +20,7 @@ KD = (3.8, 4.9)
 TD = (14.9, 13.2)
 
 
-class WoodBerry(Plant):
+class WoodBerry(AbstractSampledPlant):
     """``y_i = sum_j K_ij e^(-theta_ij s) / (T_ij s + 1) u_j + Kd_i / (Td_i s + 1) d``.
 
     Time in minutes; ``y1`` top purity, ``y2`` bottom purity (wt %), ``u1`` reflux, ``u2`` steam

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._validate import is_concrete
-from ._base import Plant
+from .base import AbstractPlant
 
 __all__ = ["LTIPlant"]
 
@@ -25,7 +25,7 @@ def _mat(name, value, ndim=2):
     return arr
 
 
-class LTIPlant(Plant):
+class LTIPlant(AbstractPlant):
     """``x' = A x + B u + E w``, ``y = C x`` (strictly proper: no direct feedthrough).
 
     MIMO plants are just wider ``B``/``C``.  ``E`` defaults to ``B`` (disturbances at the input).
@@ -79,6 +79,10 @@ class LTIPlant(Plant):
         if y0 is not None and np.any(np.asarray(y0) != 0):
             raise ValueError("an LTI plant cannot be started from y0 alone: pass x0 to simulate")
         return jnp.zeros((self.n_states,), self.A.dtype)
+
+    @property
+    def disturbance_matrix(self):
+        return self.E
 
     def relative_degree(self):
         """Per output: the smallest ``k >= 1`` with ``C_i A^(k-1) B != 0`` (numpy, concrete)."""

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 
 from .._validate import as_param
-from ._base import Plant
+from .base import AbstractPlant
 
 __all__ = ["MEMSGyro", "LENGTH_UNIT", "MASS"]
 
@@ -16,7 +16,7 @@ LENGTH_UNIT = 1e-6 / 50
 MASS = 2e-9
 
 
-class MEMSGyro(Plant):
+class MEMSGyro(AbstractPlant):
     """``x'' = -(2 zeta wn x' + wn^2 x + wxy y - 2 Omega y') + b ud + w_x``,
     ``y'' = -(2 zeta_y wy y' + wy^2 y + wxy x + 2 Omega x') + b us + w_y``.
 
@@ -25,7 +25,7 @@ class MEMSGyro(Plant):
     dissertation's control units (``b = bx = by = K / m = 4.169e8`` units/s^2 per unit of
     control); outputs ``[x, y]``.  The two disturbance inputs ``w = [w_x, w_y]`` are
     accelerations in units/s^2 (the mechanical-thermal noise forces ``F / (m LENGTH_UNIT)``, see
-    :mod:`jadrc.gyro`).  The rotation rate is ``Omega(t) = omega0 sin(2 pi f_rate t)`` (rad/s).
+    :mod:`jadrc.apps.gyro`).  The rotation rate is ``Omega(t) = omega0 sin(2 pi f_rate t)`` (rad/s).
 
     Defaults are the Berkeley Z-axis gyroscope of §7.5: ``wn = 81681.4``, ``wy = 80864.6``
     rad/s, ``zeta = 4.5455e-5``, ``zeta_y = 3.125e-4``, ``wxy = 6000`` rad^2/s^2, ``K = 0.8338``,

@@ -6,12 +6,12 @@ import jax
 import jax.numpy as jnp
 
 from .._validate import as_param
-from ._base import Plant
+from .base import AbstractPlant
 
 __all__ = ["MotionStage"]
 
 
-class MotionStage(Plant):
+class MotionStage(AbstractPlant):
     """DC brushless servo stage ``J y'' = Ku dz(u) - c y' - Fc tanh(y'/v_s) + tau_d``.
 
     The ECP 220's parameters are not in the dissertation; these are chosen to be physically

@@ -10,12 +10,12 @@ import jax
 import jax.numpy as jnp
 
 from .._validate import as_param, check_positive_int
-from ._base import Plant
+from .base import AbstractPlant
 
 __all__ = ["ChainPlant", "Nonlinear37", "Nonlinear37Model"]
 
 
-class ChainPlant(Plant):
+class ChainPlant(AbstractPlant):
     """``y^(n) = f(x, w, t, params) + b u`` with state ``x = [y, y', ..., y^(n-1)]``.
 
     ``f`` is a user function (static); ``params`` any pytree of array leaves passed to it (so it
@@ -53,7 +53,7 @@ class ChainPlant(Plant):
         return x[:1]
 
 
-class Nonlinear37(Plant):
+class Nonlinear37(AbstractPlant):
     """The dissertation's nonlinear plant (3.7): ``y'' = a3 y'^3 + a1 y + w + b u``.
 
     Defaults ``a3 = a1 = b = 1``.  The ``y'^3`` term makes it fragile: for large velocities it

@@ -1,0 +1,263 @@
+"""Linear analysis of LADRC loops.
+
+:func:`noise_to_control_variance`: the steady-state variance of the control signal per unit
+variance of white measurement noise, for the discrete LADRC (ZOH current observer) in closed
+loop with its own design model ``b0 / s^n`` (ZOH-sampled), from a discrete Lyapunov equation.
+This is the squared H2 norm of the noise-to-control transfer ``-C/(1 + P C)`` and is
+differentiable in ``wc``, ``wo`` and ``b0``.
+
+:func:`equivalent_controller` gives them as python-control transfer functions and
+:func:`loop_analysis` the margins, sensitivity peaks, bandwidth and noise gain of the loop with an
+LTI plant.
+
+:func:`controller_polynomials`: the linear LADRC as the two-degree-of-freedom controller
+``u = F r - C y`` (scalar reference without derivatives, no limits), as numerator / denominator
+coefficients in ``s`` (continuous) or ``z`` (discrete).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..control import _linear
+from ..control import gains as _gains
+
+if TYPE_CHECKING:
+    from ..control.ladrc import LADRC
+    from ..plants.lti import LTIPlant
+
+__all__ = ["noise_to_control_variance", "discrete_lyapunov", "controller_polynomials",
+           "plant_polynomials", "equivalent_controller", "loop_analysis", "LoopAnalysis"]
+
+
+def discrete_lyapunov(F, Q):
+    """Solve ``P = F P F^T + Q`` (F stable) by vectorization; differentiable."""
+    n = F.shape[0]
+    lhs = jnp.eye(n * n, dtype=F.dtype) - jnp.kron(F, F)
+    return jnp.linalg.solve(lhs, Q.reshape(-1)).reshape(n, n)
+
+
+def noise_to_control_variance(ctrl: LADRC) -> jax.Array:
+    """``Var(u) / Var(v)`` in steady state for white measurement noise ``v``.
+
+    Loop: plant ``x_(k+1) = Ap x_k + Bp u_k`` (exact ZOH of ``b0 / s^n``), measurement
+    ``y_k = x_k,1 + v_k``, ESO ``z_k = (I - L C)(Ad z_(k-1) + Bd b0 u_(k-1)) + L y_k``, control
+    ``u_k = -(sum_i k_i z_k,i + z_k,n+1) / b0`` (zero reference; no limits).  With the augmented
+    state ``q_k = [x_k, z_(k-1)]``: ``q_(k+1) = F q_k + G v_k``, ``u_k = H q_k + D v_k`` and
+    ``Var(u) = H P H^T + D^2`` with ``P = F P F^T + G G^T``.
+    """
+    if ctrl.dt is None or ctrl.discretization != "zoh":
+        raise ValueError("noise_to_control_variance needs a discrete controller with "
+                         "discretization='zoh'")
+    n = ctrl.order
+    N = n + 1
+    dtype = jnp.result_type(float, ctrl.wo)
+    Ad, Bd, _ = (jnp.asarray(a, dtype) for a in _gains.zoh_extended_model(n, ctrl.dt))
+    L = _gains.discrete_observer_gains(n, ctrl.wo, ctrl.dt).astype(dtype)
+    K = jnp.concatenate([_gains.controller_gains(n, ctrl.wc).astype(dtype), jnp.ones(1, dtype)])
+    b0 = jnp.asarray(ctrl.b0, dtype)
+    e1 = jnp.zeros(N, dtype).at[0].set(1.0)
+    M = (jnp.eye(N, dtype=dtype) - jnp.outer(L, e1)) @ (Ad - jnp.outer(Bd, K))
+    Ap = Ad[:n, :n]
+    Bp = b0 * Bd[:n]
+    e1n = jnp.zeros(n, dtype).at[0].set(1.0)
+    kl = K @ L / b0  # u_k = -kl (x_k,1 + v_k) - (K M / b0) z_(k-1)
+    km = K @ M / b0
+    F = jnp.block([[Ap - kl * jnp.outer(Bp, e1n), -jnp.outer(Bp, km)],
+                   [jnp.outer(L, e1n), M]])
+    G = jnp.concatenate([-kl * Bp, L])
+    H = jnp.concatenate([-kl * e1n, -km])
+    P = discrete_lyapunov(F, jnp.outer(G, G))
+    return H @ P @ H + kl**2
+
+
+def controller_polynomials(ctrl: LADRC):
+    """``((num_C, den), (num_F, den))``, coefficients highest power first, of the linear
+    controller ``u = F r - C y`` (scalar reference without derivatives, limits inactive).
+
+    Continuous: with ``M = A - L C - B [k, 1]`` (the ESO closed through the law),
+    ``C(s) = K (sI - M)^-1 L = [det(sI - M + L K) - det(sI - M)] / det(sI - M)`` and
+    ``F(s) = (k_1 / b0) det(sI - A + L C) / det(sI - M)`` (matrix determinant lemma).
+    Discrete (zoh or euler, any form): from the difference equation
+    ``a(q) w = n_y(q) y + n_u(q) u`` of :func:`jadrc._linear.difference_equation`,
+    ``C = -n_y / (a - n_u)`` and ``F = (k_1 / b0) a / (a - n_u)``, in powers of ``z``.
+    The error-based form is one-degree-of-freedom: ``F = C``.  Nonlinear options (fal, TD) have
+    no transfer function and raise.
+    """
+    if getattr(ctrl, "eso_fal_delta", None) is not None or \
+            getattr(ctrl, "sef_fal_delta", None) is not None:
+        raise ValueError("controller_polynomials needs a linear controller (no fal options)")
+    if getattr(ctrl, "td_speed", None) is not None:
+        raise ValueError("controller_polynomials: the tracking differentiator is nonlinear; "
+                         "build the controller without td_speed")
+    if ctrl.model is not None:
+        raise ValueError("controller_polynomials needs model=None")
+    dtype = jnp.result_type(float, ctrl.wo)
+    n = ctrl.order
+    K = _linear.law_gains(ctrl, dtype)
+    b0 = jnp.asarray(ctrl.b0, dtype)
+    k1 = ctrl.controller_gains().astype(dtype)[0]
+    if ctrl.dt is None:
+        A, B, C, _ = (jnp.asarray(a, dtype) for a in _gains.extended_model(n))
+        L = ctrl.eso.continuous_gains().astype(dtype)
+        ALC = A - jnp.outer(L, C)
+        M = ALC - b0 * jnp.outer(B, K)
+        den = _linear.charpoly(M)
+        num_c = _linear.charpoly(M - jnp.outer(L, K)) - den
+        num_f = (k1 / b0) * _linear.charpoly(ALC)
+    else:
+        a, ny, nu = _linear.difference_equation(ctrl, dtype)
+        den = a - nu
+        num_c = -ny
+        num_f = (k1 / b0) * a
+    if ctrl.form == "error":
+        num_f = num_c
+    return (num_c, den), (num_f, den)
+
+
+# -- transfer functions and loop analysis -------------------------------------------------------
+
+def _np(a):
+    return np.asarray(a, dtype=float)
+
+
+def _trim(p):
+    p = np.atleast_1d(_np(p))
+    nz = np.flatnonzero(np.abs(p) > 1e-14 * max(1.0, np.abs(p).max()))
+    return p[nz[0]:] if nz.size else np.zeros(1)
+
+
+def plant_polynomials(plant, dt=None):
+    """``(num, den)`` of a SISO :class:`~jadrc.plants.LTIPlant` (input ``u`` to ``y``),
+    continuous (``dt=None``) or ZOH-discretized with sample time ``dt``, coefficients highest
+    power first: ``G = C (sI - A)^-1 B = [det(sI - A + B C) - det(sI - A)] / det(sI - A)``."""
+    from ..plants import InputDelay
+
+    if isinstance(plant, InputDelay):
+        raise ValueError("plant_polynomials: an input delay has no rational transfer function; "
+                         "analyse the wrapped plant and use the delay margin")
+    A, B, C = (getattr(plant, k, None) for k in "ABC")
+    if A is None:
+        raise ValueError("linear analysis needs an LTIPlant (A, B, C matrices)")
+    A, B, C = (jnp.asarray(m, jnp.result_type(float)) for m in (A, B, C))
+    if B.shape[1] != 1 or C.shape[0] != 1:
+        raise ValueError(f"linear analysis of a SISO loop: the plant has {B.shape[1]} inputs "
+                         f"and {C.shape[0]} outputs")
+    if dt is not None:
+        A, B = _linear.zoh(A, B, dt)
+    den = _linear.charpoly(A)
+    num = _linear.charpoly(A - B @ C) - den
+    return num, den
+
+
+def equivalent_controller(ctrl: LADRC):
+    """The LADRC as ``(C, F)`` :class:`control.TransferFunction` objects, continuous for
+    ``dt=None`` and discrete with the controller's ``dt`` otherwise, where the loop is
+    ``u = F r - C y`` for a scalar reference without derivatives (limits inactive).
+    Needs python-control (``pip install control``)."""
+    try:
+        import control
+    except ImportError:  # pragma: no cover - depends on the environment
+        raise ImportError("equivalent_controller needs python-control: pip install control") \
+            from None
+    (nc, den), (nf, _) = controller_polynomials(ctrl)
+    args = () if ctrl.dt is None else (ctrl.dt,)
+    return (control.TransferFunction(_trim(nc), _trim(den), *args),
+            control.TransferFunction(_trim(nf), _trim(den), *args))
+
+
+@dataclass(frozen=True)
+class LoopAnalysis:
+    """Linear analysis of the loop ``L = P C`` (see :func:`loop_analysis`)."""
+
+    stable: bool
+    poles: np.ndarray  # closed-loop poles (s-plane, or z-plane for discrete loops)
+    gain_margin: float  # factor (inf if the phase never crosses -180 deg)
+    phase_margin: float  # degrees
+    delay_margin: float  # seconds of extra loop delay that destabilizes
+    w_gain_crossover: float  # rad/s
+    w_phase_crossover: float  # rad/s (nan if none)
+    Ms: float  # peak |S| = |1 / (1 + L)|
+    Mt: float  # peak |T| = |L / (1 + L)|
+    bandwidth: float  # lowest frequency with |T| < 1/sqrt(2), rad/s
+    noise_to_control: float  # peak |C S|: gain from measurement noise to u
+    omega: np.ndarray = field(repr=False)
+    L: np.ndarray = field(repr=False)  # L(j w) on omega
+
+
+def loop_analysis(ctrl: LADRC, plant: LTIPlant, omega=None) -> LoopAnalysis:
+    """Margins, sensitivity peaks, bandwidth and noise gain of the LADRC loop with an LTI plant.
+
+    Continuous controllers give the continuous loop; discrete ones the exact sampled-data loop
+    with the ZOH plant, evaluated at ``z = exp(j w dt)`` up to the Nyquist frequency.  Crossover
+    frequencies are refined by bisection on the frequency response; the closed-loop poles are
+    the roots of ``den_P den_C + num_P num_C``.
+    """
+    dt = ctrl.dt
+    (nc, dc), _ = controller_polynomials(ctrl)
+    npl, dpl = plant_polynomials(plant, dt)
+    nc, dc, npl, dpl = (_trim(p) for p in (nc, dc, npl, dpl))
+    if omega is None:
+        hi = np.pi / dt if dt is not None else 1e4 * max(1.0, float(ctrl.wo))
+        omega = np.geomspace(1e-4 * max(1e-3, float(ctrl.wc)), hi, 20000)
+        if dt is not None:
+            omega = omega[omega < np.pi / dt * (1 - 1e-9)]
+    omega = _np(omega)
+
+    def at(w):
+        s = np.exp(1j * w * dt) if dt is not None else 1j * w
+        C = np.polyval(nc, s) / np.polyval(dc, s)
+        P = np.polyval(npl, s) / np.polyval(dpl, s)
+        return P, C
+
+    P, C = at(omega)
+    L = P * C
+    S = 1.0 / (1.0 + L)
+    T = L * S
+    char = np.polyadd(np.polymul(dpl, dc), np.polymul(npl, nc))
+    poles = np.roots(char)
+    stable = bool(np.all(np.abs(poles) < 1 - 1e-9)) if dt is not None else bool(
+        np.all(poles.real < -1e-12))
+
+    def refine(f, i):
+        a, b = omega[i], omega[i + 1]
+        fa = f(a)
+        for _ in range(80):
+            m = np.sqrt(a * b)
+            fm = f(m)
+            if np.sign(fm) == np.sign(fa):
+                a, fa = m, fm
+            else:
+                b = m
+        return np.sqrt(a * b)
+
+    mag = np.abs(L)
+    gc = np.flatnonzero((mag[:-1] - 1) * (mag[1:] - 1) <= 0)
+    if gc.size:
+        wgc = refine(lambda w: np.abs(np.prod(at(w))) - 1, gc[-1])
+        pm = 180.0 + np.degrees(np.angle(np.prod(at(wgc))))
+        pm = (pm + 180.0) % 360.0 - 180.0
+        delay_margin = np.radians(pm) / wgc if pm > 0 else 0.0
+    else:
+        wgc, pm, delay_margin = np.nan, np.inf, np.inf
+    im = np.imag(L)
+    pc = np.flatnonzero((im[:-1] * im[1:] <= 0) & (np.real(L[:-1]) < 0))
+    if pc.size:
+        wpcs = [refine(lambda w: np.imag(np.prod(at(w))), i) for i in pc]
+        gms = [1.0 / abs(np.prod(at(w))) for w in wpcs]
+        j = int(np.argmin(gms))
+        gm, wpc = gms[j], wpcs[j]
+    else:
+        gm, wpc = np.inf, np.nan
+    below = np.flatnonzero(np.abs(T) < 1 / np.sqrt(2))
+    bw = float(omega[below[0]]) if below.size else np.inf
+    return LoopAnalysis(stable=stable, poles=poles, gain_margin=float(gm),
+                        phase_margin=float(pm), delay_margin=float(delay_margin),
+                        w_gain_crossover=float(wgc), w_phase_crossover=float(wpc),
+                        Ms=float(np.abs(S).max()), Mt=float(np.abs(T).max()), bandwidth=bw,
+                        noise_to_control=float(np.abs(C * S).max()), omega=omega, L=L)

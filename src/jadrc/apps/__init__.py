@@ -1,0 +1,1 @@
+"""Applications built on the shared loop driver and tuner (the MEMS gyroscope)."""

@@ -1,0 +1,380 @@
+"""Tuning the gyroscope's rate estimator by gradients through the closed loop (beyond ch. 7).
+
+A spec with a ``[gyro]`` table (``tuning/mems_rate.toml``) names the runs (rate frequencies x
+plants, :func:`jadrc.apps.gyro.simulate_gyro` with the noise of
+:class:`jadrc.apps.gyro.GyroNoise`), the
+initial estimator (default the dissertation's: ``tau = 6.7e-5``, 2 stages, no lead, no phase
+correction, no notch, sense ``wo = 2e7``) and a ``[tune]`` table: which of ``tau``, ``lead``,
+``phase``, ``notch_width``, ``wo_sense``, ``wc_sense`` to tune, their bounds, the optimizer's
+iterations and step.
+
+Objective: the mean over all runs of the mean-square *instantaneous* rate error
+``(Omega_hat - Omega)^2`` for ``t >= t_rate`` (a diverged run costs ``diverged_penalty``).
+``tau``, ``notch_width``, ``wo_sense`` and ``wc_sense`` are optimized in log space; ``lead``
+(in units of ``tau``: the filter's zero is at ``lead * tau`` seconds) and ``phase`` (rad)
+linearly.  Adam with a cosine-decayed step (to 10 %) and a projection onto the bounds; a
+non-finite candidate is rejected (half the step back).  The gradient is taken in forward mode
+(one tangent per tuned parameter; as exact as the reverse pass and cheaper for a handful of
+parameters).  The runs are one ``vmap``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..._schema import (
+    BOOL,
+    INT1,
+    NONNEG,
+    NUM,
+    NUMLIST,
+    POS,
+    Choice,
+    SpecError,
+    check_table,
+    check_value,
+)
+from ...plants.mems import MEMSGyro
+from . import loop as gyro
+
+__all__ = ["build", "RateTuneSpec", "load_rate_spec", "parse_rate_spec", "RateProblem",
+           "autotune_rate", "is_rate_spec", "PARAMS"]
+
+#: tunable names -> (log-space?, default bounds)
+PARAMS = {"tau": (True, (1e-6, 1e-2)), "wo_sense": (True, (1e5, 1e9)),
+          "wc_sense": (True, (1e4, 1e7)), "lead": (False, (0.0, 4.0)),
+          "phase": (False, (-0.5, 0.5)), "notch_width": (True, (1e2, 1e6))}
+#: the estimator of §7.5
+DISSERTATION = {"tau": 6.7e-5, "stages": 2, "lead": 0.0, "phase": 0.0, "wo_sense": 2e7,
+                "wc_sense": 5e5, "notch": False, "notch_width": 2e4}
+STATIC = ("stages", "notch")
+# key: (kind, default, help) for jadrc._schema.check_table
+GYRO_KEYS = {
+    "dt": (POS, 1e-7, "s, the loop's sample time"),
+    "t_final": (POS, 0.0225, "s per run"),
+    "t_rate": (NONNEG, 2.5e-3, "s: the rate error counts from here"),
+    "frates": (NUMLIST, None, "Hz (default 25, 50, 100, 200: FRATES)"),
+    "u_limit": (NONNEG, 100.0, "both controls within +-u_limit (0: none)"),
+    "seed": ("integer >= 0", 0, "noise key"),
+}
+#: [gyro] keys checked by hand: plants (a list of names) and the two sub-tables
+GYRO_EXTRA = ("plants", "noise", "estimator")
+NOISE_KEYS = {
+    "units": (Choice("physical", "literal"), "physical",
+              "how the PSDs enter (jadrc.apps.gyro.GyroNoise)"),
+    "psd_drive": (NONNEG, 2.4e-28, "N^2 s"),
+    "psd_sense": (NONNEG, 1.63e-27, "N^2 s"),
+    "psd_meas": (NONNEG, 1.49e-27, "m^2 s (physical)"),
+    "scale": (NONNEG, 1.0, "multiplies the three PSDs"),
+}
+EST_KEYS = {
+    "tau": (POS, None, "s, LPF time constant"),
+    "stages": (INT1, None, "LPF stages (static)"),
+    "lead": (NUM, None, "the lead zero in units of tau"),
+    "phase": (NUM, None, "rad, demodulation phase"),
+    "notch": (BOOL, None, "the 2-omega notch (static)"),
+    "notch_width": (POS, None, "rad/s"),
+    "wo_sense": (POS, None, "sense observer bandwidth"),
+    "wc_sense": (POS, None, "sense controller bandwidth"),
+}
+TUNE_KEYS = {
+    "iterations": ("integer >= 0", 40, "Adam iterations"),
+    "learning_rate": (POS, 0.05, "Adam step, cosine-decayed to 10 %"),
+    "diverged_penalty": (POS, 1.0, "cost of a diverged run"),
+}
+#: [tune] keys checked by hand: params (a list of names) and the bounds table
+TUNE_EXTRA = ("params", "bounds")
+PLANTS = ("nominal", "perturbed")
+FRATES = (25.0, 50.0, 100.0, 200.0)
+
+
+@dataclass(frozen=True)
+class RateTuneSpec:
+    """A parsed ``[gyro]`` + ``[tune]`` spec (see module); frozen, change with
+    ``dataclasses.replace``."""
+
+    source: str = "<spec>"
+    description: str = ""
+    dt: float = GYRO_KEYS["dt"][1]
+    t_final: float = GYRO_KEYS["t_final"][1]
+    t_rate: float = GYRO_KEYS["t_rate"][1]
+    frates: tuple = FRATES
+    plants: tuple = PLANTS
+    u_limit: float | None = GYRO_KEYS["u_limit"][1]
+    noise: dict | None = None
+    seed: int = GYRO_KEYS["seed"][1]
+    estimator: dict = field(default_factory=lambda: dict(DISSERTATION))
+    params: tuple = ("tau", "wo_sense")
+    iterations: int = TUNE_KEYS["iterations"][1]
+    learning_rate: float = TUNE_KEYS["learning_rate"][1]
+    bounds: dict = field(default_factory=dict)
+    diverged_penalty: float = TUNE_KEYS["diverged_penalty"][1]
+
+
+def is_rate_spec(data: dict) -> bool:
+    return "gyro" in data
+
+
+def _list_of(path, value, allowed):
+    if not isinstance(value, list) or not value or any(v not in allowed for v in value):
+        raise SpecError(f"{path}: must be a non-empty list of {', '.join(map(repr, allowed))}, "
+                        f"got {value!r}")
+    return tuple(value)
+
+
+def parse_rate_spec(data: dict, source="<spec>") -> RateTuneSpec:
+    """Validate a ``[gyro]`` spec (errors name the key path and what is allowed)."""
+    check_table("spec", data, {}, extra=("description", "gyro", "tune"))
+    g = check_table("gyro", data["gyro"], GYRO_KEYS, extra=GYRO_EXTRA)
+    kw = {k: g[k] for k in ("dt", "t_final", "t_rate", "seed")}
+    if kw["t_rate"] >= kw["t_final"]:
+        raise SpecError(f"gyro.t_rate: must be below gyro.t_final = {kw['t_final']}, got "
+                        f"{kw['t_rate']}")
+    if "frates" in g:
+        if not g["frates"] or min(g["frates"]) <= 0:
+            raise SpecError(f"gyro.frates: must be a non-empty list of rates > 0 (Hz), got "
+                            f"{g['frates']}")
+        kw["frates"] = tuple(g["frates"])
+    if "plants" in data["gyro"]:
+        kw["plants"] = _list_of("gyro.plants", data["gyro"]["plants"], PLANTS)
+    kw["u_limit"] = None if g["u_limit"] == 0 else g["u_limit"]
+    if "noise" in data["gyro"]:
+        kw["noise"] = check_table("gyro.noise", data["gyro"]["noise"], NOISE_KEYS)
+    estimator = dict(DISSERTATION)
+    if "estimator" in data["gyro"]:
+        estimator.update(check_table("gyro.estimator", data["gyro"]["estimator"], EST_KEYS))
+    t = check_table("tune", data.get("tune", {}), TUNE_KEYS, extra=TUNE_EXTRA)
+    kw.update({k: t[k] for k in ("iterations", "learning_rate", "diverged_penalty")})
+    params = RateTuneSpec.params
+    if "params" in data.get("tune", {}):
+        params = _list_of("tune.params", data["tune"]["params"], tuple(PARAMS))
+    bounds = {}
+    raw_bounds = data.get("tune", {}).get("bounds", {})
+    check_table("tune.bounds", raw_bounds, {}, extra=tuple(PARAMS))
+    for k, v in raw_bounds.items():
+        if not isinstance(v, list) or len(v) != 2:
+            raise SpecError(f"tune.bounds.{k}: must be [low, high], got {v!r}")
+        lo, hi = (check_value(f"tune.bounds.{k}", NUM, x) for x in v)
+        if not lo < hi or (PARAMS[k][0] and lo <= 0):
+            raise SpecError(f"tune.bounds.{k}: must be [low, high] with low < high"
+                            + (" and low > 0" if PARAMS[k][0] else "") + f", got {v}")
+        bounds[k] = (lo, hi)
+    for k in params:
+        bounds.setdefault(k, PARAMS[k][1])
+        lo, hi = bounds[k]
+        v = estimator[k]
+        if not lo <= v <= hi:
+            raise SpecError(f"the initial {k} = {v} is outside tune.bounds.{k} = [{lo}, {hi}]")
+    return RateTuneSpec(source=source, description=str(data.get("description", "")),
+                        estimator=estimator, params=params, bounds=bounds, **kw)
+
+
+def load_rate_spec(path) -> RateTuneSpec:
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise SpecError(f"spec: no such file: {path}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise SpecError(f"spec: {path} is not valid TOML: {e}") from None
+    return parse_rate_spec(data, str(path))
+
+
+def build(e, dt=1e-7, u_limit=100.0):
+    """``(controller, estimator)`` from estimator values ``e`` (the keys of ``[gyro.estimator]``,
+    e.g. ``result.json``'s ``"estimator"``; ``lead`` in units of ``tau``): the dissertation's
+    DDC with the sense loop's ``wc_sense`` / ``wo_sense``, and the :class:`RateEstimator`."""
+    e = {**DISSERTATION, **e}
+    ctrl = gyro.dissertation_controller(dt, u_limit=u_limit)
+    wc = jnp.stack([ctrl.wc[0], jnp.asarray(e["wc_sense"], ctrl.wc.dtype)])
+    wo = jnp.stack([ctrl.wo[0], jnp.asarray(e["wo_sense"], ctrl.wo.dtype)])
+    ctrl = eqx.tree_at(lambda c: (c.wc, c.wo), ctrl, (wc, wo))
+    est = gyro.RateEstimator(tau=e["tau"], stages=int(e["stages"]), lead=e["lead"] * e["tau"],
+                             phase=e["phase"], notch=bool(e["notch"]),
+                             notch_width=e["notch_width"])
+    return ctrl, est
+
+
+class RateProblem:
+    """The objective of a :class:`RateTuneSpec` over normalized coordinates ``z``."""
+
+    def __init__(self, spec: RateTuneSpec):
+        self.spec = spec
+        self.names = spec.params
+        self.steps = int(round(spec.t_final / spec.dt))
+        plants = []
+        for f in spec.frates:
+            for p in spec.plants:
+                plants.append(MEMSGyro.perturbed(f_rate=f) if p == "perturbed"
+                              else MEMSGyro(f_rate=f))
+        self.runs = [(f, p) for f in spec.frates for p in spec.plants]
+        self.plants = jax.tree.map(lambda *a: jnp.stack(a), *plants)
+        self.noise = None if spec.noise is None else gyro.GyroNoise(**spec.noise)
+        self.keys = jax.random.split(jax.random.PRNGKey(spec.seed), len(plants))
+        self._vg = jax.jit(self._value_and_grad_fwd)
+        self._vg_rev = jax.jit(jax.value_and_grad(self._objective, has_aux=True))
+
+    # -- coordinates: log for positive parameters, lead in units of tau, phase in rad --
+    def z_of(self, params):
+        return jnp.asarray([math.log(params[k]) if PARAMS[k][0] else params[k]
+                            for k in self.names], jnp.result_type(float))
+
+    def params(self, z):
+        z = np.asarray(z, dtype=float)
+        return {k: float(math.exp(v) if PARAMS[k][0] else v) for k, v in zip(self.names, z)}
+
+    def project(self, z):
+        lo = [math.log(self.spec.bounds[k][0]) if PARAMS[k][0] else self.spec.bounds[k][0]
+              for k in self.names]
+        hi = [math.log(self.spec.bounds[k][1]) if PARAMS[k][0] else self.spec.bounds[k][1]
+              for k in self.names]
+        return jnp.clip(z, jnp.asarray(lo), jnp.asarray(hi))
+
+    def _values(self, z):
+        e = dict(self.spec.estimator)
+        for i, k in enumerate(self.names):
+            e[k] = jnp.exp(z[i]) if PARAMS[k][0] else z[i]
+        return e
+
+    def build(self, e):
+        """``(controller, estimator)`` for estimator values ``e`` (numbers or tracers)."""
+        return build(e, self.spec.dt, self.spec.u_limit)
+
+    def _metrics(self, e, *, checkpoint):
+        ctrl, est = self.build(e)
+
+        def one(plant, key):
+            return gyro.simulate_gyro(plant, ctrl, est, t_final=self.spec.t_final,
+                                      noise=self.noise, key=key, t_rate=self.spec.t_rate,
+                                      checkpoint=checkpoint).metrics
+
+        return jax.vmap(one)(self.plants, self.keys)
+
+    def _objective(self, z, checkpoint=True):
+        m = self._metrics(self._values(z), checkpoint=checkpoint)
+        return jnp.mean(_run_costs(m, self.spec.diverged_penalty)), m
+
+    def _value_and_grad_fwd(self, z):
+        # forward mode: one pass carrying a tangent per tuned parameter (few parameters, no
+        # stored trajectory at all); about 3x cheaper here than the checkpointed reverse pass
+        def f(zz):
+            return self._objective(zz, checkpoint=False)
+
+        basis = jnp.eye(z.shape[0], dtype=z.dtype)
+        (J, m), dJ = jax.vmap(lambda v: jax.jvp(f, (z,), (v,)), out_axes=((None, None), 0))(basis)
+        return (J, m), dJ[0]
+
+    def value_and_grad(self, z, *, mode="forward"):
+        """``(J, dJ/dz, metrics)``; ``mode="reverse"`` uses the checkpointed reverse pass."""
+        (J, m), g = (self._vg if mode == "forward" else self._vg_rev)(z)
+        return float(J), np.asarray(g), m
+
+    def evaluate(self, params):
+        """Per-run metrics (numpy) for estimator values ``params`` (any of the tuned names and
+        ``stages`` / ``notch``; the rest from the spec).  One compilation per structure."""
+        e = dict(self.spec.estimator)
+        e.update(params)
+        static = tuple((k, e.pop(k)) for k in STATIC)
+        vals = {k: jnp.asarray(float(v), jnp.result_type(float)) for k, v in e.items()}
+        return jax.tree.map(np.asarray, self._eval(vals, static))
+
+    @eqx.filter_jit
+    def _eval(self, vals, static):
+        return self._metrics({**vals, **dict(static)}, checkpoint=False)
+
+
+def _run_costs(m, penalty):
+    """The objective's per-run terms: the mean-square rate error, or ``penalty`` if diverged."""
+    return jnp.where(m.diverged, penalty, m.rate_rms_err**2)
+
+
+def _summary(problem, m):
+    om0 = np.asarray(problem.plants.omega0)
+    rows = []
+    for i, (f, p) in enumerate(problem.runs):
+        rows.append({"frate": f, "plant": p, "diverged": bool(m.diverged[i]),
+                     "rate_rms_err_pct": 100 * float(m.rate_rms_err[i] / om0[i]),
+                     "rate_peak_err_pct": 100 * float(m.rate_peak_err[i] / om0[i]),
+                     "rate_amp_err_pct": 100 * float((m.rate_amp[i] - om0[i]) / om0[i]),
+                     "rate_lag_rad": float(m.rate_lag[i]),
+                     "rate_offset": float(m.rate_offset[i]),
+                     "sense_peak": float(m.sense_peak[i]),
+                     "us_peak_after_1ms": float(m.u_peak_after[i, 1])})
+    return {"runs": rows,
+            "objective": float(jnp.mean(_run_costs(m, problem.spec.diverged_penalty))),
+            "mean_rms_err_pct": float(np.mean([r["rate_rms_err_pct"] for r in rows])),
+            "max_peak_err_pct": float(np.max([r["rate_peak_err_pct"] for r in rows])),
+            "diverged_runs": int(sum(r["diverged"] for r in rows))}
+
+
+def autotune_rate(spec: RateTuneSpec, *, progress=False, problem: RateProblem | None = None):
+    """Run the optimizer; returns a JSON-ready dict (initial, final, history, summaries).
+    ``problem``: the spec's :class:`RateProblem` if the caller already has one."""
+    import optax
+
+    if problem is None:
+        problem = RateProblem(spec)
+    init = {k: spec.estimator[k] for k in problem.names}
+    z = problem.project(problem.z_of(init))
+    sched = optax.cosine_decay_schedule(spec.learning_rate, max(spec.iterations, 1), alpha=0.1)
+    opt = optax.adam(sched)
+    state = opt.init(z)
+    t0 = time.perf_counter()
+    history = []
+    best = (math.inf, z)
+    J0 = None
+    prev = None  # the last finite point
+    rejected = 0
+    interrupted = False
+    try:
+        for it in range(spec.iterations + 1):
+            J, g, _ = problem.value_and_grad(z)
+            if J0 is None:
+                J0 = J
+            ok = math.isfinite(J) and bool(np.all(np.isfinite(g)))
+            history.append({"iteration": it, "cost": J if ok else None, "params": problem.params(z),
+                            "rejected": not ok})
+            if progress:
+                print(f"  [{it:3d}] mse {J:.4e} (rms {math.sqrt(J) if J >= 0 else J:.4g} rad/s) "
+                      + " ".join(f"{k}={v:.4g}" for k, v in problem.params(z).items())
+                      + ("" if ok else "  rejected: not finite, half the step back"), flush=True)
+            if not ok:
+                # a non-finite candidate (a diverged loop that escaped the freeze, an overflow):
+                # go back halfway towards the last finite point
+                rejected += 1
+                if prev is None or rejected > 5 or it == spec.iterations:
+                    break
+                z = problem.project(0.5 * (z + prev))
+                continue
+            rejected = 0
+            if J < best[0]:
+                best = (J, z)
+            if it == spec.iterations:
+                break
+            prev = z
+            upd, state = opt.update(jnp.asarray(g), state, z)
+            z = problem.project(optax.apply_updates(z, upd))
+    except KeyboardInterrupt:  # keep the best so far (the CLI exits 130)
+        interrupted = True
+    wall = time.perf_counter() - t0
+    final = problem.params(best[1])
+    m_init = problem.evaluate(init)
+    m_final = problem.evaluate(final)
+    m_diss = problem.evaluate(DISSERTATION)
+    return {"spec": spec.source, "params": list(problem.names), "initial_params": init,
+            "final_params": final, "initial_cost": J0, "final_cost": best[0],
+            "wall_s": wall, "iterations": len(history) - 1, "history": history,
+            "interrupted": interrupted,
+            "initial": _summary(problem, m_init), "final": _summary(problem, m_final),
+            "dissertation": _summary(problem, m_diss),
+            "estimator": {**spec.estimator, **final}, "dissertation_params": dict(DISSERTATION),
+            "lead_note": "lead is in units of tau (the filter zero is at lead * tau seconds)"}

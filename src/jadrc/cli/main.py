@@ -1,0 +1,161 @@
+"""Command line: thin wrappers over the public API.  ``jadrc --help`` lists the commands.
+
+Exit codes: 0 success, 2 bad input (one line on stderr, no traceback), 3 the simulation
+diverged (outputs are still written, with the divergence recorded), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ._common import EXIT_BAD_INPUT
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2
+        self.exit(EXIT_BAD_INPUT, f"jadrc: error: {message}\n")
+
+
+def _show_spec(args) -> int:
+    from ..config.spec import default_spec_text
+
+    sys.stdout.write(default_spec_text())
+    return 0
+
+
+def build_parser():
+    from .._schema import format_keys
+    from ..apps.gyro import tune as gt
+    from ..config.spec import describe_schema
+    from ..sweep.config import GRID_KEYS, RANDOM_KEYS, SWEEP_KEYS
+    from ..tune.config import BASELINE_KEYS, COST_KEYS, ROBUST_KEYS, TUNE_KEYS, VARY_KEYS
+    from . import autotune, identify, simulate, sweep
+
+    p = _Parser(prog="jadrc", description="Differentiable active disturbance rejection control "
+                "(ADRC) in JAX: simulate, tune and sweep ADRC loops.",
+                epilog="Exit codes: 0 ok, 2 bad input, 3 simulation diverged.")
+    p.add_argument("--version", action="version", version=_version())
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    s = sub.add_parser(
+        "simulate", help="simulate a closed loop from a TOML spec",
+        description="Simulate the closed loop of a TOML spec (default: the embedded spec, "
+        "see `jadrc show-spec`) and write trajectories.npz, metrics.json and figures to --out.",
+        epilog="Spec keys:\n" + describe_schema(), formatter_class=argparse.RawTextHelpFormatter)
+    s.add_argument("spec", nargs="?", default=None, help="TOML spec (default: embedded)")
+    s.add_argument("--out", default="out", help="output directory (default: ./out)")
+    s.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    s.set_defaults(func=simulate.run)
+
+    tune_help = "\n".join([
+        "The spec is a `jadrc simulate` spec plus a [tune] table (see `jadrc show-spec`).",
+        format_keys("[tune]", TUNE_KEYS),
+        "[tune.bounds]       name = [low, high] per tuned parameter (default: init/10..init*10)",
+        "[tune.init]         name = value (default: the [controller] value)",
+        "[[tune.constraints]] num = \"wo\", den = \"wc\", min_ratio = 3.0   (num >= min_ratio den)",
+        format_keys("[tune.cost]", COST_KEYS),
+        format_keys("[tune.robust]", ROBUST_KEYS),
+        format_keys("[tune.robust.vary.<plant parameter>]", VARY_KEYS),
+        format_keys("[tune.baselines]", BASELINE_KEYS),
+        "Outputs in --out: result.json, report.md, loss.png, responses.png, tradeoff.png.",
+        "A spec with a [gyro] table tunes the MEMS gyroscope's rate estimator instead",
+        "(tuning/mems_rate.toml; outputs result.json, report.md, loss.png, rate.png; the",
+        "dissertation's estimator is the baseline):",
+        format_keys("[gyro]  (also plants = [\"nominal\", \"perturbed\"])", gt.GYRO_KEYS),
+        format_keys("[gyro.noise]", gt.NOISE_KEYS),
+        format_keys("[gyro.estimator]  (default: the dissertation's estimator)", gt.EST_KEYS),
+        format_keys(f"[tune]  (params: any of {', '.join(gt.PARAMS)}; [tune.bounds] name = "
+                    "[low, high])", gt.TUNE_KEYS),
+        "Exit codes: 0 ok, 2 bad input, 130 interrupted (best result so far written)."])
+    a = sub.add_parser(
+        "autotune", help="tune ADRC parameters by gradients through the closed loop",
+        description="Tune the controller of a TOML spec (default: the embedded spec) by "
+        "gradients of the objective through the simulated closed loop, with baselines on the "
+        "same objective.", epilog=tune_help, formatter_class=argparse.RawTextHelpFormatter)
+    a.add_argument("spec", nargs="?", default=None, help="TOML spec (default: embedded)")
+    a.add_argument("--out", default="out", help="output directory (default: ./out)")
+    a.add_argument("--iterations", type=int, default=None, help="override tune.iterations")
+    a.add_argument("--seed", type=int, default=None, help="override tune.seed")
+    a.add_argument("--no-baselines", action="store_true", help="skip the baselines")
+    a.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    a.add_argument("--quiet", action="store_true", help="no progress bar")
+    a.set_defaults(func=autotune.run)
+
+    sweep_help = "\n".join([
+        "The spec is a `jadrc simulate` spec plus a [sweep] table.  Axes name a scalar of the",
+        "scenario: plant.<parameter>, controller.<wc|wo|b0|u_min|u_max>, controller.wo_ratio",
+        "(wo = ratio wc), controller.b0_scale (b0 = scale x spec b0), reference.<field>,",
+        "disturbance.<field>, noise.<std|psd>.  Variations: the cartesian product of the grid",
+        "axes, each point crossed with `samples` Monte Carlo draws of the random axes.",
+        format_keys("[sweep]", SWEEP_KEYS),
+        format_keys('[sweep.grid] "<axis>" = {one of}', GRID_KEYS),
+        format_keys('[sweep.random] "<axis>" = {...}', RANDOM_KEYS),
+        "Outputs in --out: variations.csv (one row per variation), summary.json, heatmap_*.png,",
+        "histograms.png, trajectories.npz and extremes.png (k best and k worst).",
+        "Multi-host: run one process per host with --coordinator HOST:PORT --num-processes N",
+        "--process-id I (jax.distributed); every process computes its share, process 0 writes."])
+    w = sub.add_parser(
+        "sweep", help="vectorized robustness study over parameter variations",
+        description="Simulate every variation of the [sweep] table of a TOML spec (vmapped, "
+        "chunked, sharded over the devices) and summarize stability and performance.",
+        epilog=sweep_help, formatter_class=argparse.RawTextHelpFormatter)
+    w.add_argument("spec", help="TOML spec with a [sweep] table")
+    w.add_argument("--out", default="out", help="output directory (default: ./out)")
+    w.add_argument("--chunk", type=int, default=None, help="variations per chunk (default: auto)")
+    w.add_argument("--devices", type=int, default=None, help="local devices to use (default all)")
+    w.add_argument("--host-devices", type=int, default=None,
+                   help="CPU devices to expose (default: the number of cores)")
+    w.add_argument("--coordinator", default=None, help="jax.distributed coordinator HOST:PORT")
+    w.add_argument("--num-processes", type=int, default=None)
+    w.add_argument("--process-id", type=int, default=None)
+    w.add_argument("--no-csv", action="store_true", help="skip variations.csv")
+    w.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    w.add_argument("--progress", action="store_true", help="progress bar even when not a tty")
+    w.add_argument("--quiet", action="store_true", help="no progress output")
+    w.set_defaults(func=sweep.run)
+    d = sub.add_parser(
+        "identify", help="b0 (and a starting tuning) from a measured step response CSV",
+        description="Fit K exp(-L s)/(T s + 1)^n to a step response (CSV with columns t, u, y) "
+        "and print b0 = K/T^n with a suggested [controller] table (wc from a settling time, "
+        "wo from a ratio).")
+    d.add_argument("data", help="CSV with a header naming t (or time), u and y")
+    d.add_argument("--order", type=int, default=2, help="ADRC order n (default 2)")
+    d.add_argument("--no-delay", action="store_true", help="fit without a dead time")
+    d.add_argument("--settling-time", type=float, default=None,
+                   help="desired closed-loop settling time, s (default: from the fit)")
+    d.add_argument("--wo-ratio", type=float, default=5.0, help="wo / wc (default 5)")
+    d.add_argument("--out", default=None, help="also write identify.json, controller.toml, fit.png")
+    d.add_argument("--no-figures", action="store_true", help="skip fit.png")
+    d.set_defaults(func=identify.run)
+    sp = sub.add_parser("show-spec", help="print the embedded default spec")
+    sp.set_defaults(func=_show_spec)
+    return p
+
+
+def _version():
+    from .. import __version__
+
+    return f"jadrc {__version__}"
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "command", None):
+        parser.print_help()
+        return EXIT_BAD_INPUT
+    try:
+        return args.func(args)
+    except ValueError as e:  # SpecError and construction errors
+        print(f"jadrc: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as e:
+        print(f"jadrc: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("jadrc: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

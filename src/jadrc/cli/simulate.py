@@ -1,0 +1,28 @@
+"""``jadrc simulate``."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from ._common import EXIT_DIVERGED
+
+
+def run(args) -> int:
+    from ..config.spec import load_spec
+    from ..sim.closed_loop import simulate
+    from ..sim.outputs import write_simulation
+
+    spec = load_spec(args.spec)
+    t0 = time.perf_counter()
+    res = simulate(spec.plant, spec.controller, **spec.sim_kwargs)
+    res.metrics.ise.block_until_ready()
+    wall = time.perf_counter() - t0
+    m = write_simulation(args.out, spec, res, wall, figures=not args.no_figures)
+    print(f"jadrc simulate: {spec.source}: {res.t.shape[0]} samples in {wall:.2f} s; "
+          f"ISE {m['ise']}, IAE {m['iae']}, peak |u| {m['peak_u']}; wrote {args.out}/")
+    if m["diverged"]:
+        print(f"jadrc: simulation DIVERGED at t = {m['t_diverged']:.4g} s (state frozen from "
+              f"there; metrics cover the run up to then)", file=sys.stderr)
+        return EXIT_DIVERGED
+    return 0

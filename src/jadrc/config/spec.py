@@ -1,0 +1,172 @@
+"""TOML spec -> validated objects, with clear errors naming the key path.
+
+A spec has three tables (see ``jadrc show-spec`` for the embedded default)::
+
+    [plant]        type = "nonlinear37" | "motion_stage" | "lti", plus that type's parameters
+    [controller]   order, b0, wc, wo, dt, discretization, u_min, u_max, model_info
+    [scenario]     t_final, substeps, seed, x0, and sub-tables reference, disturbance, noise
+
+Every key, its type, default and allowed range is in :data:`SCHEMA` (also printed by
+``jadrc simulate --help``).  Unknown keys, wrong types and out-of-range values raise
+:class:`SpecError` (a ``ValueError``) whose message starts with the key path.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from .. import signals as _signals
+from .._schema import SpecError, check_table, format_keys
+from ..plants import InputDelay
+from ..sweep.config import parse_sweep_table
+from ..tune.config import parse_tune_table
+from ._build import construct
+from .controller import CONTROLLER_KEYS, DDC_KEYS, ddc_controller, siso_controller
+from .plant import INPUT_DELAY_KEY, PLANT_KEYS, parse_plant
+from .scenario import NOISE_KEYS, SCENARIO_KEYS, SIGNAL_KEYS, parse_signal
+
+__all__ = ["SpecError", "Spec", "load_spec", "parse_spec", "default_spec_text", "SCHEMA",
+           "describe_schema"]
+
+
+SCHEMA = {"plant": {**PLANT_KEYS, "(any type)": INPUT_DELAY_KEY}, "controller": CONTROLLER_KEYS,
+          "controller (MIMO plants: DDC)": DDC_KEYS, "scenario": SCENARIO_KEYS,
+          "scenario.reference / scenario.disturbance": SIGNAL_KEYS, "scenario.noise": NOISE_KEYS}
+
+
+
+@dataclass(frozen=True)
+class Spec:
+    """A validated spec: the objects and the keyword arguments of :func:`jadrc.simulate`, and
+    the parsed ``[tune]`` / ``[sweep]`` tables (frozen; change with ``dataclasses.replace``)."""
+
+    plant: Any
+    controller: Any
+    sim_kwargs: dict
+    raw: dict = field(repr=False)
+    source: str = "<spec>"
+    plant_kind: str = ""
+    plant_params: dict = field(default_factory=dict)
+    tune: Any = None
+    sweep: Any = None
+
+
+def parse_spec(data: dict, source: str = "<spec>") -> Spec:
+    """Validate a parsed TOML document and build ``(plant, controller, simulate kwargs)``."""
+    if not isinstance(data, dict):
+        raise SpecError("spec: must be a TOML document with [plant], [controller], [scenario]")
+    unknown = sorted(set(data) - {"plant", "controller", "scenario", "tune", "sweep",
+                                 "description"})
+    if unknown:
+        raise SpecError(f"{unknown[0]}: unknown table; allowed: plant, controller, scenario, "
+                        f"tune, sweep, description")
+    if "plant" not in data:
+        raise SpecError("plant: missing table [plant]")
+    craw = data.get("controller")
+    craw = craw if isinstance(craw, dict) else {}
+    dt_hint = None if craw.get("continuous") else craw.get("dt", 0.001)
+    dt_hint = dt_hint if isinstance(dt_hint, (int, float)) and dt_hint > 0 else None
+    plant, plant_kind, plant_params = parse_plant(data["plant"], dt_hint)
+    if "controller" not in data:
+        raise SpecError("controller: missing table [controller]")
+    if plant.n_outputs > 1:
+        controller, dt = ddc_controller(data["controller"], plant)
+    else:
+        controller, dt = siso_controller(data, plant)
+    delay = data["plant"].get("input_delay", 0.0)
+    if delay:
+        if dt is None:
+            raise SpecError("plant.input_delay: needs a discrete controller (continuous = false)")
+        plant = construct("plant.input_delay", InputDelay, plant=plant, delay=delay, dt=dt)
+
+    sc = data.get("scenario", {})
+    s = check_table("scenario", sc, SCENARIO_KEYS, extra=("reference", "disturbance", "noise"))
+    kw = dict(t_final=s["t_final"], substeps=s["substeps"], settle_band=s["settle_band"])
+    if dt is None:
+        kw["dt"] = s["dt"]
+    if "x0" in s:
+        inner = plant.plant if isinstance(plant, InputDelay) else plant
+        if len(s["x0"]) != inner.n_states:
+            raise SpecError(f"scenario.x0: must have {inner.n_states} values (the plant's "
+                            f"states), got {len(s['x0'])}")
+        kw["x0"] = plant.with_state(s["x0"]) if inner is not plant else s["x0"]
+    if "window" in s:
+        if len(s["window"]) != 2 or s["window"][0] >= s["window"][1]:
+            raise SpecError(f"scenario.window: must be [t_start, t_end] with t_start < t_end, "
+                            f"got {s['window']}")
+        kw["window"] = tuple(s["window"])
+    kw["reference"] = parse_signal("scenario.reference", sc["reference"]) if "reference" in sc \
+        else _signals.Constant(0.0)
+    if "disturbance" in sc:
+        kw["disturbance"] = parse_signal("scenario.disturbance", sc["disturbance"])
+    if "noise" in sc:
+        n = check_table("scenario.noise", sc["noise"], NOISE_KEYS)
+        if len(n) != 1:
+            raise SpecError("scenario.noise: give exactly one of std or psd")
+        (name, val), = n.items()
+        if min(np.atleast_1d(val)) < 0:
+            raise SpecError(f"scenario.noise.{name}: must be >= 0, got {val}")
+        if isinstance(val, list) and len(val) != plant.n_outputs:
+            raise SpecError(f"scenario.noise.{name}: must have {plant.n_outputs} values (one "
+                            f"per output), got {len(val)}")
+        kw["noise"] = _signals.WhiteNoise(**n)
+    kw["key"] = jax.random.PRNGKey(s["seed"])
+    if kw["t_final"] < (dt or kw.get("dt")):
+        raise SpecError(f"scenario.t_final: must be at least one sample ({dt or kw.get('dt')} s)")
+    tune = None
+    if "tune" in data:
+        tune = parse_tune_table(data["tune"], plant=plant, controller=controller,
+                                has_noise="noise" in kw)
+    spec = Spec(plant=plant, controller=controller, sim_kwargs=kw, raw=data, source=source,
+                plant_kind=plant_kind, plant_params=plant_params, tune=tune)
+    if "sweep" in data:
+        spec = dataclasses.replace(spec, sweep=parse_sweep_table(data["sweep"], spec))
+    return spec
+
+
+def default_spec_text() -> str:
+    return resources.files("jadrc").joinpath("specs/default.toml").read_text()
+
+
+def load_spec(path: str | Path | None = None) -> Spec:
+    """Load and validate a TOML spec file (``None``: the embedded default)."""
+    if path is None:
+        text, source = default_spec_text(), "<embedded default>"
+    else:
+        p = Path(path)
+        if not p.is_file():
+            raise SpecError(f"spec: no such file: {p}")
+        text, source = p.read_text(), str(p)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SpecError(f"spec: {source} is not valid TOML: {e}") from None
+    return parse_spec(data, source)
+
+
+def describe_schema() -> str:
+    """Every spec key with its type, default and meaning (for ``--help``)."""
+    lines = []
+
+    def dump(header, keys):
+        lines.append(format_keys(header, keys))
+
+    for kind, keys in PLANT_KEYS.items():
+        dump(f'[plant] type = "{kind}"', keys)
+    dump("[plant] (any type)", INPUT_DELAY_KEY)
+    dump("[controller]", CONTROLLER_KEYS)
+    dump("[controller] of a MIMO plant (wood_berry, cstr, lti with several outputs): DDC",
+         DDC_KEYS)
+    dump("[scenario]", SCENARIO_KEYS)
+    for kind, keys in SIGNAL_KEYS.items():
+        dump(f'[scenario.reference] or [scenario.disturbance] type = "{kind}"', keys)
+    dump("[scenario.noise] (exactly one key)", NOISE_KEYS)
+    return "\n".join(lines)

@@ -1,0 +1,121 @@
+"""The LADRC's state and the per-form sample updates of :class:`jadrc.LADRC` (the class holds
+the parameters and the law; the forms' bookkeeping lives here)."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from . import _linear
+
+__all__ = ["LADRCState", "as_reference", "make_state", "transfer_function_step", "observer_step"]
+
+
+class LADRCState(eqx.Module):
+    """State of :class:`LADRC`.
+
+    ``xhat``: the ESO estimate ``[yhat, ..., yhat^(n-1), fhat]`` (``form="error"``: of the error
+    ``y - r``; ``"incremental"``: only the first ``n`` entries, the extended state is implied by
+    the accumulator ``v``; ``"transfer_function"``: unused zeros).  ``u``: last applied control.
+    ``t``: time of the last update.  Optional parts (``None`` when the option is off): ``td``
+    Han TD state ``[v1, v2]``; ``ubuf`` the applied controls ``[u_(k-1-m), ..., u_(k-2)]`` of a
+    delayed-input ESO; ``v`` and ``rprev`` the incremental form's accumulated (unclipped) law and
+    previous reference vector; ``hist`` the transfer-function form's past ``w``, ``y`` and ``u``
+    (rows; column ``j`` is sample ``k-1-j``).
+    """
+
+    xhat: jax.Array
+    u: jax.Array
+    t: jax.Array
+    td: jax.Array | None = None
+    ubuf: jax.Array | None = None
+    v: jax.Array | None = None
+    rprev: jax.Array | None = None
+    hist: jax.Array | None = None
+
+
+def as_reference(r, order, dtype):
+    """``r`` as the vector ``[r, r', ..., r^(n)]``; a scalar means zero derivatives."""
+    r = jnp.asarray(r, dtype)
+    if r.ndim == 0:
+        return jnp.zeros((order + 1,), dtype).at[0].set(r)
+    r = r.reshape(-1)
+    if r.shape[0] > order + 1:
+        raise ValueError(f"reference must be a scalar or [r, r', ..., r^({order})] "
+                         f"(at most {order + 1} values), got {r.shape[0]} values")
+    return jnp.zeros((order + 1,), dtype).at[: r.shape[0]].set(r)
+
+
+def transfer_function_step(ctrl, state, y, rho, td, t_new, dtype):
+    """One sample of ``form="transfer_function"``: the linear controller as a difference
+    equation in ``y``, the applied ``u`` and the law's reference terms (``_linear``)."""
+    n = ctrl.order
+    a, ny, nu = _linear.difference_equation(ctrl, dtype)
+    w_h, y_h, u_h = state.hist
+    w = ny[0] * y + sum(ny[j] * y_h[j - 1] + nu[j] * u_h[j - 1] - a[j] * w_h[j - 1]
+                        for j in range(1, n + 2))
+    kref = _linear.law_gains(ctrl, dtype)
+    u = ctrl._limit(w + kref @ rho, state.u)
+    _, u_next, buf = ctrl._plant_inputs(state, u)
+    hist = jnp.stack([jnp.concatenate([w.reshape(1), w_h[:-1]]),
+                      jnp.concatenate([y.reshape(1), y_h[:-1]]),
+                      jnp.concatenate([u_next.reshape(1), u_h[:-1]])])
+    return u, LADRCState(xhat=state.xhat, u=u, t=t_new, td=td, ubuf=buf, hist=hist)
+
+
+def observer_step(ctrl, state, y, rho, td, t_new, u_last, dtype):
+    """One sample of the observer forms (positional, incremental, error): ESO update (zoh:
+    predict and correct before the law; euler: after it), law, limits, delayed-input buffer."""
+    n = ctrl.order
+    eso = ctrl.eso
+    if ctrl.form == "incremental":
+        full = ctrl._full(state)
+    else:
+        full = state.xhat
+    ym = y - rho[0] if ctrl.form == "error" else y
+    if ctrl.discretization == "zoh":
+        new = eso.correct(eso.predict(full, u_last, state.t), ym)
+        law_at = new
+    else:
+        law_at = full
+    if ctrl.form == "incremental":
+        # the increment of the law, from the change of the estimate and of the reference
+        dv = (ctrl._sef(rho[:n] - law_at[:n]) - ctrl._sef(state.rprev[:n] - full[:n])
+              + rho[n] - state.rprev[n] - (law_at[n] - full[n])) / ctrl.b0
+        v = state.v + dv
+    else:
+        v = ctrl.control(law_at, rho)
+    u = ctrl._limit(v, state.u)
+    _, u_next, buf = ctrl._plant_inputs(state, u)
+    if ctrl.discretization == "euler":
+        new = eso.euler_update(full, ym, u_next, state.t)
+    if ctrl.form == "incremental":
+        # keep v = law(new estimate, rho): for zoh law_at is the new estimate already
+        if ctrl.discretization == "euler":
+            v = v + (ctrl._sef(rho[:n] - new[:n]) - ctrl._sef(rho[:n] - full[:n])
+                     - (new[n] - full[n])) / ctrl.b0
+        return u, LADRCState(xhat=new[:n], u=u, t=t_new, td=td, ubuf=buf, v=v, rprev=rho)
+    return u, LADRCState(xhat=new, u=u, t=t_new, td=td, ubuf=buf)
+
+
+def make_state(ctrl, xhat, y0, u0, t0, rho0, dy0):
+    """The :class:`LADRCState` of ``ctrl`` for the estimate ``xhat`` (TD, delay buffer and the
+    incremental / transfer-function forms' extra state at rest)."""
+    dtype = xhat.dtype
+    n = ctrl.order
+    td = None
+    if ctrl.td_speed is not None:
+        td = jnp.stack([y0, dy0[0] if dy0.ndim and dy0.shape[0] else jnp.zeros((), dtype)])
+    ubuf = jnp.full((ctrl.delay_steps,), u0, dtype) if ctrl.delay_steps else None
+    if ctrl.form == "incremental":
+        v = ctrl.control(xhat, rho0)
+        return LADRCState(xhat=xhat[:n], u=u0, t=t0, td=td, ubuf=ubuf, v=v, rprev=rho0)
+    if ctrl.form == "transfer_function":
+        K = _linear.law_gains(ctrl, dtype)
+        xfp = jnp.zeros((n + 1,), dtype).at[0].set(y0).at[n].set(-ctrl.b0 * u0)
+        N = n + 1
+        hist = jnp.stack([jnp.full((N,), -K @ xfp), jnp.full((N,), y0), jnp.full((N,), u0)])
+        return LADRCState(xhat=jnp.zeros((n + 1,), dtype), u=u0, t=t0, td=td, ubuf=ubuf,
+                          hist=hist)
+    return LADRCState(xhat=xhat, u=u0, t=t0, td=td, ubuf=ubuf)

@@ -1,0 +1,2 @@
+"""Outputs: atomic files (``files``), figures (``plotting``), reports (``reports``) and
+progress lines (``progress``)."""

@@ -1,0 +1,269 @@
+"""Matplotlib figures of closed-loop runs, tuning and sweeps.
+
+Figures are :class:`matplotlib.figure.Figure` objects made without pyplot (no global backend
+choice, no window, nothing to close); save them with :func:`jadrc.io.files.atomic_savefig`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from matplotlib.figure import Figure
+
+__all__ = ["plot_response", "plot_estimation_errors", "plot_loss", "plot_tradeoff", "plot_heatmap",
+           "plot_histograms", "plot_extremes", "plot_step_fit", "plot_rate_loss", "plot_rate",
+           "close"]
+
+
+def _finish(fig, axes, title, legend_size):
+    """Legend on the first axes, light grids, the title, a tight layout."""
+    axes[0].legend(loc="best", fontsize=legend_size)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def plot_response(results: dict, title: str = ""):
+    """Output with reference, tracking error and control of one or more named runs (one column
+    per loop for MIMO runs)."""
+    first = next(iter(results.values()))
+    m = np.asarray(first.y).shape[1]
+    fig, axes = _subplots(3, m, figsize=(7 if m == 1 else 5.5 * m, 7), sharex=True,
+                             squeeze=False)
+    for j in range(m):
+        ax = axes[:, j]
+        ax[0].plot(first.t, np.asarray(first.r)[:, j], "k--", lw=1, label="reference")
+        for name, res in results.items():
+            t = np.asarray(res.t)
+            ax[0].plot(t, np.asarray(res.y)[:, j], label=name)
+            ax[1].plot(t, np.asarray(res.r)[:, j] - np.asarray(res.y)[:, j], label=name)
+            ax[2].plot(t, np.asarray(res.u)[:, j], label=name)
+        sfx = f" {j + 1}" if m > 1 else ""
+        ax[0].set_ylabel("output" + sfx)
+        ax[1].set_ylabel("tracking error" + sfx)
+        ax[2].set_ylabel("control signal" + sfx)
+        ax[2].set_xlabel("time")
+    return _finish(fig, list(axes.T.ravel()), title, legend_size=8)
+
+
+def estimate_labels(orders):
+    """Names of the estimated quantities for loops of the given orders."""
+    out = []
+    for j, n in enumerate(orders):
+        sfx = f"{j + 1}" if len(orders) > 1 else ""
+        out += ([f"y{sfx}"] + [f"y{sfx}^({i})" if i > 1 else f"y{sfx}'" for i in range(1, n)]
+                + [f"f{sfx}"])
+    return out
+
+
+def plot_estimation_errors(results: dict, title: str = "", orders=None):
+    """Errors of the ESO's estimates of y, its derivatives and f (Fig. 1 style); ``orders``:
+    the loop orders of a multi-loop controller (its estimates are concatenated per loop)."""
+    first = next(iter(results.values()))
+    n_est = np.asarray(first.xhat).shape[1]
+    labels = estimate_labels(orders if orders is not None else [n_est - 1])
+    fig, axes = _subplots(n_est, 1, figsize=(7, 2.2 * n_est), sharex=True)
+    for name, res in results.items():
+        t = np.asarray(res.t)
+        ext, xhat = np.asarray(res.ext), np.asarray(res.xhat)
+        for i in range(n_est):
+            axes[i].plot(t, ext[:, i] - xhat[:, i], label=name)
+    for i, ax in enumerate(axes):
+        ax.set_ylabel(f"error of {labels[i]}")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="best", fontsize=8)
+    axes[-1].set_xlabel("time")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def _subplots(*args, figsize=None, **kw):
+    """``plt.subplots`` without pyplot: ``(fig, axes)``."""
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(*args, **kw)
+
+
+def close(fig):
+    """Release a figure's artists (figures here are not registered with pyplot)."""
+    fig.clear()
+
+
+def plot_loss(result):
+    """Cost per gradient iteration, best so far, and the baselines' costs."""
+    fig, ax = _subplots(figsize=(7, 4))
+    its = [h["iteration"] for h in result.history]
+    costs = np.array([h["cost"] for h in result.history])
+    ax.plot(its, costs, ".-", label="gradient run")
+    if len(costs):
+        ax.plot(its, np.minimum.accumulate(costs), "k-", lw=1, label="best so far")
+    for i, (name, b) in enumerate(result.baselines.items()):
+        if np.isfinite(b["cost"]):
+            ax.axhline(b["cost"], ls="--", lw=1, color=f"C{(i + 1) % 10}", label=name)
+    ax.set_yscale("log")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("objective")
+    ax.legend(fontsize=7, ncol=2)
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    return fig
+
+
+def plot_tradeoff(result, skip_cost=None):
+    """Tracking cost against noise-induced control measure of every evaluated candidate
+    (candidates costing ``skip_cost`` or more, e.g. the divergence penalty, are left out)."""
+    fig, ax = _subplots(figsize=(6.5, 5))
+    styles = {"gradient": ("C0", "o"), "random": ("C7", "."), "rule": ("C2", "^"),
+              "nelder_mead": ("C3", "s"), "hand": ("C1", "*")}
+    seen = set()
+    for method, _params, cost, tracking, noise in result.evaluated:
+        if not (np.isfinite(tracking) and np.isfinite(noise)) or (
+                skip_cost is not None and cost >= skip_cost):
+            continue
+        color, marker = styles.get(method, ("C9", "x"))
+        ax.scatter(noise, tracking, c=color, marker=marker, s=14 if marker == "." else 28,
+                   alpha=0.7, label=None if method in seen else method)
+        seen.add(method)
+    for name, d, marker in (("initial", result.initial, "P"), ("final", result.final, "D")):
+        ax.scatter(d["noise"], d["tracking"], c="k", marker=marker, s=70, label=name)
+    if "hand_tuned" in result.baselines:
+        h = result.baselines["hand_tuned"]
+        ax.scatter(h["noise"], h["tracking"], c="C1", marker="*", s=160, label="hand tuned")
+    ax.set_xscale("symlog", linthresh=1e-4)
+    ax.set_xlabel("noise-induced control measure")
+    ax.set_ylabel("tracking cost")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def _edges(v, scale):
+    v = np.asarray(v, float)
+    if len(v) == 1:
+        return np.array([v[0] * 0.9, v[0] * 1.1]) if scale == "log" else v[0] + np.array([-.5, .5])
+    w = np.log(v) if scale == "log" else v
+    mid = 0.5 * (w[1:] + w[:-1])
+    e = np.concatenate([[w[0] - (mid[0] - w[0])], mid, [w[-1] + (w[-1] - mid[-1])]])
+    return np.exp(e) if scale == "log" else e
+
+
+def plot_heatmap(va, vb, rate, med, a, b, metric, scales=("linear", "linear"), title=""):
+    """Two panels over the grid plane ``(a, b)``: the share of settled runs (stable and inside
+    the settling band by the end) per cell and their median ``metric`` (log colour scale; white
+    where none settled)."""
+    from matplotlib.colors import LogNorm
+
+    fig, axes = _subplots(1, 2, figsize=(11, 4.5))
+    ea, eb = _edges(va, scales[0]), _edges(vb, scales[1])
+    im = axes[0].pcolormesh(ea, eb, rate.T, cmap="RdYlGn", vmin=0, vmax=1, shading="flat")
+    fig.colorbar(im, ax=axes[0], label="share of runs settled")
+    axes[0].set_title("stable and settled")
+    finite = med[np.isfinite(med) & (med > 0)]
+    norm = LogNorm(vmin=finite.min(), vmax=finite.max()) if finite.size and \
+        finite.max() > finite.min() else None
+    im = axes[1].pcolormesh(ea, eb, np.ma.masked_invalid(med).T, cmap="viridis", norm=norm,
+                            shading="flat")
+    fig.colorbar(im, ax=axes[1], label=f"median {metric} (settled runs)")
+    axes[1].set_title(metric)
+    for ax in axes:
+        ax.set_xlabel(a)
+        ax.set_ylabel(b)
+        if scales[0] == "log":
+            ax.set_xscale("log")
+        if scales[1] == "log":
+            ax.set_yscale("log")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def plot_histograms(metrics: dict, stable, title=""):
+    """Histogram of every metric over the stable runs (log-spaced bins for positive data)."""
+    names = [n for n, v in metrics.items() if np.any(np.isfinite(np.asarray(v)[stable]))]
+    cols = 3
+    rows = max(1, -(-len(names) // cols))
+    fig, axes = _subplots(rows, cols, figsize=(11, 2.6 * rows), squeeze=False)
+    for ax, n in zip(axes.flat, names):
+        v = np.asarray(metrics[n])[stable]
+        v = (v.sum(axis=1) if v.ndim == 2 else v)
+        v = v[np.isfinite(v)]
+        pos = v[v > 0]
+        if pos.size == v.size and v.size and pos.max() > 1.01 * pos.min():
+            ax.hist(v, bins=np.geomspace(pos.min(), pos.max(), 40))
+            ax.set_xscale("log")
+        else:
+            ax.hist(v, bins=40)
+        ax.set_title(n, fontsize=9)
+        ax.tick_params(labelsize=7)
+    for ax in list(axes.flat)[len(names):]:
+        ax.set_visible(False)
+    fig.suptitle(title or f"metrics over {int(np.sum(stable))} stable runs")
+    fig.tight_layout()
+    return fig
+
+
+def plot_extremes(sims, best, worst, params, title=""):
+    """Output and control of the k best (blue) and k worst (red) runs of a sweep; ``sims`` is a
+    batched :class:`jadrc.SimResult` with the best runs first."""
+    fig, axes = _subplots(2, 1, figsize=(7, 6), sharex=True)
+    t = np.asarray(sims.t)[0]
+    axes[0].plot(t, np.asarray(sims.r)[0, :, 0], "k--", lw=1, label="reference")
+    k = len(best)
+    for i, idx in enumerate(list(best) + list(worst)):
+        color = "C0" if i < k else "C3"
+        label = ", ".join(f"{n.split('.')[-1]}={params[n][idx]:.3g}" for n in params)
+        axes[0].plot(t, np.asarray(sims.y)[i, :, 0], color=color, alpha=0.8,
+                     label=("best: " if i < k else "worst: ") + label)
+        axes[1].plot(t, np.asarray(sims.u)[i, :, 0], color=color, alpha=0.6)
+    axes[0].set_ylabel("output")
+    axes[1].set_ylabel("control signal")
+    axes[1].set_xlabel("time (s)")
+    return _finish(fig, axes, title, legend_size=6)
+
+
+def plot_step_fit(t, y, model):
+    """A measured step response and the fitted PTn model (:class:`StepModel`)."""
+    fig, ax = _subplots(figsize=(7, 3.5))
+    ax.plot(t, y, label="measured y")
+    ax.plot(t, model.level + model.response(t), "--", label=f"fitted PT{model.order}")
+    ax.set_xlabel("t")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def plot_rate_loss(history):
+    """The mean-square rate error over the rate tuner's iterations."""
+    fig, ax = _subplots(figsize=(6, 3.5))
+    ax.semilogy([h["cost"] if h["cost"] is not None else float("nan") for h in history],
+                marker=".")
+    ax.set(xlabel="iteration", ylabel="mean-square rate error (rad/s)^2")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def plot_rate(runs: dict, t_rate, title=""):
+    """Rate estimates ``{name: GyroResult}`` against the actual rate, and their errors after
+    ``t_rate`` (s)."""
+    fig, (ax, ax2) = _subplots(2, 1, figsize=(7, 6), sharex=True)
+    for i, (name, r) in enumerate(runs.items()):
+        t = np.asarray(r.t)
+        if i == 0:
+            ax.plot(t * 1e3, np.asarray(r.omega), "k", lw=1.2, label="actual")
+        ax.plot(t * 1e3, np.asarray(r.omega_hat), lw=0.8, label=f"estimate, {name}")
+        late = t >= t_rate
+        ax2.plot(t[late] * 1e3, np.asarray(r.omega_hat - r.omega)[late], lw=0.8, label=name)
+    ax.set(ylabel="Omega (rad/s)", title=title)
+    ax2.set(xlabel="time (ms)", ylabel="estimate - actual (rad/s)")
+    for a in (ax, ax2):
+        a.legend(fontsize=8)
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig

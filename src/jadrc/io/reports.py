@@ -1,0 +1,84 @@
+"""Markdown reports and JSON-ready dicts of results (no computation, no figures)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["metrics_dict", "tune_report_md", "rate_report_md"]
+
+
+def metrics_dict(metrics):
+    """Every field of a metrics pytree as a number or list."""
+    out = {}
+    for name in metrics.__dataclass_fields__:
+        v = np.asarray(getattr(metrics, name))
+        out[name] = v.item() if v.ndim == 0 else v.tolist()
+    return out
+
+
+def tune_report_md(spec, res, problem) -> str:
+    """The ``report.md`` of a tuning run: every method's parameters and costs, the verdict."""
+    names = res.names
+    rows = [("final (gradient, " + problem.cfg.optimizer + ")", res.final, res.simulations),
+            ("initial", res.initial, problem.sims_per_eval)]
+    rows += [(k, v, v.get("simulations", "")) for k, v in res.baselines.items()
+             if k != "initial"]
+    lines = [f"# jadrc autotune report: {spec.source}", "",
+             f"Objective: {problem.cfg.cost.tracking.upper()} of the noise-free loop x "
+             f"{problem.cfg.cost.tracking_weight:g} + noise-induced control "
+             f"{problem.cfg.cost.noise_measure} x {problem.cfg.cost.noise_weight:g} + effort x "
+             f"{problem.cfg.cost.effort_weight:g}; aggregate {problem.cfg.robust.aggregate} over "
+             f"{problem.S} plant(s); diverged runs cost {problem.cfg.cost.diverged_penalty:g}.",
+             f"Gradient mode: {res.mode}; wall time {res.wall_s:.1f} s; "
+             f"{'INTERRUPTED, best so far; ' if res.interrupted else ''}"
+             f"{len(res.history)} iterations.", "",
+             "| method | " + " | ".join(names) + " | objective | tracking | noise | diverged runs "
+             "| simulations |",
+             "|---" * (len(names) + 6) + "|"]
+    for name, d, n in rows:
+        vals = " | ".join(f"{d['params'][k]:.4g}" for k in names)
+        lines.append(f"| {name} | {vals} | {d['cost']:.6g} | {d['tracking']:.5g} | "
+                     f"{d['noise']:.4g} | {d['diverged_runs']} | {n} |")
+    best_base = min((v["cost"] for k, v in res.baselines.items()), default=float("inf"))
+    verdict = ("the gradient run is best" if res.final["cost"] < best_base
+               else "a baseline is as good or better")
+    lines += ["", f"Final objective {res.final['cost']:.6g}; best baseline {best_base:.6g}: "
+              f"{verdict}."]
+    if "hand_tuned" in res.baselines:
+        h = res.baselines["hand_tuned"]
+        better = (res.final["tracking"] < h["tracking"]) and (res.final["noise"] <= h["noise"])
+        verdict = "lower tracking error at lower noise" if better else "not dominating"
+        lines.append(f"Against the hand tuning: tracking {res.final['tracking']:.5g} vs "
+                     f"{h['tracking']:.5g}, noise-induced control {res.final['noise']:.4g} vs "
+                     f"{h['noise']:.4g}: {verdict}.")
+    lines += ["", "Figures: loss.png, responses.png, tradeoff.png.", ""]
+    return "\n".join(lines)
+
+
+def rate_report_md(res) -> str:
+    """The ``report.md`` of a MEMS rate-estimator tuning run."""
+    lines = [f"# jadrc autotune report: {res['spec']} (MEMS rate estimator)", "",
+             "Objective: mean over the runs of the mean-square instantaneous rate error after "
+             f"t_rate; {res['iterations']} iterations in {res['wall_s']:.1f} s.", "",
+             "| estimator | filter | " + " | ".join(res["params"]) + " | objective | mean RMS "
+             "err. (%) | max peak err. (%) | diverged runs |",
+             "|---" * (len(res["params"]) + 6) + "|"]
+    est = res["estimator"]
+    structure = f"{est['stages']} stages" + (" + notch" if est.get("notch") else "")
+    rows = [("dissertation", "2 stages", res["dissertation_params"], res["dissertation"]),
+            ("initial", structure, res["initial_params"], res["initial"]),
+            ("tuned", structure, res["final_params"], res["final"])]
+    for name, filt, params, summ in rows:
+        vals = " | ".join(f"{params.get(k, float('nan')):.4g}" for k in res["params"])
+        lines.append(f"| {name} | {filt} | {vals} | {summ['objective']:.4g} | "
+                     f"{summ['mean_rms_err_pct']:.3f} | {summ['max_peak_err_pct']:.3f} | "
+                     f"{summ['diverged_runs']} |")
+    lines += ["", "Per run (tuned | dissertation): RMS / peak instantaneous error in % of the "
+              "rate amplitude.", "", "| f_rate | plant | tuned RMS | tuned peak | diss. RMS | "
+              "diss. peak |", "|---|---|---|---|---|---|"]
+    for a, b in zip(res["final"]["runs"], res["dissertation"]["runs"]):
+        lines.append(f"| {a['frate']:g} Hz | {a['plant']} | {a['rate_rms_err_pct']:.3f} | "
+                     f"{a['rate_peak_err_pct']:.3f} | {b['rate_rms_err_pct']:.3f} | "
+                     f"{b['rate_peak_err_pct']:.3f} |")
+    lines += ["", "lead is in units of tau.  Figures: loss.png, rate.png.", ""]
+    return "\n".join(lines)

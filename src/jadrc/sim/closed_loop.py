@@ -1,0 +1,307 @@
+"""The closed loop as one jitted ``lax.scan`` over controller samples.
+
+Per sample ``k`` (``t_k = k dt``):
+
+1. measure ``y_k = output(x_k) + noise_k``;
+2. controller step ``u_k, state = ctrl.step(state, y_k, [r, r', ..., r^(n)](t_k))`` (the
+   controller clips ``u`` and feeds the clipped value to its ESO);
+3. the plant (its own actuator nonlinearities, e.g. a dead zone, included) is integrated over
+   ``[t_k, t_k + dt]`` by fixed-step RK4 with ``substeps`` substeps, ``u_k`` held (ZOH) and the
+   disturbance ``w(t)`` evaluated at the RK4 stage times.
+
+A continuous-time controller (``dt=None``) is integrated jointly with the plant by the same RK4,
+with ``u`` a continuous function of its state and the measurement held over each step.
+
+A run whose state leaves the plant's ``divergence_bound`` (or turns non-finite) is flagged
+``metrics.diverged`` and frozen from then on, so a batch or an optimizer never sees a NaN.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from .._rk4 import rk4
+from .._validate import check_choice, check_dt, check_positive_int
+from ..control.base import AbstractController
+from ..plants.base import AbstractPlant
+from ..signals import Constant, Signal, WhiteNoise
+from . import metrics as _metrics
+from ._loop import freeze, scan_samples, sqrt_block, state_limit, tree_ok
+
+__all__ = ["simulate", "SimResult"]
+
+SAVE_MODES = ("full", "metrics")
+
+
+class SimResult(eqx.Module):
+    """Trajectories (``None`` with ``save="metrics"``) and online metrics of one run.
+
+    Shapes (T samples, m outputs, p inputs, q disturbances): ``t`` (T,), ``y`` and ``y_meas``
+    (T, m), ``r`` (T, m) reference values, ``u`` (T, p), ``x`` (T, n_states) plant state at
+    ``t_k``, ``xhat`` (T, n_est) the estimate the controller used at ``t_k``, ``f`` (T, m) the
+    true total disturbance ``y^(n) - b0 u`` at ``t_k``, ``ext`` (T, n_est) the true extended
+    state ``[y, y', ..., y^(n-1), f]`` that ``xhat`` estimates, ``w`` (T, q) the disturbance.
+    """
+
+    t: jax.Array | None
+    y: jax.Array | None
+    y_meas: jax.Array | None
+    u: jax.Array | None
+    r: jax.Array | None
+    x: jax.Array | None
+    xhat: jax.Array | None
+    f: jax.Array | None
+    ext: jax.Array | None
+    w: jax.Array | None
+    metrics: _metrics.Metrics
+
+
+def _as_signal(name, s):
+    if s is None:
+        return None
+    if isinstance(s, Signal):
+        return s
+    if isinstance(s, (int, float)) or hasattr(s, "shape"):
+        return Constant(s)
+    raise ValueError(f"{name} must be a jadrc.signals.Signal or a number, got {s!r}")
+
+
+def simulate(plant: AbstractPlant, controller: AbstractController, *, t_final: float,
+             reference: Signal | float = 0.0, disturbance: Signal | float | None = None,
+             noise: WhiteNoise | None = None, key: jax.Array | None = None,
+             dt: float | None = None, substeps: int = 1, x0=None, save: str = "full",
+             save_every: int = 1, checkpoint: bool = False,
+             divergence_bound: float | None = None, settle_band: float = 0.02,
+             window: tuple[float, float] | None = None, noise_twin: bool = False,
+             controller_state=None) -> SimResult:
+    """Simulate the closed loop ``plant`` + ``controller`` over ``[0, t_final)``.
+
+    Keyword-only options:
+
+    * ``reference``: a :class:`~jadrc.signals.Signal` (vector-valued via ``Stack`` for several
+      outputs) or a number; its derivatives up to the controller's order feed the feedforward.
+    * ``disturbance``: a Signal for the plant's disturbance input(s) ``w``, or None.
+    * ``noise``: a :class:`~jadrc.signals.WhiteNoise` added to the measured output, with PRNG
+      ``key`` (default ``PRNGKey(0)``); the same key gives the same noise.
+    * ``dt``: the sample time; defaults to ``controller.dt`` (required for a continuous
+      controller, where it is the integration step).
+    * ``substeps``: RK4 substeps of the plant per sample.
+    * ``x0``: initial plant state (default: the plant's rest state).
+    * ``save``: ``"full"`` (trajectories) or ``"metrics"`` (online metrics only, O(1) memory).
+    * ``save_every``: keep every k-th sample of the trajectories.
+    * ``checkpoint``: rematerialize blocks of ~sqrt(T) steps under reverse-mode autodiff
+      (``jax.checkpoint``): memory O(sqrt(T)) instead of O(T).
+    * ``divergence_bound``: overrides the plant's bound on |x| and |y|.
+    * ``settle_band``, ``window``: see :mod:`jadrc.sim.metrics`.
+    * ``noise_twin``: run a noise-free loop and, in lockstep, the same loop with the ``noise``
+      (common random numbers).  Trajectories and metrics are then those of the noise-free run;
+      ``metrics.u_noise_var`` / ``u_noise_tv`` measure the noise-induced control
+      ``du = u_noisy - u_clean``, and a divergence of either run is flagged.
+    * ``controller_state``: the controller's initial state (default ``controller.init(y0)``),
+      e.g. ``controller.init_bumpless(y, u)`` to take over a running loop without a bump.
+
+    Works under ``jit``, ``vmap``, ``grad`` and ``jacfwd`` in float32 and float64.
+    """
+    t_final = check_dt("t_final", t_final, allow_none=False)
+    cdt = controller.dt
+    if cdt is None:
+        dt = check_dt("dt", dt, allow_none=False)
+    elif dt is not None and abs(check_dt("dt", dt) - cdt) > 1e-12 * cdt:
+        raise ValueError(f"dt={dt} differs from the controller's sample time {cdt}; leave dt unset")
+    else:
+        dt = cdt
+    substeps = check_positive_int("substeps", substeps)
+    save_every = check_positive_int("save_every", save_every)
+    check_choice("save", save, SAVE_MODES)
+    if noise is not None and not isinstance(noise, WhiteNoise):
+        raise ValueError(f"noise must be a jadrc.signals.WhiteNoise or None, got {noise!r}")
+    if noise_twin and noise is None:
+        raise ValueError("noise_twin=True needs noise (a jadrc.signals.WhiteNoise)")
+    if controller.n_outputs != plant.n_outputs or controller.n_inputs != plant.n_inputs:
+        raise ValueError(
+            f"controller is {controller.n_outputs}-output/{controller.n_inputs}-input but the "
+            f"plant is {plant.n_outputs}-output/{plant.n_inputs}-input")
+    pdt = plant.dt
+    if pdt is not None and abs(pdt - dt) > 1e-12 * dt:
+        raise ValueError(f"the plant's input delay line is sampled at dt={pdt} but the loop runs "
+                         f"at dt={dt}; build it with the loop's sample time")
+    if pdt is not None and controller.dt is None:
+        raise ValueError("a plant with an input delay line needs a discrete controller")
+    steps = int(round(t_final / dt))
+    if steps < 1:
+        raise ValueError(f"t_final={t_final} is shorter than one sample (dt={dt})")
+    reference = _as_signal("reference", reference)
+    disturbance = _as_signal("disturbance", disturbance)
+    if key is None:
+        key = jax.random.PRNGKey(0)
+    bound = plant.divergence_bound if divergence_bound is None else float(divergence_bound)
+    if window is None:
+        window = (-jnp.inf, jnp.inf)
+    window = tuple(jnp.asarray(v, jnp.result_type(float)) for v in window)
+    if len(window) != 2:
+        raise ValueError("window must be a pair (t_start, t_end)")
+    return _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
+                     jnp.asarray(settle_band, jnp.result_type(float)), controller_state,
+                     dt=dt, steps=steps, substeps=substeps, save=save, save_every=save_every,
+                     checkpoint=bool(checkpoint), bound=float(bound),
+                     noise_twin=bool(noise_twin))
+
+
+def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window, band,
+               cstate0=None, *, dt, steps, substeps, save, bound, noise_twin):
+    """The loop of one run as ``(carry0, step, finish)``: ``carry, out = step(carry, k)`` for the
+    sample index ``k`` (steps ``k >= steps`` are padding and change nothing) and
+    ``metrics = finish(carry)``.  :func:`_simulate` scans it; :mod:`jadrc.sweep` vmaps it."""
+    dtype = jnp.result_type(float)
+    m, p, q = plant.n_outputs, plant.n_inputs, plant.n_disturbances
+    R = controller.reference_order
+    continuous = controller.dt is None
+
+    if x0 is None:
+        x0 = plant.initial_state()
+    x0 = jnp.asarray(x0, dtype).reshape((plant.n_states,))
+    y0 = plant.output(x0)
+    t_end = (steps - 1) * dt
+
+    def w_at(t):
+        if disturbance is None:
+            return jnp.zeros((q,), dtype)
+        return jnp.broadcast_to(jnp.asarray(disturbance(t), dtype), (q,))
+
+    def r_at(t):
+        d = jnp.asarray(reference.derivatives(t, R), dtype)  # (R+1,) or (R+1, m)
+        d = d.reshape((R + 1, -1))
+        return jnp.broadcast_to(d, (R + 1, m)).T  # (m, R+1)
+
+    r_end = r_at(jnp.asarray(t_end, dtype))[:, 0]
+    r_start = r_at(jnp.zeros((), dtype))
+    if cstate0 is None:
+        cstate0 = controller.init(y0[0] if m == 1 else y0,
+                                  r0=r_start[0] if m == 1 else r_start)
+    umin, umax = controller.limits()
+    h = dt / substeps
+    big = state_limit(dtype)
+
+    def substep_loop(body, z):
+        # a handful of substeps is unrolled (a while loop per sample costs more than it saves)
+        if substeps <= 8:
+            for i in range(substeps):
+                z = body(i, z)
+            return z
+        return jax.lax.fori_loop(0, substeps, body, z)
+
+    def plant_step(x, u, t):
+        x, u = plant.sample_input(x, u)  # a discrete part of the plant (e.g. a delay line)
+
+        def body(i, xx):
+            ti = t + i * h
+            return rk4(lambda s, z: plant.dynamics(s, z, u, w_at(s)), xx, ti, h)
+
+        return substep_loop(body, x)
+
+    def advance(x, cs, v, t, rk):
+        """One sample of the loop from (x, cs) with measurement noise v."""
+        y_meas = plant.output(x) + v
+        if continuous:
+            u = controller.sim_output(cs, rk)
+
+            def joint(s, z):
+                xx, cc = z
+                uu = controller.sim_output(cc, r_at(s))
+                # the ESO sees the continuous output; the noise sample is held over the step
+                return (plant.dynamics(s, xx, uu, w_at(s)),
+                        controller.sim_derivative(cc, plant.output(xx) + v, uu, s, r_at(s)))
+
+            def body(i, z):
+                return rk4(joint, z, t + i * h, h)
+
+            x_new, cs_new = substep_loop(body, (x, cs))
+            xhat = controller.estimate(cs)
+        else:
+            u, cs_new = controller.sim_step(cs, y_meas, rk)
+            x_new = plant_step(x, u, t)
+            xhat = controller.aligned_estimate(cs, cs_new)
+        ok = (tree_ok(x_new, bound) & tree_ok(plant.output(x_new), bound)
+              & tree_ok((cs_new, u)))
+        return y_meas, u, x_new, cs_new, xhat, ok
+
+    def step(carry, k):
+        x, cs, twin, acc, diverged, t_div = carry
+        t = k.astype(dtype) * dt
+        valid = k < steps
+        y_true = plant.output(x)
+        v = jnp.zeros((m,), dtype)
+        if noise is not None:
+            v = noise.sample(key, k, dt, (m,)).astype(dtype)
+        rk = r_at(t)
+        active = valid & ~diverged
+        in_window = (t >= window[0]) & (t < window[1])
+        if noise_twin:
+            # the main run is noise-free; the twin gets the noise: du = u_noisy - u_clean
+            y_meas, u, x_new, cs_new, xhat, ok = advance(x, cs, jnp.zeros_like(v), t, rk)
+            xn, csn, nacc = twin
+            _, un, xn_new, csn_new, _, okn = advance(xn, csn, v, t, rk)
+            ok = ok & okn
+            twin = (freeze(active, xn_new, xn, bound), freeze(active, csn_new, csn, big),
+                    _metrics.update_noise_acc(nacc, du=un - u, active=active,
+                                              in_window=in_window))
+        else:
+            y_meas, u, x_new, cs_new, xhat, ok = advance(x, cs, v, t, rk)
+        newly = active & ~ok
+        x_next = freeze(active, x_new, x, bound)
+        cs_next = freeze(active, cs_new, cs, big)
+        diverged_next = diverged | newly
+        t_div_next = jnp.where(newly, t, t_div)
+        saturated = (u >= umax) | (u <= umin)
+        acc = _metrics.update_acc(acc, t=t, dt=dt, y=y_true, r=rk[:, 0], u=u,
+                                  saturated=saturated, active=active, in_window=in_window,
+                                  r_end=r_end, y0=y0, band=band)
+        out = None
+        if save == "full":
+            wk = w_at(t)
+            ydn = plant.output_derivatives(t, x, u, wk, R)
+            f = controller.total_disturbance(ydn, u)
+            ext = controller.true_extended_state(ydn, u)
+            out = dict(t=t, y=y_true, y_meas=y_meas, u=u, r=rk[:, 0], x=x, xhat=xhat, f=f,
+                       ext=ext, w=wk)
+        return (x_next, cs_next, twin, acc, diverged_next, t_div_next), out
+
+    acc0 = _metrics.init_acc(m, p, _initial_u(cstate0, p, dtype), dtype)
+    twin0 = (x0, cstate0, _metrics.init_noise_acc(p, dtype)) if noise_twin else None
+    carry0 = (x0, cstate0, twin0, acc0, jnp.array(False), jnp.asarray(jnp.nan, dtype))
+
+    def finish(carry):
+        _, _, twinT, accT, divT, tdivT = carry
+        return _metrics.finalize(accT, r_end=r_end, y0=y0, diverged=divT, t_diverged=tdivT,
+                                 noise_acc=None if twinT is None else twinT[2])
+
+    return carry0, step, finish
+
+
+@eqx.filter_jit
+def _simulate(plant, controller, reference, disturbance, noise, key, x0, window, band, cstate0,
+              *, dt, steps, substeps, save, save_every, checkpoint, bound, noise_twin):
+    carry0, step, finish = _make_loop(
+        plant, controller, reference, disturbance, noise, key, x0, window, band, cstate0, dt=dt,
+        steps=steps, substeps=substeps, save=save, bound=bound, noise_twin=noise_twin)
+    if save_every > 1:
+        block, group = save_every, save_every
+    else:
+        block, group = (sqrt_block(steps) if checkpoint else steps), None
+    carryT, outs = scan_samples(step, carry0, steps, block=block, group=group,
+                                checkpoint=checkpoint)
+    metrics = finish(carryT)
+    if outs is None:
+        return SimResult(None, None, None, None, None, None, None, None, None, None, metrics)
+    return SimResult(t=outs["t"], y=outs["y"], y_meas=outs["y_meas"], u=outs["u"], r=outs["r"],
+                     x=outs["x"], xhat=outs["xhat"], f=outs["f"], ext=outs["ext"], w=outs["w"],
+                     metrics=metrics)
+
+
+def _initial_u(cstate, p, dtype):
+    u = getattr(cstate, "u", None)
+    if u is None:
+        return jnp.zeros((p,), dtype)
+    return jnp.broadcast_to(jnp.asarray(u, dtype), (p,))

@@ -1,0 +1,247 @@
+"""Vectorized robustness studies: one closed-loop simulation per parameter variation.
+
+A *variation* sets any scalar leaf of the scenario ``(plant, controller, reference, disturbance,
+noise)``, addressed as ``"plant.inertia_scale"``, ``"controller.wo"``,
+``"disturbance.amplitude"``, ``"noise.std"``, ... plus two derived controller targets:
+``"controller.wo_ratio"`` (``wo = ratio * wc``) and ``"controller.b0_scale"`` (``b0 = scale *
+b0_spec``, the b0 mismatch).  Variations are the cartesian product of the grid axes, each grid
+point crossed with ``samples`` seeded Monte Carlo draws (uniform, normal, log-uniform).
+
+Execution: ``vmap`` over variations with the metrics reduced online in the scan carry (memory
+O(N), never O(N T)); the variations are cut into chunks of a fixed size (one compilation; the
+last chunk is padded) and every chunk is sharded over the local JAX devices
+(:class:`jax.sharding.NamedSharding` over a 1-D mesh).  On CPU, expose the cores as devices
+(``jadrc sweep`` does it: ``jax.config.update("jax_num_cpu_devices", n)`` before JAX starts).
+Under :func:`jax.distributed.initialize` (several processes / hosts) each process runs every
+``process_count``-th chunk on its own devices and the results are all-gathered, so every
+process returns the whole result.  Results do not depend on the device count or chunk size.
+
+Per variation: the :class:`jadrc.Metrics` plus an ``unstable`` flag: diverged (the state left
+the plant's bound: detected in the scan, the run frozen, no NaN), or not settled into the
+scenario's settling band by ``settle_by`` of the horizon (a run that drifts away slowly, e.g.
+with b0 of the wrong sign on a plant with saturation, never leaves the bound but is unstable).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from ..sim.closed_loop import simulate
+from .config import METRICS, SweepConfig
+from .variations import apply_variation, variation_table
+
+__all__ = ["SweepResult", "run_sweep", "trajectories", "chunk_memory"]
+
+
+@dataclass
+class SweepResult:
+    """Parameters and metrics of every variation (host numpy arrays, one row per variation)."""
+
+    params: dict  # name -> (N,)
+    metrics: dict  # metric -> (N,) or (N, m)
+    diverged: np.ndarray
+    unstable: np.ndarray
+    settled: np.ndarray
+    t_diverged: np.ndarray
+    steps: int
+    sims_per_run: int
+    wall_s: float
+    compile_s: float
+    devices: int
+    processes: int
+    chunk: int
+    config: SweepConfig
+
+    @property
+    def size(self):
+        return int(self.diverged.shape[0])
+
+    @property
+    def plant_steps_per_s(self):
+        return self.size * self.steps * self.sims_per_run / max(self.wall_s, 1e-12)
+
+
+def _sim_options(spec, cfg):
+    kw = {k: v for k, v in spec.sim_kwargs.items()
+          if k not in ("reference", "disturbance", "noise", "key")}
+    twin = cfg.noise_twin and spec.sim_kwargs.get("noise") is not None
+    return kw, twin
+
+
+def _run_one(spec, cfg, parts, key, save="metrics"):
+    kw, twin = _sim_options(spec, cfg)
+    return simulate(parts["plant"], parts["controller"], reference=parts["reference"],
+                    disturbance=parts["disturbance"], noise=parts["noise"], key=key, save=save,
+                    noise_twin=twin, **kw)
+
+
+def _batch_fn(spec, cfg, names):
+    kw, _ = _sim_options(spec, cfg)
+    t_final = kw["t_final"]
+    dt = spec.controller.dt or kw["dt"]
+    t_end = (int(round(t_final / dt)) - 1) * dt
+
+    def one(row, key):
+        parts = apply_variation(spec, names, row)
+        m = _run_one(spec, cfg, parts, key).metrics
+        plant = parts["plant"]
+        x0 = kw.get("x0")
+        x0 = plant.initial_state() if x0 is None else jnp.asarray(x0, jnp.result_type(float))
+        span = jnp.abs(jnp.asarray(parts["reference"](t_end)) - plant.output(x0))
+        scale = jnp.where(span > 0, span, 1.0)
+        unstable = m.diverged | jnp.any(m.final_error > cfg.unstable_error * scale)
+        settled = ~unstable & jnp.all(m.settling_time <= cfg.settle_by * t_final)
+        return m, unstable, settled
+
+    return jax.vmap(one)
+
+
+def _keys(spec, cfg, index):
+    base = spec.sim_kwargs.get("key", jax.random.PRNGKey(0))
+    if cfg.common_noise:
+        return jnp.broadcast_to(base, (index.shape[0],) + base.shape)
+    return jax.vmap(lambda i: jax.random.fold_in(base, i))(index)
+
+
+def _auto_chunk(n_dev, n):
+    # ~16k variations per device: the carry of a chunk (~100 floats each) stays in L2 / L3 and
+    # the per-step loop overhead is amortized; measured flat from 4k to 100k per device
+    per = 16384
+    return max(n_dev, min(per * n_dev, -(-n // n_dev) * n_dev))
+
+
+def _chunk_fn(spec, cfg, n_dev):
+    mesh = Mesh(np.asarray(jax.local_devices()[:n_dev]), ("v",))
+    shard = NamedSharding(mesh, PartitionSpec("v"))
+    return jax.jit(_batch_fn(spec, cfg, cfg.names)), shard
+
+
+def chunk_memory(spec, cfg: SweepConfig, chunk: int):
+    """XLA's memory statistics (``CompiledMemoryStats``) of one chunk of ``chunk`` variations
+    on one device: arguments, outputs and temporaries in bytes."""
+    fn, _ = _chunk_fn(spec, cfg, 1)
+    dtype = jnp.result_type(float)
+    key = jax.random.PRNGKey(0)
+    return fn.lower(jax.ShapeDtypeStruct((chunk, len(cfg.names)), dtype),
+                    jax.ShapeDtypeStruct((chunk,) + key.shape, key.dtype)).compile() \
+        .memory_analysis()
+
+
+def run_sweep(spec, cfg: SweepConfig | None = None, *, chunk: int | None = None,
+              devices: int | None = None, progress=None) -> SweepResult:
+    """Run every variation of ``cfg`` (default: the spec's ``[sweep]`` table).
+
+    ``chunk``: variations per chunk (rounded up to a multiple of the device count; default
+    ``cfg.chunk`` or automatic); ``devices``: number of local devices to shard over (default
+    all); ``progress(done, total, elapsed_s)`` is called after every chunk.
+    """
+    cfg = cfg if cfg is not None else getattr(spec, "sweep", None)
+    if cfg is None:
+        raise ValueError("the spec has no [sweep] table; pass a SweepConfig")
+    names = cfg.names
+    table = variation_table(cfg)
+    N = cfg.size
+    local = jax.local_devices()
+    n_dev = len(local) if devices is None else int(devices)
+    if not 1 <= n_dev <= len(local):
+        raise ValueError(f"devices must be in [1, {len(local)}] (the local devices), got "
+                         f"{devices!r}")
+    chunk = chunk if chunk is not None else (cfg.chunk or None)
+    if chunk is None:
+        chunk = _auto_chunk(n_dev, N)
+    else:
+        if int(chunk) < 1:
+            raise ValueError(f"chunk must be >= 1, got {chunk!r}")
+        chunk = -(-int(chunk) // n_dev) * n_dev
+    dtype = jnp.result_type(float)
+    rows = np.stack([table[n] for n in names], axis=1).astype(dtype)  # (N, P)
+    n_chunks = -(-N // chunk)
+    P_, pid = jax.process_count(), jax.process_index()
+    mine = list(range(pid, n_chunks, P_))
+    per_proc = -(-n_chunks // P_)
+
+    fn, shard = _chunk_fn(spec, cfg, n_dev)
+
+    def inputs(c):
+        lo = c * chunk
+        idx = np.minimum(np.arange(lo, lo + chunk), N - 1)  # pad with the last variation
+        r = jax.device_put(rows[idx], shard)
+        k = jax.device_put(_keys(spec, cfg, jnp.asarray(idx)), shard)
+        return r, k
+
+    t0 = time.perf_counter()
+    compiled = fn.lower(*inputs(mine[0] if mine else 0)).compile()
+    compile_s = time.perf_counter() - t0
+    host = []
+    t0 = time.perf_counter()
+    pending = None
+    for j, c in enumerate(mine):
+        out = compiled(*inputs(c))  # dispatched asynchronously
+        if pending is not None:
+            host.append(jax.device_get(pending))
+        pending = out
+        if progress is not None and j > 0:
+            progress(j, len(mine), time.perf_counter() - t0)
+    if pending is not None:
+        host.append(jax.device_get(pending))
+        if progress is not None:
+            progress(len(mine), len(mine), time.perf_counter() - t0)
+    wall = time.perf_counter() - t0
+
+    leaves = [np.concatenate(parts) for parts in zip(*(jax.tree.leaves(h) for h in host))] \
+        if host else None
+    key = jax.random.PRNGKey(0)
+    out_shapes = jax.eval_shape(fn, jax.ShapeDtypeStruct((chunk, len(names)), dtype),
+                                jax.ShapeDtypeStruct((chunk,) + key.shape, key.dtype))
+    treedef = jax.tree.structure(out_shapes)
+    if P_ > 1:
+        from jax.experimental import multihost_utils
+
+        padded = []
+        for i, s in enumerate(jax.tree.leaves(out_shapes)):
+            a = np.zeros((per_proc * chunk,) + s.shape[1:], s.dtype)
+            if leaves is not None:
+                a[: leaves[i].shape[0]] = leaves[i]
+            padded.append(a)
+        gathered = multihost_utils.process_allgather(padded)  # each (P, per_proc*chunk, ...)
+        leaves = []
+        for g in gathered:
+            g = np.asarray(g).reshape((P_, per_proc, chunk) + g.shape[2:])
+            # chunk c lives on process c % P at position c // P
+            leaves.append(np.concatenate([g[c % P_, c // P_] for c in range(n_chunks)]))
+        wall = float(np.max(multihost_utils.process_allgather(np.asarray(wall))))
+    leaves = [a[:N] for a in leaves]
+    metrics_obj, unstable, settled = jax.tree.unflatten(treedef, leaves)
+    kw, twin = _sim_options(spec, cfg)
+    steps = int(round(kw["t_final"] / (spec.controller.dt or kw["dt"])))
+    metrics = {}
+    for name in METRICS:
+        if name == "u_noise_var" and not twin:
+            continue
+        v = np.asarray(getattr(metrics_obj, name))
+        metrics[name] = v[:, 0] if v.ndim == 2 and v.shape[1] == 1 else v
+    return SweepResult(params={n: table[n] for n in names}, metrics=metrics,
+                       diverged=np.asarray(metrics_obj.diverged),
+                       unstable=np.asarray(unstable), settled=np.asarray(settled),
+                       t_diverged=np.asarray(metrics_obj.t_diverged), steps=steps,
+                       sims_per_run=2 if twin else 1, wall_s=wall, compile_s=compile_s,
+                       devices=n_dev * P_, processes=P_, chunk=chunk, config=cfg)
+
+
+def trajectories(spec, res: SweepResult, index):
+    """Full trajectories (``save="full"``) of the variations ``index`` (vmapped, recomputed)."""
+    names = list(res.params)
+    dtype = jnp.result_type(float)
+    index = np.asarray(index, int)
+    rows = jnp.asarray(np.stack([res.params[n][index] for n in names], axis=1), dtype)
+    keys = _keys(spec, res.config, jnp.asarray(index))
+    fn = jax.jit(jax.vmap(lambda r, k: _run_one(spec, res.config,
+                                                apply_variation(spec, names, r), k,
+                                                save="full")))
+    return fn(rows, keys)

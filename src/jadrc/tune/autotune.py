@@ -1,0 +1,82 @@
+"""``autotune``: the gradient run (one or several starts) and the baselines on one objective."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..io.progress import Progress
+from .baselines import run_baselines
+from .config import TuneConfig
+from .objective import Problem
+from .optimize import Tracker, run_first_order, run_lbfgs
+from .result import TuneResult, entry
+
+__all__ = ["autotune"]
+
+
+def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
+             baselines: bool = True) -> TuneResult:
+    """Tune the controller of ``spec`` (a :class:`jadrc.config.spec.Spec` with a ``[tune]`` table).
+
+    Returns a :class:`TuneResult`.  Ctrl-C (KeyboardInterrupt) during the gradient run stops it
+    and keeps the best result so far (``interrupted=True``).
+    """
+    t_start = time.perf_counter()
+    problem = Problem(spec, cfg)
+    cfg = problem.cfg
+    rng = np.random.default_rng(cfg.seed)
+    spe = problem.sims_per_eval
+    starts = [problem.project(problem.z0)]
+    for _ in range(cfg.multi_start - 1):
+        starts.append(problem.project(rng.uniform(problem.lo, problem.hi)))
+    total = cfg.iterations * len(starts)
+    tr = Tracker(problem, Progress("autotune", progress), total, len(starts) > 1)
+    J0, s0 = problem.value(starts[0])
+    tr.sims += spe
+    tr.offer(J0, starts[0], s0)
+    initial = entry(problem, starts[0], J0, s0)
+    run = run_lbfgs if cfg.optimizer == "lbfgs" else run_first_order
+    interrupted = False
+    start_info = []
+    try:
+        for si, z in enumerate(starts):
+            g = None  # L-BFGS's jitted step computes its own gradient
+            if si == 0:
+                J, summ = J0, s0
+            elif cfg.optimizer == "lbfgs":
+                J, summ = problem.value(z)
+                tr.sims += spe
+            else:
+                J, summ, g = problem.value_and_grad(z)
+                tr.sims += spe
+            if summ["diverged"] == problem.S:  # every run diverges: rescue by random search
+                Z = np.stack([problem.project(rng.uniform(problem.lo, problem.hi))
+                              for _ in range(cfg.rescue_samples)])
+                Js, _ = problem.value_batch(Z)
+                z = Z[int(np.argmin(Js))]
+                J, summ = problem.value(z)
+                tr.sims += spe * (len(Z) + 1)
+                g = None
+            start_info.append({"start": problem.params(z), "cost": J})
+            run(problem, tr, si, z, J, summ, g)
+    except KeyboardInterrupt:
+        interrupted = True
+    last = tr.history[-1]["cost"] if tr.history else J0
+    tr.bar.close(f"stopped after {tr.iteration} iterations: cost {last:.5g} best {tr.best[0]:.5g}")
+    J, z, summ = tr.best
+    final = entry(problem, z, J, summ)
+    base = {}
+    if baselines and not interrupted:
+        try:
+            base = run_baselines(problem, rng, n_evals=max(1, tr.sims // spe),
+                              evaluated=tr.evaluated)
+        except KeyboardInterrupt:
+            interrupted = True
+    return TuneResult(names=problem.names, initial=initial, final=final, baselines=base,
+                      history=tr.history, simulations=tr.sims,
+                      wall_s=time.perf_counter() - t_start, interrupted=interrupted,
+                      starts=start_info, evaluated=tr.evaluated, mode=cfg.mode)
+
+

@@ -1,0 +1,239 @@
+"""The ``[tune]`` table: one frozen dataclass per sub-table, each field one spec key (kind,
+default and help in its metadata; the parser, ``jadrc autotune --help`` and the README tables
+come from these definitions).  Overrides go through :func:`dataclasses.replace`."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .._params import get_param, param_names
+from .._schema import (
+    BOOL,
+    DIST_KEYS,
+    INT0,
+    INT1,
+    NUM,
+    NUMLIST,
+    POS,
+    Choice,
+    SpecError,
+    check_distribution,
+    check_table,
+    check_value,
+    key,
+    keys_of,
+)
+
+__all__ = ["TuneConfig", "CostConfig", "RobustConfig", "BaselineConfig", "parse_tune_table",
+           "TUNE_KEYS", "COST_KEYS", "ROBUST_KEYS", "VARY_KEYS", "BASELINE_KEYS"]
+
+
+@dataclass(frozen=True)
+class CostConfig:
+    """``[tune.cost]``."""
+
+    tracking: str = key(Choice("ise", "iae", "itae"), "ise", "tracking measure (noise-free run)")
+    tracking_weight: float = key(NUM, 1.0, "")
+    loop_weights: list | None = key(NUMLIST, None,
+                                    "per-output (loop) weights of the tracking measure")
+    effort_weight: float = key(NUM, 0.0, "weight of the control effort (integral of u^2)")
+    noise_weight: float = key(NUM, 1.0, "weight of the noise-induced control measure (0 when "
+                                         "the scenario has no noise)")
+    noise_measure: str = key(Choice("variance", "total_variation"), "variance",
+                             "variance or total variation of u_noisy - u_clean")
+    h2_weight: float = key(NUM, 0.0, "weight of the analytic noise-to-control variance "
+                                     "(sigma^2 Var_h2)")
+    saturation_weight: float = key(NUM, 0.0, "weight of the time in saturation")
+    overshoot_weight: float = key(NUM, 0.0, "weight of the overshoot (fraction)")
+    diverged_penalty: float = key(POS, 100.0, "cost of a diverged run")
+
+
+@dataclass(frozen=True)
+class RobustConfig:
+    """``[tune.robust]``; ``vary``: plant parameter -> ``{dist, low, high | mean, std}``."""
+
+    samples: int = key(INT1, 1, "plant variations in the batch")
+    aggregate: str = key(Choice("mean", "cvar", "smoothmax"), "mean",
+                         "aggregation over the batch")
+    alpha: float = key(NUM, 0.8, "CVaR level: mean of the worst (1 - alpha) fraction")
+    temperature: float = key(POS, 0.1, "smooth max temperature, relative to the mean cost")
+    vary: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class BaselineConfig:
+    """``[tune.baselines]``."""
+
+    hand: dict | None = key("table of parameter values", None,
+                            "the dissertation's hand tuning, e.g. {wc=4.5, wo=20}")
+    rule_k: list = key(NUMLIST, [3.0, 5.0, 10.0], "ratios k of the rule of thumb wo = k wc")
+    rule_grid: int = key(INT1, 12, "wc grid points (log-spaced in the wc bounds) per k")
+    random_search: bool = key(BOOL, True,
+                              "random search with the gradient run's simulation count")
+    nelder_mead: bool = key(BOOL, True, "scipy Nelder-Mead with the same simulation count")
+
+
+@dataclass(frozen=True)
+class TuneConfig:
+    """``[tune]``: the tuned parameters, their bounds and start, the ratio constraints
+    ``(num, den, k)`` meaning ``num >= k den``, the optimizer settings and the sub-tables."""
+
+    params: list = key(NUMLIST.replace("numbers", "names"), None,
+                       "controller leaves to tune, e.g. [\"wc\", \"wo\"] (any of wc, wo, b0, ...)")
+    bounds: dict = field(default_factory=dict)
+    init: dict = field(default_factory=dict)
+    constraints: list = field(default_factory=list)
+    iterations: int = key(INT1, 60, "gradient iterations per start")
+    learning_rate: float = key(POS, 0.05, "Adam step in log space (0.05 ~ 5 % per step)")
+    optimizer: str = key(Choice("adam", "sgd", "adabelief", "lbfgs"), "adam",
+                         "optax optimizer; lbfgs: quasi-Newton with a zoom line search")
+    schedule: str = key(Choice("constant", "cosine"), "constant", "learning-rate schedule")
+    clip: float = key(POS, 1.0, "gradient clipping by global norm (log space)")
+    patience: int = key(INT1, 15, "stop after this many iterations without improvement")
+    min_delta: float = key(NUM, 1e-4, "relative improvement that counts")
+    multi_start: int = key(INT1, 1, "starts: the initial point plus random points in the bounds")
+    mode: str = key(Choice("reverse", "forward"), "reverse",
+                    "autodiff mode (benchmarks/bench_autotune.py measures both)")
+    seed: int = key(INT0, 0, "seed of plant samples, noise keys, starts and random search")
+    rescue_samples: int = key(INT1, 32, "random candidates tried when every run of a start "
+                                        "diverges")
+    cost: CostConfig = field(default_factory=CostConfig)
+    robust: RobustConfig = field(default_factory=RobustConfig)
+    baselines: BaselineConfig = field(default_factory=BaselineConfig)
+
+
+TUNE_KEYS = keys_of(TuneConfig)
+COST_KEYS = keys_of(CostConfig)
+ROBUST_KEYS = keys_of(RobustConfig)
+VARY_KEYS = DIST_KEYS
+BASELINE_KEYS = keys_of(BaselineConfig)
+
+
+def parse_tune_table(data, *, plant, controller, has_noise) -> TuneConfig:
+    """Validate the ``[tune]`` table of a spec into a :class:`TuneConfig` (``plant`` names the
+    parameters ``tune.robust.vary`` may vary: its scalar leaves)."""
+    if not isinstance(data, dict):
+        raise SpecError("tune: must be a table")
+    sub = ("bounds", "init", "constraints", "cost", "robust", "baselines")
+    raw = {k: v for k, v in data.items() if k not in sub}
+    if "params" not in raw:
+        raise SpecError("tune.params: required, e.g. params = [\"wc\", \"wo\"]")
+    names = raw.pop("params")
+    leaves = param_names(controller)
+    if (not isinstance(names, list) or not names
+            or not all(isinstance(n, str) for n in names)):
+        raise SpecError(f"tune.params: must be a non-empty list of names from {leaves}, "
+                        f"got {names!r}")
+    for n in names:
+        if n not in leaves:
+            raise SpecError(f"tune.params: {n!r} is not a scalar controller leaf; allowed: "
+                            f"{', '.join(leaves)}")
+    if len(set(names)) != len(names):
+        raise SpecError(f"tune.params: repeated names in {names}")
+    kw = check_table("tune", raw, {k: v for k, v in TUNE_KEYS.items() if k != "params"})
+    init, bounds = _init_and_bounds(data, names, controller)
+    cons = _constraints(data.get("constraints", []), names)
+    cost = CostConfig(**check_table("tune.cost", data.get("cost", {}), COST_KEYS))
+    if cost.loop_weights is not None and len(cost.loop_weights) != controller.n_outputs:
+        raise SpecError(f"tune.cost.loop_weights: must have {controller.n_outputs} value(s), one "
+                        f"per loop, got {len(cost.loop_weights)}")
+    if cost.noise_weight != 0 and not has_noise and cost.h2_weight == 0:
+        cost = dataclasses.replace(cost, noise_weight=0.0)  # no noise: nothing to penalize
+    return TuneConfig(params=names, bounds=bounds, init=init, constraints=cons, cost=cost,
+                      robust=_robust(data.get("robust", {}), plant),
+                      baselines=_baselines(data.get("baselines", {}), names), **kw)
+
+
+def _init_and_bounds(data, names, controller):
+    init, bounds = {}, {}
+    bt = data.get("bounds", {})
+    it = data.get("init", {})
+    for t, tbl in (("bounds", bt), ("init", it)):
+        if not isinstance(tbl, dict):
+            raise SpecError(f"tune.{t}: must be a table keyed by parameter name")
+        for k in tbl:
+            if k not in names:
+                raise SpecError(f"tune.{t}.{k}: not a tuned parameter; tuned: {', '.join(names)}")
+    for n in names:
+        v0 = float(np.asarray(get_param(controller, n)))
+        init[n] = check_value(f"tune.init.{n}", NUM, it[n]) if n in it else v0
+        if n in bt:
+            b = check_value(f"tune.bounds.{n}", NUMLIST, bt[n])
+            if len(b) != 2 or not (0 < b[0] < b[1]) or not all(map(math.isfinite, b)):
+                raise SpecError(f"tune.bounds.{n}: must be [low, high] with 0 < low < high, "
+                                f"got {bt[n]!r}")
+        else:
+            if init[n] <= 0:
+                raise SpecError(f"tune.bounds.{n}: required (log-space tuning needs a positive "
+                                f"value; the initial value is {init[n]})")
+            b = [init[n] / 10.0, init[n] * 10.0]
+        if init[n] <= 0:
+            raise SpecError(f"tune.init.{n}: must be > 0 for log-space tuning, got {init[n]}")
+        if not (b[0] <= init[n] <= b[1]):
+            raise SpecError(f"tune.init.{n}: {init[n]} is outside tune.bounds.{n} = {b}")
+        bounds[n] = (b[0], b[1])
+    return init, bounds
+
+
+def _constraints(raw_cons, names):
+    """``[{num = "wo", den = "wc", min_ratio = 3.0}]`` -> ``[(num, den, k)]``."""
+    if not isinstance(raw_cons, list):
+        raise SpecError("tune.constraints: must be a list of tables {num, den, min_ratio}")
+    cons = []
+    for i, c in enumerate(raw_cons):
+        path = f"tune.constraints[{i}]"
+        if not isinstance(c, dict) or set(c) != {"num", "den", "min_ratio"}:
+            raise SpecError(f"{path}: must be a table with exactly num, den, min_ratio "
+                            f"(meaning num >= min_ratio * den)")
+        for k in ("num", "den"):
+            if c[k] not in names:
+                raise SpecError(f"{path}.{k}: {c[k]!r} is not a tuned parameter")
+        cons.append((c["num"], c["den"], check_value(f"{path}.min_ratio", POS, c["min_ratio"])))
+    return cons
+
+
+def _robust(rdata, plant) -> RobustConfig:
+    if not isinstance(rdata, dict):
+        raise SpecError("tune.robust: must be a table")
+    rkw = check_table("tune.robust", {k: v for k, v in rdata.items() if k != "vary"},
+                      ROBUST_KEYS)
+    if not (0 <= rkw["alpha"] < 1):
+        raise SpecError(f"tune.robust.alpha: must be in [0, 1), got {rkw['alpha']}")
+    vdata = rdata.get("vary", {})
+    if not isinstance(vdata, dict):
+        raise SpecError("tune.robust.vary: must be a table keyed by plant parameter")
+    allowed = plant.parameter_names()
+    vary = {}
+    for pname, d in vdata.items():
+        path = f"tune.robust.vary.{pname}"
+        if pname not in allowed:
+            raise SpecError(f"{path}: not a scalar parameter of the plant "
+                            f"({type(plant).__name__}); allowed: {', '.join(allowed)}")
+        vary[pname] = check_distribution(path, d)
+    if vary and rkw["samples"] < 2:
+        raise SpecError("tune.robust.samples: must be >= 2 when tune.robust.vary is given")
+    return RobustConfig(vary=vary, **rkw)
+
+
+def _baselines(bl, names) -> BaselineConfig:
+    if not isinstance(bl, dict):
+        raise SpecError("tune.baselines: must be a table")
+    hand = bl.get("hand")
+    bkw = check_table("tune.baselines", {k: v for k, v in bl.items() if k != "hand"},
+                      {k: v for k, v in BASELINE_KEYS.items() if k != "hand"})
+    if hand is not None:
+        if not isinstance(hand, dict) or not hand:
+            raise SpecError("tune.baselines.hand: must be a table of parameter values")
+        for k, v in hand.items():
+            if k not in names:
+                raise SpecError(f"tune.baselines.hand.{k}: not a tuned parameter")
+            check_value(f"tune.baselines.hand.{k}", POS, v)
+        hand = {k: float(v) for k, v in hand.items()}
+    for k in bkw["rule_k"]:
+        if k <= 0:
+            raise SpecError(f"tune.baselines.rule_k: ratios must be > 0, got {k}")
+    return BaselineConfig(hand=hand, **bkw)

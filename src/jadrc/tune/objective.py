@@ -1,0 +1,213 @@
+"""Gradient-based tuning of ADRC parameters through the simulated closed loop.
+
+The objective of a parameter vector ``theta`` (optimized as ``z = log theta``) is
+
+    J(theta) = aggregate_i  c(theta; plant_i, key_i)
+
+over a batch of plant variations (vmapped), with per-plant cost
+
+    c = w_track * tracking + w_effort * effort + w_noise * noise + w_h2 * sigma^2 Var_h2(u)
+        + w_sat * time_saturated + w_over * overshoot
+
+where ``tracking`` is the ISE / IAE / ITAE of the *noise-free* run (optionally in a time
+window), ``noise`` the variance (or total variation) of the noise-induced control
+``u_noisy - u_clean`` from a lockstep twin run with fixed PRNG keys (common random numbers), and
+``Var_h2`` the analytic noise-to-control variance
+(:func:`jadrc.analysis.noise_to_control_variance`).
+A diverged run costs ``diverged_penalty`` (finite, zero gradient).  ``aggregate`` is the mean,
+CVaR_alpha (mean of the worst ``1 - alpha`` fraction) or a smooth max (log-sum-exp).
+
+Optimization: optax (Adam by default) in log space, projected onto the bounds and the ratio
+constraints (e.g. ``wo >= 3 wc``) after every step; a step that lands on a diverging candidate
+is rejected (back to the best point, step size halved); early stop on stalled improvement;
+optional multi-start.  Gradients by reverse mode (default: measured at 0.9-1.5x one forward
+evaluation on this machine, against 1.7-1.9x for forward mode with 2-3 parameters, see
+``benchmarks/bench_autotune.py``) or forward mode (``jacfwd``).
+
+Baselines, on the same objective, plant batch and noise keys: the initial parameters, the
+dissertation's hand tuning (when the spec names it), the rule of thumb ``wo = k wc`` with the
+best ``wc`` on a grid for each ``k``, random search and Nelder-Mead (scipy) given as many
+simulations as the gradient run.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from .._params import set_params
+from .._sampling import transform
+from ..analysis.linear import noise_to_control_variance
+from ..sim.closed_loop import simulate
+from .config import TuneConfig
+
+__all__ = ["Problem", "sample_variations", "summarize_aux"]
+
+
+def sample_variations(cfg: TuneConfig):
+    """Plant parameter values (S each), seeded; the nominal plant when nothing varies."""
+    S = cfg.robust.samples if cfg.robust.vary else 1
+    key = jax.random.PRNGKey(cfg.seed)
+    vals = {}
+    for i, (name, d) in enumerate(sorted(cfg.robust.vary.items())):
+        k = jax.random.fold_in(key, 1000 + i)
+        if d["dist"] == "normal":
+            vals[name] = transform(d, None, jax.random.normal(k, (S,)))
+        else:
+            vals[name] = transform(d, jax.random.uniform(k, (S,)), None)
+    return S, vals
+
+
+class Problem:
+    """The tuning objective of a spec: plant batch, noise keys, cost and constraints."""
+
+    def __init__(self, spec, cfg: TuneConfig | None = None):
+        cfg = cfg if cfg is not None else spec.tune
+        if cfg is None:
+            raise ValueError("the spec has no [tune] table")
+        self.spec, self.cfg = spec, cfg
+        self.names = list(cfg.params)
+        self.lo = np.log([cfg.bounds[n][0] for n in self.names])
+        self.hi = np.log([cfg.bounds[n][1] for n in self.names])
+        self.z0 = np.log([cfg.init[n] for n in self.names])
+        self.S, vals = sample_variations(cfg)
+        self.variations = {k: np.asarray(v).tolist() for k, v in vals.items()}
+        names = list(vals)
+        self.plants = jax.vmap(lambda v: spec.plant.with_params(names, [v[n] for n in names]))(
+            vals) if vals else jax.tree.map(lambda a: jnp.asarray(a)[None], spec.plant)
+        kw = dict(spec.sim_kwargs)
+        key = kw.pop("key")
+        self.keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(self.S))
+        self.noise = kw.get("noise")
+        self.twin = self.noise is not None and cfg.cost.noise_weight != 0
+        if self.twin:
+            kw["noise_twin"] = True
+        elif self.noise is not None:
+            kw.pop("noise")  # noise not penalized: tune on the noise-free loop
+        self.sim_kwargs = kw
+        self.sims_per_eval = self.S * (2 if self.twin else 1)
+        self._value_batch = jax.jit(jax.vmap(self._objective))
+        if cfg.mode == "forward":
+            self._grad_fn = self._value_and_grad_fwd
+        else:
+            self._grad_fn = jax.value_and_grad(self._objective, has_aux=True)
+        self._grad = jax.jit(self._grad_fn)
+
+    # -- pieces
+    def controller(self, theta):
+        c = self.spec.controller
+        return set_params(c, self.names, [theta[i] for i in range(len(self.names))])
+
+    def per_plant(self, theta, plant, key):
+        cfg = self.cfg.cost
+        ctrl = self.controller(theta)
+        m = simulate(plant, ctrl, key=key, save="metrics", **self.sim_kwargs).metrics
+        per_loop = getattr(m, cfg.tracking)
+        if cfg.loop_weights is not None:
+            per_loop = per_loop * jnp.asarray(cfg.loop_weights, per_loop.dtype)
+        tracking = jnp.sum(per_loop)
+        noise = jnp.sum(m.u_noise_var if cfg.noise_measure == "variance" else m.u_noise_tv)
+        c = cfg.tracking_weight * tracking
+        if cfg.effort_weight:
+            c = c + cfg.effort_weight * jnp.sum(m.effort)
+        if self.twin:
+            c = c + cfg.noise_weight * noise
+        if cfg.saturation_weight:
+            c = c + cfg.saturation_weight * jnp.sum(m.time_saturated)
+        if cfg.overshoot_weight:
+            c = c + cfg.overshoot_weight * jnp.sum(m.overshoot)
+        c = jnp.where(m.diverged | ~jnp.isfinite(c), cfg.diverged_penalty, c)
+        return c, dict(tracking=tracking, noise=noise, diverged=m.diverged,
+                       effort=jnp.sum(m.effort))
+
+    def aggregate(self, c):
+        r = self.cfg.robust
+        if r.aggregate == "mean" or c.shape[0] == 1:
+            return jnp.mean(c)
+        if r.aggregate == "cvar":
+            k = max(1, int(math.ceil((1.0 - r.alpha) * c.shape[0])))
+            return jnp.mean(jnp.sort(c)[-k:])
+        scale = jax.lax.stop_gradient(jnp.mean(jnp.abs(c))) * r.temperature + 1e-12
+        return scale * (jax.scipy.special.logsumexp(c / scale) - math.log(c.shape[0]))
+
+    def _objective(self, z):
+        theta = jnp.exp(z)
+        costs, aux = jax.vmap(self.per_plant, in_axes=(None, 0, 0))(theta, self.plants,
+                                                                     self.keys)
+        J = self.aggregate(costs)
+        if self.cfg.cost.h2_weight:
+            sigma2 = self.noise.sample_std(self.spec.controller.dt) ** 2 if self.noise else 1.0
+            h2 = noise_to_control_variance(self.controller(theta)) * sigma2
+            J = J + self.cfg.cost.h2_weight * h2
+            aux["h2"] = h2
+        aux = dict(aux, costs=costs)
+        return J, aux
+
+    def _value_and_grad_fwd(self, z):
+        """Value and gradient by forward mode: one jvp per parameter, vmapped (jacfwd)."""
+        def f(zz):
+            J, aux = self._objective(zz)
+            return J, (J, aux)
+
+        g, (J, aux) = jax.jacfwd(f, has_aux=True)(z)
+        return (J, aux), g
+
+    def lbfgs_step(self, z, state):
+        """One optax L-BFGS iteration (value, gradient and line search), jitted once."""
+        if not hasattr(self, "_lbfgs"):
+            opt = optax.lbfgs()
+
+            def step(z, state):
+                (J, aux), g = self._grad_fn(z)
+                upd, state = opt.update(g, state, z, value=J, grad=g,
+                                        value_fn=lambda zz: self._objective(zz)[0])
+                n_ls = optax.tree_utils.tree_get(state, "num_linesearch_steps")
+                return J, aux, g, optax.apply_updates(z, upd), state, n_ls
+
+            self._lbfgs = (opt, jax.jit(step))
+        opt, step = self._lbfgs
+        if state is None:
+            state = opt.init(jnp.asarray(z))
+        J, aux, g, z_new, state, n_ls = step(jnp.asarray(z), state)
+        return float(J), summarize_aux(aux), np.asarray(g), np.asarray(z_new), state, int(n_ls)
+
+    # -- public
+    def project(self, z):
+        z = np.clip(np.asarray(z, dtype=float), self.lo, self.hi)
+        for num, den, k in self.cfg.constraints:
+            i, j = self.names.index(num), self.names.index(den)
+            z[i] = max(z[i], z[j] + math.log(k))
+            z[i] = min(z[i], self.hi[i])
+            z[j] = min(z[j], z[i] - math.log(k))
+        return z
+
+    def value(self, z):
+        # one compiled program serves single points and batches (a batch of one here)
+        J, aux = self._value_batch(jnp.asarray(z)[None])
+        return float(J[0]), summarize_aux(jax.tree.map(lambda a: a[0], aux))
+
+    def value_batch(self, Z):
+        J, aux = self._value_batch(jnp.asarray(Z))
+        return np.asarray(J), aux
+
+    def value_and_grad(self, z):
+        (J, aux), g = self._grad(jnp.asarray(z))
+        return float(J), summarize_aux(aux), np.asarray(g)
+
+    def params(self, z):
+        return {n: float(math.exp(v)) for n, v in zip(self.names, np.asarray(z))}
+
+    def z_of(self, params):
+        return np.log([params.get(n, self.cfg.init[n]) for n in self.names])
+
+
+def summarize_aux(aux):
+    out = {"tracking": float(np.mean(aux["tracking"])), "noise": float(np.mean(aux["noise"])),
+           "diverged": int(np.sum(aux["diverged"])), "effort": float(np.mean(aux["effort"]))}
+    if "h2" in aux:
+        out["h2"] = float(aux["h2"])
+    return out

@@ -1,0 +1,39 @@
+"""The outputs of ``jadrc autotune``: ``result.json``, ``report.md`` and the figures."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..io import files
+from ..io.reports import tune_report_md
+from ..sim.closed_loop import simulate
+
+__all__ = ["write_tuning"]
+
+
+def write_tuning(out, spec, res, problem, *, figures: bool = True):
+    """Write the result of :func:`jadrc.tune.autotune` on ``problem`` (its
+    :class:`~jadrc.tune.Problem`) to ``out``: ``result.json``, ``report.md`` and (``figures``)
+    ``loss.png``, ``tradeoff.png`` and ``responses.png`` (the nominal plant, noise on)."""
+    out = Path(out)
+    files.atomic_write_json(out / "result.json", res.as_json())
+    if figures:
+        from ..io import plotting
+
+        files.atomic_savefig(plotting.plot_loss(res), out / "loss.png", dpi=110)
+        fig = plotting.plot_tradeoff(res, skip_cost=problem.cfg.cost.diverged_penalty)
+        files.atomic_savefig(fig, out / "tradeoff.png", dpi=110)
+        runs = {"initial": res.initial["params"], "final": res.final["params"]}
+        for k, v in res.baselines.items():
+            if k != "initial" and v["diverged_runs"] == 0 and (
+                    k == "hand_tuned" or k.startswith("rule") or k == "nelder_mead"):
+                runs[k] = v["params"]
+        sims = {}
+        for name, params in runs.items():
+            ctrl = problem.controller(np.exp(np.asarray(problem.z_of(params))))
+            sims[name] = simulate(spec.plant, ctrl, **spec.sim_kwargs)
+        fig = plotting.plot_response(sims, title="nominal plant, scenario noise on")
+        files.atomic_savefig(fig, out / "responses.png", dpi=110)
+    files.atomic_write_text(out / "report.md", tune_report_md(spec, res, problem))
