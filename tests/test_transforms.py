@@ -24,8 +24,19 @@ def _fd(f, x, h):
     return (f(x + h) - f(x - h)) / (2 * h)
 
 
-def test_gradients_match_central_differences():
-    p = jnp.array([4.5, 20.0, 1.2])
+def _diverged(wc, wo, b0, a3=1.0):
+    plant = Nonlinear37(a3=a3)
+    ctrl = jadrc.LADRC(2, b0, wc, wo, dt=1e-3)
+    return bool(jadrc.simulate(plant, ctrl, t_final=2.0, reference=Step(0.2), disturbance=DIST,
+                               save="metrics").metrics.diverged)
+
+
+@pytest.mark.parametrize("b0, diverges", [(0.8, False), (1.2, True)])
+def test_gradients_match_central_differences(b0, diverges):
+    # b0 = 1.2 diverges at t = 0.56 s: its ISE is the documented constant penalty (zero
+    # gradient, and finite differences agree); the effort before the divergence still has one
+    assert _diverged(4.5, 20.0, b0) == diverges
+    p = jnp.array([4.5, 20.0, b0])
 
     def f(v):
         return _ise(v[0], v[1], v[2])
@@ -36,16 +47,20 @@ def test_gradients_match_central_differences():
     for i, h in enumerate((1e-5, 1e-4, 1e-6)):
         e = jnp.zeros(3).at[i].set(1.0)
         fd = float(_fd(lambda s, e=e: f(p + s * e), 0.0, h))
-        assert g_rev[i] == pytest.approx(fd, rel=1e-5, abs=1e-9), (i, g_rev[i], fd)
+        # (diverging: what is left is the effort before the divergence, whose growth there makes
+        # the central difference itself less accurate)
+        assert g_rev[i] == pytest.approx(fd, rel=1e-4 if diverges else 1e-5, abs=1e-9), \
+            (i, g_rev[i], fd)
     assert np.all(np.abs(g_rev) > 0)
 
 
-def test_gradient_wrt_plant_parameter_and_checkpoint_equivalence():
-    g = jax.grad(lambda a: _ise(4.5, 20.0, 1.0, a3=a))(1.0)
-    fd = _fd(lambda a: _ise(4.5, 20.0, 1.0, a3=a), 1.0, 1e-6)
+@pytest.mark.parametrize("b0", [0.8, 1.0])  # 1.0 diverges at t = 1.4 s, 0.8 does not
+def test_gradient_wrt_plant_parameter_and_checkpoint_equivalence(b0):
+    g = jax.grad(lambda a: _ise(4.5, 20.0, b0, a3=a))(1.0)
+    fd = _fd(lambda a: _ise(4.5, 20.0, b0, a3=a), 1.0, 1e-6)
     assert float(g) == pytest.approx(float(fd), rel=1e-5)
-    gp = jax.grad(lambda v: _ise(v[0], v[1], v[2]))(jnp.array([4.5, 20.0, 1.0]))
-    gc = jax.grad(lambda v: _ise(v[0], v[1], v[2], checkpoint=True))(jnp.array([4.5, 20.0, 1.0]))
+    gp = jax.grad(lambda v: _ise(v[0], v[1], v[2]))(jnp.array([4.5, 20.0, b0]))
+    gc = jax.grad(lambda v: _ise(v[0], v[1], v[2], checkpoint=True))(jnp.array([4.5, 20.0, b0]))
     np.testing.assert_allclose(gp, gc, rtol=1e-10)
 
 

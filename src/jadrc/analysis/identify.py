@@ -104,23 +104,53 @@ def identify_step(t, u, y, order, *, delay=True):
 
 def load_step_csv(path):
     """``(t, u, y)`` from a CSV with a header naming the columns ``t`` (or ``time``), ``u`` and
-    ``y`` (any order, other columns ignored)."""
+    ``y`` (any order, other columns ignored).  The delimiter (``,``, ``;``, tab or spaces) is
+    detected; an empty file, a missing column or a cell that is not a finite number is an error
+    naming the row and column."""
+    import csv
+
     p = Path(path)
     if not p.is_file():
         raise ValueError(f"no such file: {p}")
     try:
-        data = np.genfromtxt(p, delimiter=",", names=True, dtype=float, encoding="utf-8")
-    except ValueError as e:
-        raise ValueError(f"{p}: not a numeric CSV with a header row: {e}") from None
-    names = {n.lower(): n for n in (data.dtype.names or ())}
+        text = p.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError:
+        raise ValueError(f"{p}: not a text (UTF-8) CSV file") from None
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        raise ValueError(f"{p}: the file is empty; expected a header row naming t, u, y and "
+                         "one row per sample")
+    try:
+        dialect = csv.Sniffer().sniff(lines[0], delimiters=",;\t ")
+        delim = dialect.delimiter
+    except csv.Error:
+        delim = ","
+    rows = list(csv.reader(lines, delimiter=delim, skipinitialspace=True))
+    header = [h.strip() for h in rows[0]]
+    names = {h.lower(): i for i, h in enumerate(header)}
     tcol = names.get("t", names.get("time"))
     missing = [c for c, v in (("t (or time)", tcol), ("u", names.get("u")),
                               ("y", names.get("y"))) if v is None]
     if missing:
-        raise ValueError(f"{p}: missing column(s) {', '.join(missing)}; the header has "
-                         f"{', '.join(data.dtype.names or ()) or 'no names'}")
-    return (np.atleast_1d(data[tcol]), np.atleast_1d(data[names["u"]]),
-            np.atleast_1d(data[names["y"]]))
+        raise ValueError(f"{p}: missing column(s) {', '.join(missing)}; the header row has "
+                         f"{', '.join(repr(h) for h in header) or 'no names'} (delimiter "
+                         f"{delim!r}; a CSV with a header row naming t, u, y is expected)")
+    cols = {"t": tcol, "u": names["u"], "y": names["y"]}
+    if len(rows) < 2:
+        raise ValueError(f"{p}: only a header row, no samples")
+    out = {k: np.empty(len(rows) - 1) for k in cols}
+    for r, row in enumerate(rows[1:], start=2):
+        for k, c in cols.items():
+            cell = row[c].strip() if c < len(row) else ""
+            try:
+                v = float(cell)
+            except ValueError:
+                v = math.nan
+            if not math.isfinite(v):
+                raise ValueError(f"{p}: row {r}, column {header[c]!r}: must be a finite number, "
+                                 f"got {cell!r}")
+            out[k][r - 2] = v
+    return out["t"], out["u"], out["y"]
 
 
 def suggest_controller(model: StepModel, settling_time=None, wo_ratio=5.0):

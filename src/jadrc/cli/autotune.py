@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
+import sys
 import tomllib
 from pathlib import Path
+
+from ._common import EXIT_FAILED, OutDir
 
 
 def _is_rate_spec(path) -> bool:
@@ -16,53 +19,113 @@ def _is_rate_spec(path) -> bool:
         return False  # load_spec reports it
 
 
+def _overrides(args, keys) -> dict:
+    """``--iterations`` / ``--seed`` checked by the same rule as the spec keys."""
+    from .._schema import check_value
+
+    return {k: check_value(f"--{k}", keys[k][0], v)
+            for k, v in (("iterations", args.iterations), ("seed", args.seed)) if v is not None}
+
+
+def _tag(args, out: OutDir, interrupted: bool) -> str:
+    """Where an interrupted run writes: beside a complete earlier result, never over it."""
+    if interrupted and out.has("result.json"):
+        import json
+
+        try:
+            earlier = json.loads((out.path / "result.json").read_text())
+        except (OSError, ValueError):
+            return ""
+        if not earlier.get("interrupted", True):
+            return "interrupted"
+    return ""
+
+
+def _all_diverged_hint(spec, res, problem) -> str:
+    b0 = getattr(spec.controller, "b0", None)
+    b0s = "" if b0 is None else f" (spec b0 = {', '.join(f'{v:g}' for v in _flat(b0))})"
+    return (f"every run of the final point diverged ({res.final['diverged_runs']} of "
+            f"{problem.S} plant(s)), and so did the baselines' best: no usable tuning.  Check "
+            f"the sign of b0{b0s} (it must have the sign of the plant's input gain), its size, "
+            "[tune.bounds] (wc and wo small enough for the sample time) and wo/wc (>= 2-3); "
+            "`jadrc simulate` of the spec shows the divergence")
+
+
+def _flat(v):
+    import numpy as np
+
+    return np.ravel(np.asarray(v, dtype=float)).tolist()
+
+
 def run(args) -> int:
     from ..config.spec import load_spec
     from ..tune import Problem, autotune
+    from ..tune.config import TUNE_KEYS
     from ..tune.outputs import write_tuning
 
     if args.spec is not None and _is_rate_spec(args.spec):
         return run_rate(args)
-    spec = load_spec(args.spec)
+    spec = load_spec(args.spec, tables=("tune",))  # a [sweep] table is ignored here
     if spec.tune is None:
         raise ValueError(f"spec: {spec.source} has no [tune] table (see jadrc autotune --help)")
-    over = {k: v for k, v in (("iterations", args.iterations), ("seed", args.seed))
-            if v is not None}
+    over = _overrides(args, TUNE_KEYS)
     if over:
         spec = dataclasses.replace(spec, tune=dataclasses.replace(spec.tune, **over))
+    out = OutDir(args.out, "autotune")
     res = autotune(spec, progress=not args.quiet, baselines=not args.no_baselines)
     problem = Problem(spec)
-    write_tuning(args.out, spec, res, problem, figures=not args.no_figures)
+    tag = _tag(args, out, res.interrupted)
+    write_tuning(out.path, spec, res, problem, figures=not args.no_figures, tag=tag)
+    if not tag:
+        out.finish(remove_stale=not res.interrupted)
+    where = f"{args.out}/" + (f" (as *.{tag}.*: the complete earlier result is kept)"
+                              if tag else "")
     f, i = res.final, res.initial
     print(f"jadrc autotune: {spec.source}: objective {i['cost']:.6g} -> {f['cost']:.6g} with "
           f"{', '.join(f'{k}={v:.4g}' for k, v in f['params'].items())} "
           f"({res.simulations} simulations, {res.wall_s:.1f} s)"
-          f"{' [interrupted]' if res.interrupted else ''}; wrote {args.out}/")
+          f"{' [interrupted]' if res.interrupted else ''}; wrote {where}")
     for k, b in res.baselines.items():
         print(f"  baseline {k:<16} objective {b['cost']:.6g}  ({b.get('simulations', '')} sims)")
-    return 130 if res.interrupted else 0
+    if res.interrupted:
+        return 130
+    if f["diverged_runs"] == problem.S:
+        print(f"jadrc: error: {_all_diverged_hint(spec, res, problem)}", file=sys.stderr)
+        return EXIT_FAILED
+    return 0
 
 
 def run_rate(args) -> int:
     from ..apps.gyro.outputs import write_rate_tuning
-    from ..apps.gyro.tune import RateProblem, autotune_rate, load_rate_spec
+    from ..apps.gyro.tune import (
+        GYRO_KEYS,
+        TUNE_KEYS,
+        RateProblem,
+        autotune_rate,
+        load_rate_spec,
+    )
 
     spec = load_rate_spec(args.spec)
-    if args.iterations is not None:
-        if args.iterations < 0:
-            raise ValueError(f"--iterations must be >= 0, got {args.iterations}")
-        spec = dataclasses.replace(spec, iterations=args.iterations)
-    if args.seed is not None:
-        spec = dataclasses.replace(spec, seed=args.seed)
+    over = _overrides(args, {**GYRO_KEYS, **TUNE_KEYS})
+    if over:
+        spec = dataclasses.replace(spec, **over)
+    out = OutDir(args.out, "autotune")
     problem = RateProblem(spec)
     res = autotune_rate(spec, progress=not args.quiet, problem=problem)
-    out = Path(args.out)
-    write_rate_tuning(out, spec, res, problem, figures=not args.no_figures)
+    tag = _tag(args, out, res["interrupted"])
+    if tag:
+        out_path = out.path / "interrupted"
+        where = f"{out_path}/ (the complete earlier result in {args.out}/ is kept)"
+    else:
+        out_path, where = out.path, f"{args.out}/"
+    write_rate_tuning(out_path, spec, res, problem, figures=not args.no_figures)
+    if not tag:
+        out.finish(remove_stale=not res["interrupted"])
     d, f = res["dissertation"], res["final"]
     print(f"jadrc autotune: {spec.source}: mean-square rate error {res['initial_cost']:.4g} -> "
           f"{res['final_cost']:.4g} with "
           f"{', '.join(f'{k}={v:.4g}' for k, v in res['final_params'].items())}; mean RMS error "
           f"{d['mean_rms_err_pct']:.3f} % (dissertation) -> {f['mean_rms_err_pct']:.3f} %, max "
           f"peak {d['max_peak_err_pct']:.3f} % -> {f['max_peak_err_pct']:.3f} % "
-          f"({res['wall_s']:.1f} s){' [interrupted]' if res['interrupted'] else ''}; wrote {out}/")
+          f"({res['wall_s']:.1f} s){' [interrupted]' if res['interrupted'] else ''}; wrote {where}")
     return 130 if res["interrupted"] else 0

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import sys
+
+from ._common import EXIT_FAILED, OutDir
+
 
 def run(args) -> int:
     from ..analysis.identify import (
@@ -12,6 +16,9 @@ def run(args) -> int:
         write_identify,
     )
 
+    if not 0.0 <= args.min_fit < 1.0:
+        raise ValueError(f"--min-fit must be in [0, 1), got {args.min_fit}")
+    out = OutDir(args.out, "identify") if args.out else None
     t, u, y = load_step_csv(args.data)
     model = identify_step(t, u, y, args.order, delay=not args.no_delay)
     print(f"jadrc identify: {args.data}: {t.size} samples, step of {model.step_size:g} at "
@@ -20,10 +27,21 @@ def run(args) -> int:
           f"T = {model.time_constant:.6g}, L = {model.delay:.6g}  (fit {model.fit_fraction:.1%},"
           f" rms residual {model.rms_residual:.3g})")
     print(f"  b0 = K / T^{model.order} = {model.b0:.6g}")
+    poor = model.fit_fraction < args.min_fit
+    if poor:
+        print(f"jadrc: WARNING: POOR FIT: the model explains {model.fit_fraction:.1%} of the "
+              f"response (--min-fit {args.min_fit:.0%}); b0 and the suggestion below are not "
+              "trustworthy.  Check the data (a clean step in u, y responding, little noise), "
+              "the --order, or pass --accept-poor-fit to use it anyway.", file=sys.stderr)
     values, block = suggest_controller(model, args.settling_time, args.wo_ratio)
     print("suggested spec table:\n" + block)
-    if args.out:
-        write_identify(args.out, t, y, model, {**model_dict(model, args.data), **values}, block,
+    if poor and not args.accept_poor_fit:
+        print("jadrc: error: poor fit: nothing written; exit 4", file=sys.stderr)
+        return EXIT_FAILED
+    if out is not None:
+        write_identify(out.path, t, y, model,
+                       {**model_dict(model, args.data), **values, "poor_fit": poor}, block,
                        figures=not args.no_figures)
+        out.finish()
         print(f"wrote {args.out}/")
     return 0

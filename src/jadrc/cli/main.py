@@ -1,7 +1,8 @@
 """Command line: thin wrappers over the public API.  ``jadrc --help`` lists the commands.
 
 Exit codes: 0 success, 2 bad input (one line on stderr, no traceback), 3 the simulation
-diverged (outputs are still written, with the divergence recorded), 130 interrupted.
+diverged (outputs are still written, with the divergence recorded), 4 the work ran but its
+answer is not usable (autotune: every run diverged; identify: a poor fit), 130 interrupted.
 """
 
 from __future__ import annotations
@@ -34,7 +35,8 @@ def build_parser():
 
     p = _Parser(prog="jadrc", description="Differentiable active disturbance rejection control "
                 "(ADRC) in JAX: simulate, tune and sweep ADRC loops.",
-                epilog="Exit codes: 0 ok, 2 bad input, 3 simulation diverged.")
+                epilog="Exit codes: 0 ok, 2 bad input, 3 simulation diverged, 4 no usable answer "
+                "(autotune: every run diverged; identify: poor fit), 130 interrupted.")
     p.add_argument("--version", action="version", version=_version())
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     s = sub.add_parser(
@@ -66,7 +68,9 @@ def build_parser():
         format_keys("[gyro.estimator]  (default: the dissertation's estimator)", gt.EST_KEYS),
         format_keys(f"[tune]  (params: any of {', '.join(gt.PARAMS)}; [tune.bounds] name = "
                     "[low, high])", gt.TUNE_KEYS),
-        "Exit codes: 0 ok, 2 bad input, 130 interrupted (best result so far written)."])
+        "Exit codes: 0 ok, 2 bad input, 4 every run of the result diverged (no usable tuning),",
+        "130 interrupted (best result so far written; beside, as result.interrupted.json etc.,",
+        "when --out holds a complete earlier result)."])
     a = sub.add_parser(
         "autotune", help="tune ADRC parameters by gradients through the closed loop",
         description="Tune the controller of a TOML spec (default: the embedded spec) by "
@@ -126,6 +130,10 @@ def build_parser():
     d.add_argument("--wo-ratio", type=float, default=5.0, help="wo / wc (default 5)")
     d.add_argument("--out", default=None, help="also write identify.json, controller.toml, fit.png")
     d.add_argument("--no-figures", action="store_true", help="skip fit.png")
+    d.add_argument("--min-fit", type=float, default=0.8,
+                   help="fit fraction below which the fit is poor (default 0.8)")
+    d.add_argument("--accept-poor-fit", action="store_true",
+                   help="use a poor fit anyway (exit 0, outputs written)")
     d.set_defaults(func=identify.run)
     sp = sub.add_parser("show-spec", help="print the embedded default spec")
     sp.set_defaults(func=_show_spec)

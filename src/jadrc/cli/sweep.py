@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 import sys
 
+from ._common import OutDir
+
 
 def _setup_devices(args):
     """Expose the CPU cores as JAX devices and join a multi-process run; before JAX starts."""
@@ -32,11 +34,27 @@ def _chunk_progress(args):
                    width=30)
     if not bar.tty:  # the old bar: only on a terminal unless --progress
         bar.enabled = False
+    said = []
 
     def progress(done, total, elapsed):
         bar.update(done, total, eta=True)
+        # without a bar, a long sweep still says once how long it will take
+        if not bar.enabled and not args.quiet and not said and done < total:
+            left = elapsed / done * (total - done)
+            if left > 30:
+                said.append(1)
+                print(f"jadrc sweep: {done} of {total} chunks in {elapsed:.1f} s; about "
+                      f"{_duration(left)} to go", file=sys.stderr)
 
     return progress
+
+
+def _duration(s: float) -> str:
+    if s < 120:
+        return f"{s:.0f} s"
+    if s < 7200:
+        return f"{s / 60:.0f} min"
+    return f"{s / 3600:.1f} h"
 
 
 def run(args) -> int:
@@ -47,7 +65,7 @@ def run(args) -> int:
     from ..config.spec import load_spec
     from ..sweep.outputs import write_sweep
 
-    spec = load_spec(args.spec)
+    spec = load_spec(args.spec, tables=("sweep",))  # a [tune] table is ignored here
     if spec.sweep is None:
         raise ValueError(f"spec: {spec.source} has no [sweep] table (see jadrc sweep --help)")
     cfg = spec.sweep
@@ -56,15 +74,21 @@ def run(args) -> int:
             raise ValueError(f"--chunk must be >= 1, got {args.chunk}")
         cfg = dataclasses.replace(cfg, chunk=args.chunk)
     main_proc = jax.process_index() == 0
+    out = OutDir(args.out, "sweep") if main_proc else None
+    est = sw.estimate(spec, cfg)
     if main_proc and not args.quiet:
-        print(f"jadrc sweep: {spec.source}: {cfg.size} variations over "
+        from .._resources import human_bytes
+
+        print(f"jadrc sweep: {spec.source}: {cfg.size:,} variations over "
               f"{', '.join(cfg.names)} on {jax.device_count()} {jax.default_backend()} "
-              f"device(s)", file=sys.stderr)
+              f"device(s): {est['plant_steps']:.3g} plant-steps, results about "
+              f"{human_bytes(est['result_bytes'])}", file=sys.stderr)
     res = sw.run_sweep(spec, cfg, devices=args.devices,
                        progress=_chunk_progress(args) if main_proc else None)
     if main_proc:
-        summary = write_sweep(args.out, spec, res, csv=not args.no_csv,
+        summary = write_sweep(out.path, spec, res, csv=not args.no_csv,
                               figures=not args.no_figures)
+        out.finish()
         th = summary["throughput"]
         print(f"jadrc sweep: {res.size} variations, {summary['success_rate']:.1%} stable "
               f"({summary['diverged']} diverged, {summary['unstable_not_diverged']} failed "

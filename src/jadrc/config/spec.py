@@ -26,6 +26,7 @@ import numpy as np
 from .. import signals as _signals
 from .._schema import SpecError, check_table, format_keys
 from ..plants import InputDelay
+from ..sim.closed_loop import check_steps
 from ..sweep.config import parse_sweep_table
 from ..tune.config import parse_tune_table
 from ._build import construct
@@ -59,8 +60,15 @@ class Spec:
     sweep: Any = None
 
 
-def parse_spec(data: dict, source: str = "<spec>") -> Spec:
-    """Validate a parsed TOML document and build ``(plant, controller, simulate kwargs)``."""
+def parse_spec(data: dict, source: str = "<spec>", *, tables=("tune", "sweep")) -> Spec:
+    """Validate a parsed TOML document and build ``(plant, controller, simulate kwargs)``.
+
+    ``tables``: which of the optional ``[tune]`` / ``[sweep]`` tables to validate and parse
+    (``jadrc simulate`` parses neither: it ignores them, so a mistake in ``[tune]`` does not
+    stop a simulation; the others are then ``None`` in the :class:`Spec`)."""
+    bad = sorted(set(tables) - {"tune", "sweep"})
+    if bad:
+        raise ValueError(f"tables: unknown {bad}; allowed: 'tune', 'sweep'")
     if not isinstance(data, dict):
         raise SpecError("spec: must be a TOML document with [plant], [controller], [scenario]")
     unknown = sorted(set(data) - {"plant", "controller", "scenario", "tune", "sweep",
@@ -121,14 +129,19 @@ def parse_spec(data: dict, source: str = "<spec>") -> Spec:
     kw["key"] = jax.random.PRNGKey(s["seed"])
     if kw["t_final"] < (dt or kw.get("dt")):
         raise SpecError(f"scenario.t_final: must be at least one sample ({dt or kw.get('dt')} s)")
+    try:
+        check_steps(kw["t_final"], dt or kw.get("dt"))
+    except ValueError as e:
+        raise SpecError(f"scenario.t_final: {e}") from None
     tune = None
-    if "tune" in data:
+    if "tune" in data and "tune" in tables:
         tune = parse_tune_table(data["tune"], plant=plant, controller=controller,
                                 has_noise="noise" in kw)
     spec = Spec(plant=plant, controller=controller, sim_kwargs=kw, raw=data, source=source,
                 plant_kind=plant_kind, plant_params=plant_params, tune=tune)
-    if "sweep" in data:
-        spec = dataclasses.replace(spec, sweep=parse_sweep_table(data["sweep"], spec))
+    if "sweep" in data and "sweep" in tables:
+        spec = dataclasses.replace(spec, sweep=parse_sweep_table(
+            data["sweep"], spec, rebuild=lambda raw: parse_spec(raw, source, tables=())))
     return spec
 
 
@@ -136,8 +149,9 @@ def default_spec_text() -> str:
     return resources.files("jadrc").joinpath("specs/default.toml").read_text()
 
 
-def load_spec(path: str | Path | None = None) -> Spec:
-    """Load and validate a TOML spec file (``None``: the embedded default)."""
+def load_spec(path: str | Path | None = None, *, tables=("tune", "sweep")) -> Spec:
+    """Load and validate a TOML spec file (``None``: the embedded default); ``tables`` as in
+    :func:`parse_spec`."""
     if path is None:
         text, source = default_spec_text(), "<embedded default>"
     else:
@@ -149,7 +163,7 @@ def load_spec(path: str | Path | None = None) -> Spec:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SpecError(f"spec: {source} is not valid TOML: {e}") from None
-    return parse_spec(data, source)
+    return parse_spec(data, source, tables=tables)
 
 
 def describe_schema() -> str:

@@ -25,9 +25,28 @@ def _finish(fig, axes, title, legend_size):
     return fig
 
 
+def _divergence(res, t):
+    """``(keep, t_div)``: the samples to draw (up to the divergence; a frozen run would draw as a
+    flat line that looks like a steady state) and the divergence time (None if healthy)."""
+    m = getattr(res, "metrics", None)
+    if m is None or not bool(np.any(np.asarray(m.diverged))):
+        return slice(None), None
+    t_div = float(np.asarray(m.t_diverged).ravel()[0])
+    return t <= t_div, t_div
+
+
+def _mark_divergence(axes, t_div, color, name):
+    for ax in axes:
+        ax.axvline(t_div, color=color, ls=":", lw=1.5)
+    axes[0].annotate(f"{name} DIVERGED at t = {t_div:.4g} s", xy=(t_div, 0.5),
+                     xycoords=("data", "axes fraction"), color=color, rotation=90, ha="right",
+                     va="center", fontsize=8)
+
+
 def plot_response(results: dict, title: str = ""):
     """Output with reference, tracking error and control of one or more named runs (one column
-    per loop for MIMO runs)."""
+    per loop for MIMO runs).  A diverged run is drawn up to its divergence, marked by a dotted
+    vertical line and a label."""
     first = next(iter(results.values()))
     m = np.asarray(first.y).shape[1]
     fig, axes = _subplots(3, m, figsize=(7 if m == 1 else 5.5 * m, 7), sharex=True,
@@ -35,16 +54,22 @@ def plot_response(results: dict, title: str = ""):
     for j in range(m):
         ax = axes[:, j]
         ax[0].plot(first.t, np.asarray(first.r)[:, j], "k--", lw=1, label="reference")
-        for name, res in results.items():
+        for i, (name, res) in enumerate(results.items()):
             t = np.asarray(res.t)
-            ax[0].plot(t, np.asarray(res.y)[:, j], label=name)
-            ax[1].plot(t, np.asarray(res.r)[:, j] - np.asarray(res.y)[:, j], label=name)
-            ax[2].plot(t, np.asarray(res.u)[:, j], label=name)
+            keep, t_div = _divergence(res, t)
+            label = name if t_div is None else f"{name} (diverged)"
+            color = f"C{i}"
+            y, r, u = (np.asarray(a)[keep, j] for a in (res.y, res.r, res.u))
+            ax[0].plot(t[keep], y, color=color, label=label)
+            ax[1].plot(t[keep], r - y, color=color, label=label)
+            ax[2].plot(t[keep], u, color=color, label=label)
+            if t_div is not None:
+                _mark_divergence(ax, t_div, color, name)
         sfx = f" {j + 1}" if m > 1 else ""
-        ax[0].set_ylabel("output" + sfx)
-        ax[1].set_ylabel("tracking error" + sfx)
-        ax[2].set_ylabel("control signal" + sfx)
-        ax[2].set_xlabel("time")
+        ax[0].set_ylabel("output" + sfx + " (plant units)")
+        ax[1].set_ylabel("tracking error" + sfx + " (plant units)")
+        ax[2].set_ylabel("control signal" + sfx + " (input units)")
+        ax[2].set_xlabel("time (s)")
     return _finish(fig, list(axes.T.ravel()), title, legend_size=8)
 
 
@@ -65,16 +90,20 @@ def plot_estimation_errors(results: dict, title: str = "", orders=None):
     n_est = np.asarray(first.xhat).shape[1]
     labels = estimate_labels(orders if orders is not None else [n_est - 1])
     fig, axes = _subplots(n_est, 1, figsize=(7, 2.2 * n_est), sharex=True)
-    for name, res in results.items():
+    for k, (name, res) in enumerate(results.items()):
         t = np.asarray(res.t)
-        ext, xhat = np.asarray(res.ext), np.asarray(res.xhat)
+        keep, t_div = _divergence(res, t)
+        ext, xhat = np.asarray(res.ext)[keep], np.asarray(res.xhat)[keep]
         for i in range(n_est):
-            axes[i].plot(t, ext[:, i] - xhat[:, i], label=name)
+            axes[i].plot(t[keep], ext[:, i] - xhat[:, i], color=f"C{k}",
+                         label=name if t_div is None else f"{name} (diverged)")
+        if t_div is not None:
+            _mark_divergence(list(axes), t_div, f"C{k}", name)
     for i, ax in enumerate(axes):
         ax.set_ylabel(f"error of {labels[i]}")
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
-    axes[-1].set_xlabel("time")
+    axes[-1].set_xlabel("time (s)")
     if title:
         fig.suptitle(title)
     fig.tight_layout()

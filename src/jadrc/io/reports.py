@@ -39,11 +39,23 @@ def tune_report_md(spec, res, problem) -> str:
         vals = " | ".join(f"{d['params'][k]:.4g}" for k in names)
         lines.append(f"| {name} | {vals} | {d['cost']:.6g} | {d['tracking']:.5g} | "
                      f"{d['noise']:.4g} | {d['diverged_runs']} | {n} |")
-    best_base = min((v["cost"] for k, v in res.baselines.items()), default=float("inf"))
-    verdict = ("the gradient run is best" if res.final["cost"] < best_base
-               else "a baseline is as good or better")
-    lines += ["", f"Final objective {res.final['cost']:.6g}; best baseline {best_base:.6g}: "
-              f"{verdict}."]
+    if not res.baselines:
+        lines += ["", f"Final objective {res.final['cost']:.6g}; no baselines were run"
+                  f"{' (interrupted)' if res.interrupted else ''}."]
+    else:
+        best_base = min(v["cost"] for v in res.baselines.values())
+        verdict = ("the gradient run is best" if res.final["cost"] < best_base
+                   else "a baseline is as good or better")
+        lines += ["", f"Final objective {res.final['cost']:.6g}; best baseline {best_base:.6g}: "
+                  f"{verdict}."]
+    if res.final["diverged_runs"] == problem.S:
+        lines += ["", f"**NO USABLE TUNING: every run of the final point diverged "
+                  f"({problem.S} of {problem.S}).** Its tracking measure is the divergence "
+                  "penalty of jadrc.sim.metrics, not a tracking error. Check the sign and size "
+                  "of b0, [tune.bounds] and wo/wc."]
+    elif res.final["diverged_runs"]:
+        lines += ["", f"Warning: {res.final['diverged_runs']} of {problem.S} runs of the final "
+                  "point diverged."]
     if "hand_tuned" in res.baselines:
         h = res.baselines["hand_tuned"]
         better = (res.final["tracking"] < h["tracking"]) and (res.final["noise"] <= h["noise"])

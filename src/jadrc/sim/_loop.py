@@ -98,6 +98,12 @@ def freeze(keep, new, old, limit):
     return jax.tree.map(one, new, old)
 
 
+def benign(keep, state, safe):
+    """``state`` where ``keep`` else ``safe`` (a state known to give finite values): the inputs
+    of a frozen step, so that its discarded values stay finite (double-where pattern)."""
+    return jax.tree.map(lambda a, b: jnp.where(keep, a, b), state, safe)
+
+
 def state_limit(dtype) -> float:
     """The clip of a diverged controller state: sqrt of the dtype's largest value."""
     return float(jnp.finfo(dtype).max) ** 0.5

@@ -22,15 +22,17 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from .._guard import guard_tree
+from .._resources import check_fits
 from .._rk4 import rk4
 from .._validate import check_choice, check_dt, check_positive_int
 from ..control.base import AbstractController
 from ..plants.base import AbstractPlant
 from ..signals import Constant, Signal, WhiteNoise
 from . import metrics as _metrics
-from ._loop import freeze, scan_samples, sqrt_block, state_limit, tree_ok
+from ._loop import benign, freeze, scan_samples, sqrt_block, state_limit, tree_ok
 
-__all__ = ["simulate", "SimResult"]
+__all__ = ["simulate", "SimResult", "check_steps", "trajectory_bytes", "MAX_STEPS"]
 
 SAVE_MODES = ("full", "metrics")
 
@@ -129,9 +131,12 @@ def simulate(plant: AbstractPlant, controller: AbstractController, *, t_final: f
                          f"at dt={dt}; build it with the loop's sample time")
     if pdt is not None and controller.dt is None:
         raise ValueError("a plant with an input delay line needs a discrete controller")
-    steps = int(round(t_final / dt))
-    if steps < 1:
-        raise ValueError(f"t_final={t_final} is shorter than one sample (dt={dt})")
+    steps = check_steps(t_final, dt)
+    if save == "full":
+        check_fits(f"save='full' over {steps:,} samples",
+                   trajectory_bytes(plant, controller, steps, save_every),
+                   "use save='metrics' (online metrics, O(1) memory), save_every=k (every k-th "
+                   "sample) or a shorter t_final")
     reference = _as_signal("reference", reference)
     disturbance = _as_signal("disturbance", disturbance)
     if key is None:
@@ -147,6 +152,48 @@ def simulate(plant: AbstractPlant, controller: AbstractController, *, t_final: f
                      dt=dt, steps=steps, substeps=substeps, save=save, save_every=save_every,
                      checkpoint=bool(checkpoint), bound=float(bound),
                      noise_twin=bool(noise_twin))
+
+
+def _signals(reference, disturbance, R, m, q, dtype):
+    """``w_at(t)`` (q,) and ``r_at(t)`` (m, R+1): the disturbance and the reference with its
+    derivatives."""
+
+    def w_at(t):
+        if disturbance is None:
+            return jnp.zeros((q,), dtype)
+        return jnp.broadcast_to(jnp.asarray(disturbance(t), dtype), (q,))
+
+    def r_at(t):
+        d = jnp.asarray(reference.derivatives(t, R), dtype)  # (R+1,) or (R+1, m)
+        d = d.reshape((R + 1, -1))
+        return jnp.broadcast_to(d, (R + 1, m)).T  # (m, R+1)
+
+    return w_at, r_at
+
+
+#: the most samples one run may have (the sample index is a 32-bit integer)
+MAX_STEPS = 2**31 - 2**16
+
+
+def check_steps(t_final: float, dt: float) -> int:
+    """The number of samples of a run over ``[0, t_final)`` at ``dt``, checked."""
+    n = t_final / dt
+    if not n < MAX_STEPS:
+        raise ValueError(f"t_final={t_final:g} s at dt={dt:g} s is {n:.3g} samples; a run has at "
+                         f"most {MAX_STEPS:,} samples: shorten t_final or lengthen dt")
+    steps = int(round(n))
+    if steps < 1:
+        raise ValueError(f"t_final={t_final} is shorter than one sample (dt={dt})")
+    return steps
+
+
+def trajectory_bytes(plant, controller, steps: int, save_every: int = 1) -> int:
+    """About the bytes of the trajectories of ``simulate(..., save="full")``."""
+    m, p, q = plant.n_outputs, plant.n_inputs, plant.n_disturbances
+    n_est = m * (controller.reference_order + 1)
+    per_sample = 1 + 4 * m + p + plant.n_states + 2 * n_est + q
+    item = jnp.dtype(jnp.result_type(float)).itemsize
+    return int(-(-steps // save_every) * per_sample * item)
 
 
 def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window, band,
@@ -165,69 +212,70 @@ def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window
     y0 = plant.output(x0)
     t_end = (steps - 1) * dt
 
-    def w_at(t):
-        if disturbance is None:
-            return jnp.zeros((q,), dtype)
-        return jnp.broadcast_to(jnp.asarray(disturbance(t), dtype), (q,))
-
-    def r_at(t):
-        d = jnp.asarray(reference.derivatives(t, R), dtype)  # (R+1,) or (R+1, m)
-        d = d.reshape((R + 1, -1))
-        return jnp.broadcast_to(d, (R + 1, m)).T  # (m, R+1)
-
+    _, r_at = _signals(reference, disturbance, R, m, q, dtype)
     r_end = r_at(jnp.asarray(t_end, dtype))[:, 0]
     r_start = r_at(jnp.zeros((), dtype))
     if cstate0 is None:
         cstate0 = controller.init(y0[0] if m == 1 else y0,
                                   r0=r_start[0] if m == 1 else r_start)
-    umin, umax = controller.limits()
     h = dt / substeps
     big = state_limit(dtype)
 
-    def substep_loop(body, z):
-        # a handful of substeps is unrolled (a while loop per sample costs more than it saves)
-        if substeps <= 8:
-            for i in range(substeps):
-                z = body(i, z)
-            return z
-        return jax.lax.fori_loop(0, substeps, body, z)
-
-    def plant_step(x, u, t):
-        x, u = plant.sample_input(x, u)  # a discrete part of the plant (e.g. a delay line)
-
-        def body(i, xx):
-            ti = t + i * h
-            return rk4(lambda s, z: plant.dynamics(s, z, u, w_at(s)), xx, ti, h)
-
-        return substep_loop(body, x)
-
-    def advance(x, cs, v, t, rk):
-        """One sample of the loop from (x, cs) with measurement noise v."""
-        y_meas = plant.output(x) + v
-        if continuous:
-            u = controller.sim_output(cs, rk)
-
-            def joint(s, z):
-                xx, cc = z
-                uu = controller.sim_output(cc, r_at(s))
-                # the ESO sees the continuous output; the noise sample is held over the step
-                return (plant.dynamics(s, xx, uu, w_at(s)),
-                        controller.sim_derivative(cc, plant.output(xx) + v, uu, s, r_at(s)))
-
-            def body(i, z):
-                return rk4(joint, z, t + i * h, h)
-
-            x_new, cs_new = substep_loop(body, (x, cs))
-            xhat = controller.estimate(cs)
-        else:
-            u, cs_new = controller.sim_step(cs, y_meas, rk)
-            x_new = plant_step(x, u, t)
-            xhat = controller.aligned_estimate(cs, cs_new)
-        ok = (tree_ok(x_new, bound) & tree_ok(plant.output(x_new), bound)
-              & tree_ok((cs_new, u)))
-        return y_meas, u, x_new, cs_new, xhat, ok
+    guarded = (plant, controller, reference, disturbance, x0, cstate0, y0, r_end, window, band)
 
     def step(carry, k):
+        # every input of the step passes the gradient guard: the derivative that leaves a step
+        # is finite even where a diverging step overflowed (see jadrc._guard)
+        return _step(*guard_tree(guarded), guard_tree(carry), k)
+
+    def _step(plant, controller, reference, disturbance, x0, cstate0, y0, r_end, window, band,
+              carry, k):
+        w_at, r_at = _signals(reference, disturbance, R, m, q, dtype)
+        umin, umax = controller.limits()
+
+        def substep_loop(body, z):
+            # a handful of substeps is unrolled (a while loop per sample costs more than it saves)
+            if substeps <= 8:
+                for i in range(substeps):
+                    z = body(i, z)
+                return z
+            return jax.lax.fori_loop(0, substeps, body, z)
+
+        def plant_step(x, u, t):
+            x, u = plant.sample_input(x, u)  # a discrete part of the plant (e.g. a delay line)
+
+            def body(i, xx):
+                ti = t + i * h
+                return rk4(lambda s, z: plant.dynamics(s, z, u, w_at(s)), xx, ti, h)
+
+            return substep_loop(body, x)
+
+        def advance(x, cs, v, t, rk):
+            """One sample of the loop from (x, cs) with measurement noise v."""
+            y_meas = plant.output(x) + v
+            if continuous:
+                u = controller.sim_output(cs, rk)
+
+                def joint(s, z):
+                    xx, cc = z
+                    uu = controller.sim_output(cc, r_at(s))
+                    # the ESO sees the continuous output; the noise sample is held over the step
+                    return (plant.dynamics(s, xx, uu, w_at(s)),
+                            controller.sim_derivative(cc, plant.output(xx) + v, uu, s, r_at(s)))
+
+                def body(i, z):
+                    return rk4(joint, z, t + i * h, h)
+
+                x_new, cs_new = substep_loop(body, (x, cs))
+                xhat = controller.estimate(cs)
+            else:
+                u, cs_new = controller.sim_step(cs, y_meas, rk)
+                x_new = plant_step(x, u, t)
+                xhat = controller.aligned_estimate(cs, cs_new)
+            ok = (tree_ok(x_new, bound) & tree_ok(plant.output(x_new), bound)
+                  & tree_ok((cs_new, u)))
+            return y_meas, u, x_new, cs_new, xhat, ok
+
         x, cs, twin, acc, diverged, t_div = carry
         t = k.astype(dtype) * dt
         valid = k < steps
@@ -238,17 +286,22 @@ def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window
         rk = r_at(t)
         active = valid & ~diverged
         in_window = (t >= window[0]) & (t < window[1])
+        # a frozen (or padding) step runs from the initial state, whose values are benign: the
+        # frozen state may be huge, and inf/NaN in a discarded branch would still poison the
+        # gradient (0 * inf); the double-where pattern
+        xa, csa = benign(active, x, x0), benign(active, cs, cstate0)
         if noise_twin:
             # the main run is noise-free; the twin gets the noise: du = u_noisy - u_clean
-            y_meas, u, x_new, cs_new, xhat, ok = advance(x, cs, jnp.zeros_like(v), t, rk)
+            y_meas, u, x_new, cs_new, xhat, ok = advance(xa, csa, jnp.zeros_like(v), t, rk)
             xn, csn, nacc = twin
-            _, un, xn_new, csn_new, _, okn = advance(xn, csn, v, t, rk)
+            _, un, xn_new, csn_new, _, okn = advance(benign(active, xn, x0),
+                                                     benign(active, csn, cstate0), v, t, rk)
             ok = ok & okn
             twin = (freeze(active, xn_new, xn, bound), freeze(active, csn_new, csn, big),
                     _metrics.update_noise_acc(nacc, du=un - u, active=active,
                                               in_window=in_window))
         else:
-            y_meas, u, x_new, cs_new, xhat, ok = advance(x, cs, v, t, rk)
+            y_meas, u, x_new, cs_new, xhat, ok = advance(xa, csa, v, t, rk)
         newly = active & ~ok
         x_next = freeze(active, x_new, x, bound)
         cs_next = freeze(active, cs_new, cs, big)
@@ -256,10 +309,16 @@ def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window
         t_div_next = jnp.where(newly, t, t_div)
         saturated = (u >= umax) | (u <= umin)
         acc = _metrics.update_acc(acc, t=t, dt=dt, y=y_true, r=rk[:, 0], u=u,
-                                  saturated=saturated, active=active, in_window=in_window,
-                                  r_end=r_end, y0=y0, band=band)
+                                  saturated=saturated, active=active, valid=valid,
+                                  in_window=in_window, r_end=r_end, y0=y0, band=band,
+                                  bound=bound)
         out = None
         if save == "full":
+            # after a divergence the trajectories hold the frozen state and the last control
+            prev_u = carry[3].u.prev
+            u = jnp.where(active, u, prev_u)
+            y_meas = jnp.where(active, y_meas, y_true + v)
+            xhat = jnp.where(active, xhat, controller.estimate(cs))
             wk = w_at(t)
             ydn = plant.output_derivatives(t, x, u, wk, R)
             f = controller.total_disturbance(ydn, u)
@@ -275,6 +334,7 @@ def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window
     def finish(carry):
         _, _, twinT, accT, divT, tdivT = carry
         return _metrics.finalize(accT, r_end=r_end, y0=y0, diverged=divT, t_diverged=tdivT,
+                                 t_final=steps * dt, bound=bound,
                                  noise_acc=None if twinT is None else twinT[2])
 
     return carry0, step, finish

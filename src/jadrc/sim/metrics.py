@@ -15,7 +15,18 @@ at the controller instants ``t_k`` and weighted by the sample time ``dt`` (recta
 * ``u_noise_var`` and ``u_noise_tv`` (with ``simulate(..., noise_twin=True)``): variance and
   total variation of the noise-induced control ``u_noisy - u_clean`` (zero otherwise);
 * ``diverged`` and ``t_diverged``: the run left the plant's ``divergence_bound`` or produced a
-  non-finite value; from then on the state is frozen and nothing more accumulates.
+  non-finite value; from then on the state is frozen.
+
+**A diverged run never scores better than a healthy one.**  A run within the bound ``B``
+(``|y| <= B``) has ``|e| <= |r| + B``, so its tracking integrals are at most those of the error
+``|r| + B`` over the whole horizon, ``W = sum (|r| + B)^2 dt`` for ``ise`` (likewise ``iae``,
+``itae``).  A diverged run scores ``W`` plus the same integral over the samples after it diverged
+(an earlier divergence scores worse); ``max_abs_error = max |r| + B``, ``final_error = |r_end| +
+B``, ``settling_time = t_final`` (it never settles), ``overshoot = (|r_end| + B) / |r_end - y_0|``
+(0 for regulation, like every run).  These values do not depend on the parameters, so a diverged
+run's tracking measures have zero gradient (matching finite differences; the gradient never
+carries a NaN from the overflowing step, see :mod:`jadrc._guard`).  The control measures
+(``effort``, ``total_variation``, ``peak_u``, ...) are those accumulated before the divergence.
 
 ``window = (t_start, t_end)`` restricts the integral and control measures (not overshoot or
 settling) to ``t_start <= t_k < t_end``.
@@ -98,6 +109,21 @@ class _Acc(eqx.Module):
     peak_u: jax.Array
     time_saturated: jax.Array
     u: _Running
+    worst: _Worst
+
+
+class _Worst(eqx.Module):
+    """The tracking integrals of the error ``|r| + bound`` (the worst of any run within the
+    bound) over the whole horizon (``ise`` ...; the same for every run: unbatched in a vmap over
+    plants or controllers) and over the samples after a divergence (``*_after``)."""
+
+    ise: jax.Array
+    iae: jax.Array
+    itae: jax.Array
+    max_abs_error: jax.Array
+    ise_after: jax.Array
+    iae_after: jax.Array
+    itae_after: jax.Array
 
 
 def init_acc(m, p, u0, dtype):
@@ -105,13 +131,27 @@ def init_acc(m, p, u0, dtype):
     zp = jnp.zeros((p,), dtype)
     return _Acc(ise=zm, iae=zm, itae=zm, max_abs_error=zm, peak_dev=jnp.full((m,), -jnp.inf, dtype),
                 last_out=zm, last_err=zm, effort=zp, peak_u=zp, time_saturated=zp,
-                u=_running_init(p, dtype, u0))
+                u=_running_init(p, dtype, u0), worst=_Worst(zm, zm, zm, zm, zm, zm, zm))
 
 
-def update_acc(acc: _Acc, *, t, dt, y, r, u, saturated, active, in_window, r_end, y0, band):
-    """One sample.  ``active``: the step is real and not diverged; ``in_window``: inside window."""
+def _update_worst(w: _Worst, *, t, dt, r, bound, wgt, after):
+    ew = jnp.abs(r) + bound
+    d_ise, d_iae, d_itae = wgt * ew**2 * dt, wgt * ew * dt, wgt * t * ew * dt
+    return _Worst(ise=w.ise + d_ise, iae=w.iae + d_iae, itae=w.itae + d_itae,
+                  max_abs_error=jnp.maximum(w.max_abs_error, wgt * ew),
+                  ise_after=w.ise_after + after * d_ise, iae_after=w.iae_after + after * d_iae,
+                  itae_after=w.itae_after + after * d_itae)
+
+
+def update_acc(acc: _Acc, *, t, dt, y, r, u, saturated, active, valid, in_window, r_end, y0,
+               band, bound):
+    """One sample.  ``active``: the step is real and not diverged; ``valid``: the step is real
+    (not padding); ``in_window``: inside the window; ``bound``: the divergence bound."""
     a = active.astype(y.dtype)
     wgt = a * in_window.astype(y.dtype)
+    worst = _update_worst(acc.worst, t=t, dt=dt, r=r, bound=bound,
+                          wgt=(valid & in_window).astype(y.dtype),
+                          after=(valid & ~active).astype(y.dtype))
     e = r - y
     ae = jnp.abs(e)
     span = r_end - y0
@@ -130,17 +170,31 @@ def update_acc(acc: _Acc, *, t, dt, y, r, u, saturated, active, in_window, r_end
         peak_u=jnp.maximum(acc.peak_u, wgt * jnp.abs(u)),
         time_saturated=acc.time_saturated + wgt * saturated.astype(y.dtype) * dt,
         u=_running_update(acc.u, u, wgt, active),
+        worst=worst,
     )
 
 
-def finalize(acc: _Acc, *, r_end, y0, diverged, t_diverged,
+def finalize(acc: _Acc, *, r_end, y0, diverged, t_diverged, t_final, bound,
              noise_acc: _Running | None = None) -> Metrics:
     span = jnp.abs(r_end - y0)
     safe = jnp.where(span > 0, span, 1.0)
     overshoot = jnp.where(span > 0, jnp.maximum(acc.peak_dev, 0.0) / safe, 0.0)
+    w = acc.worst
+    bad = jnp.abs(r_end) + bound
+
+    def worse(value, penalty):
+        # the measure where healthy, else the penalty (constant in the parameters; the where
+        # keeps the diverged branch's sensitivities, which may have overflowed, out)
+        return jnp.where(diverged, jax.lax.stop_gradient(penalty), value)
+
     return Metrics(
-        ise=acc.ise, iae=acc.iae, itae=acc.itae, max_abs_error=acc.max_abs_error,
-        overshoot=overshoot, settling_time=acc.last_out, final_error=acc.last_err,
+        ise=worse(acc.ise, w.ise + w.ise_after),
+        iae=worse(acc.iae, w.iae + w.iae_after),
+        itae=worse(acc.itae, w.itae + w.itae_after),
+        max_abs_error=worse(acc.max_abs_error, w.max_abs_error),
+        overshoot=worse(overshoot, jnp.where(span > 0, bad / safe, 0.0)),
+        settling_time=worse(acc.last_out, jnp.full_like(acc.last_out, t_final)),
+        final_error=worse(acc.last_err, bad),
         effort=acc.effort,
         total_variation=acc.u.tv, peak_u=acc.peak_u,
         time_saturated=acc.time_saturated,

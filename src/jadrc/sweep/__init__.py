@@ -12,6 +12,7 @@ from .config import SweepConfig as SweepConfig
 from .config import parse_sweep_table as parse_sweep_table
 from .run import SweepResult as SweepResult
 from .run import chunk_memory as chunk_memory
+from .run import estimate as estimate
 from .run import run_sweep as run_sweep
 from .run import trajectories as trajectories
 from .summary import QUANTILES as QUANTILES
@@ -21,9 +22,10 @@ from .summary import rank as rank
 from .summary import summarize as summarize
 from .variations import apply_variation as apply_variation
 from .variations import targets as targets
+from .variations import variation_rows as variation_rows
 from .variations import variation_table as variation_table
 
 __all__ = ["run_sweep", "SweepConfig", "SweepResult", "parse_sweep_table", "summarize",
            "csv_text", "grid_map", "rank", "trajectories", "variation_table", "chunk_memory",
            "targets", "apply_variation", "SWEEP_KEYS", "GRID_KEYS", "RANDOM_KEYS", "METRICS",
-           "QUANTILES"]
+           "QUANTILES", "estimate", "variation_rows"]

@@ -21,7 +21,7 @@ from .._schema import (
     key,
     keys_of,
 )
-from .variations import check_names
+from .variations import check_names, check_values, random_draws
 
 __all__ = ["SweepConfig", "parse_sweep_table", "SWEEP_KEYS", "GRID_KEYS", "RANDOM_KEYS",
            "METRICS"]
@@ -79,7 +79,10 @@ def _flatten(path, tbl, leaf_keys):
     """``{"controller": {"wc": {...}}}`` and ``{"controller.wc": {...}}`` -> flat names."""
     out = {}
     for k, v in tbl.items():
-        if isinstance(v, dict) and v and not (set(v) & set(leaf_keys)):
+        # a nested part table holds tables; a table of numbers / lists is an axis (checked
+        # against leaf_keys, so a misspelled key is named as such)
+        if isinstance(v, dict) and v and not (set(v) & set(leaf_keys)) and all(
+                isinstance(x, dict) for x in v.values()):
             for kk, vv in _flatten(f"{path}.{k}", v, leaf_keys).items():
                 out[f"{k}.{kk}"] = vv
         else:
@@ -107,9 +110,10 @@ def _grid_values(path, d):
     return np.linspace(v[0], v[1], int(v[2])), "linear"
 
 
-def parse_sweep_table(data, spec) -> SweepConfig:
-    # ``spec``: the plant, controller and scenario parsed so far (its sweepable names)
-    """Validate the ``[sweep]`` table of a spec (``spec`` gives the sweepable names)."""
+def parse_sweep_table(data, spec, rebuild=None) -> SweepConfig:
+    """Validate the ``[sweep]`` table of a spec (``spec``: the plant, controller and scenario
+    parsed so far, which give the sweepable names).  ``rebuild(raw)``: parses a changed TOML
+    document, to check that every swept value obeys the rules of its key (None: not checked)."""
     if not isinstance(data, dict):
         raise SpecError("sweep: must be a table")
     kw = check_table("sweep", {k: v for k, v in data.items() if k not in ("grid", "random")},
@@ -152,4 +156,8 @@ def parse_sweep_table(data, spec) -> SweepConfig:
         heatmaps = [tuple(p) for p in hm]
     elif len(gv) >= 2:
         heatmaps = [tuple(list(gv)[:2])]
-    return SweepConfig(grid=gv, random=rv, grid_scale=gs, heatmaps=heatmaps, **kw)
+    cfg = SweepConfig(grid=gv, random=rv, grid_scale=gs, heatmaps=heatmaps, **kw)
+    if rebuild is not None:
+        check_values(spec, gv, "sweep.grid", rebuild)
+        check_values(spec, random_draws(cfg), "sweep.random", rebuild)
+    return cfg

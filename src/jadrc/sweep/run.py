@@ -32,11 +32,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from .._resources import check_fits
 from ..sim.closed_loop import simulate
 from .config import METRICS, SweepConfig
-from .variations import apply_variation, variation_table
+from .variations import apply_variation, random_draws, variation_rows
 
-__all__ = ["SweepResult", "run_sweep", "trajectories", "chunk_memory"]
+__all__ = ["SweepResult", "run_sweep", "trajectories", "chunk_memory", "estimate", "result_bytes"]
 
 
 @dataclass
@@ -133,6 +134,23 @@ def chunk_memory(spec, cfg: SweepConfig, chunk: int):
         .memory_analysis()
 
 
+def result_bytes(spec, cfg: SweepConfig) -> int:
+    """About the host memory of a sweep's result: per variation its parameters, every metric
+    (per output / input), the flags, and the CSV row (written from memory), in bytes."""
+    m, p = spec.plant.n_outputs, spec.plant.n_inputs
+    widths = len(cfg.names) + 14 * max(m, p) + 4
+    return int(cfg.size * widths * (8 + 14))  # float64 values + ~14 characters of CSV each
+
+
+def estimate(spec, cfg: SweepConfig) -> dict:
+    """What a sweep will cost, before it runs: variations, plant-steps and result memory."""
+    kw, twin = _sim_options(spec, cfg)
+    steps = int(round(kw["t_final"] / (spec.controller.dt or kw["dt"])))
+    return {"variations": cfg.size, "steps": steps,
+            "plant_steps": cfg.size * steps * (2 if twin else 1),
+            "result_bytes": result_bytes(spec, cfg)}
+
+
 def run_sweep(spec, cfg: SweepConfig | None = None, *, chunk: int | None = None,
               devices: int | None = None, progress=None) -> SweepResult:
     """Run every variation of ``cfg`` (default: the spec's ``[sweep]`` table).
@@ -145,8 +163,10 @@ def run_sweep(spec, cfg: SweepConfig | None = None, *, chunk: int | None = None,
     if cfg is None:
         raise ValueError("the spec has no [sweep] table; pass a SweepConfig")
     names = cfg.names
-    table = variation_table(cfg)
     N = cfg.size
+    check_fits(f"a sweep of {N:,} variations", result_bytes(spec, cfg),
+               "sweep fewer variations (grid points, samples) or in several runs")
+    draws = random_draws(cfg)
     local = jax.local_devices()
     n_dev = len(local) if devices is None else int(devices)
     if not 1 <= n_dev <= len(local):
@@ -160,7 +180,6 @@ def run_sweep(spec, cfg: SweepConfig | None = None, *, chunk: int | None = None,
             raise ValueError(f"chunk must be >= 1, got {chunk!r}")
         chunk = -(-int(chunk) // n_dev) * n_dev
     dtype = jnp.result_type(float)
-    rows = np.stack([table[n] for n in names], axis=1).astype(dtype)  # (N, P)
     n_chunks = -(-N // chunk)
     P_, pid = jax.process_count(), jax.process_index()
     mine = list(range(pid, n_chunks, P_))
@@ -171,7 +190,7 @@ def run_sweep(spec, cfg: SweepConfig | None = None, *, chunk: int | None = None,
     def inputs(c):
         lo = c * chunk
         idx = np.minimum(np.arange(lo, lo + chunk), N - 1)  # pad with the last variation
-        r = jax.device_put(rows[idx], shard)
+        r = jax.device_put(variation_rows(cfg, idx, draws).astype(dtype), shard)
         k = jax.device_put(_keys(spec, cfg, jnp.asarray(idx)), shard)
         return r, k
 
@@ -226,7 +245,8 @@ def run_sweep(spec, cfg: SweepConfig | None = None, *, chunk: int | None = None,
             continue
         v = np.asarray(getattr(metrics_obj, name))
         metrics[name] = v[:, 0] if v.ndim == 2 and v.shape[1] == 1 else v
-    return SweepResult(params={n: table[n] for n in names}, metrics=metrics,
+    rows = variation_rows(cfg, np.arange(N), draws)
+    return SweepResult(params={n: rows[:, i] for i, n in enumerate(names)}, metrics=metrics,
                        diverged=np.asarray(metrics_obj.diverged),
                        unstable=np.asarray(unstable), settled=np.asarray(settled),
                        t_diverged=np.asarray(metrics_obj.t_diverged), steps=steps,

@@ -1,0 +1,109 @@
+"""Issue 17: numbers at the edges never mislead (diverged runs, NaN gradients, JSON, files)."""
+
+import json
+import os
+import stat
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jadrc
+from jadrc.io import files
+from jadrc.plants import Nonlinear37
+from jadrc.signals import Step
+
+TRACKING = ("ise", "iae", "itae", "max_abs_error", "final_error", "settling_time", "overshoot")
+B0S = [1.0, 0.0, 1e-6, 1e-3, -1.0]  # 1.0 healthy; the others diverge (README tour, issue 17)
+
+
+def _tour(b0):
+    ctrl = jadrc.LADRC(2, b0, 4.5, 20.0, dt=1e-3)
+    return jadrc.simulate(Nonlinear37(), ctrl, t_final=3.0, reference=Step(0.2),
+                          save="metrics").metrics
+
+
+@pytest.mark.parametrize("x64", [True, False])
+def test_a_diverged_run_never_scores_better_than_a_healthy_one(x64):
+    with jax.enable_x64(x64):
+        m = jax.vmap(_tour)(jnp.asarray(B0S))
+        div = np.asarray(m.diverged)
+        assert div.tolist() == [False, True, True, True, True]
+        for name in TRACKING:
+            v = np.asarray(getattr(m, name)).reshape(len(B0S), -1)[:, 0]
+            assert np.all(np.isfinite(v)), name
+            assert np.all(v[1:] > v[0]), (name, v)
+        # the documented penalty: W (whole horizon) + the same integral after the divergence
+        bound, t_final, dt = 50.0, 3.0, 1e-3
+        ts = np.arange(3000) * dt
+        ew = np.where(ts >= 0.2, 1.0, 0.0) + bound  # Step(0.2): r = 1 from t = 0.2 s
+        t_div = np.asarray(m.t_diverged)[1:]
+        expect = [np.sum(ew**2) * dt + np.sum(ew[ts > td + dt / 2] ** 2) * dt for td in t_div]
+        np.testing.assert_allclose(np.asarray(m.ise)[1:, 0], expect, rtol=1e-4 if x64 else 1e-3)
+        # an earlier divergence scores worse
+        order = np.argsort(t_div)
+        assert np.all(np.diff(np.asarray(m.ise)[1:, 0][order]) <= 0)
+        np.testing.assert_allclose(np.asarray(m.settling_time)[1:, 0], t_final)
+
+
+@pytest.mark.parametrize("x64", [True, False])
+def test_gradients_are_finite_at_the_freeze_and_at_tiny_b0(x64):
+    with jax.enable_x64(x64):
+        def f(b0):
+            return _tour(b0).ise[0]
+
+        b0s = jnp.asarray(B0S)
+        single = np.array([float(jax.grad(f)(b)) for b in b0s])
+        batched = np.asarray(jax.vmap(jax.grad(f))(b0s))
+        fwd = np.asarray(jax.vmap(jax.jacfwd(f))(b0s))
+        for g in (single, batched, fwd):
+            assert np.all(np.isfinite(g)), g
+            assert np.all(g[1:] == 0.0)  # a diverged run's tracking measure is flat
+            assert g[0] != 0.0
+        np.testing.assert_allclose(batched, single, rtol=1e-5)
+        if x64:  # the healthy gradient against central differences
+            h = 1e-6
+            fd = (float(f(1.0 + h)) - float(f(1.0 - h))) / (2 * h)
+            assert single[0] == pytest.approx(fd, rel=1e-5)
+
+
+def test_gradient_guard_changes_no_value_and_no_healthy_gradient():
+    from jadrc._guard import guard, guard_tree
+
+    x = jnp.array([1.0, -2.0, 3.0])
+    assert np.array_equal(np.asarray(guard(x)), np.asarray(x))
+    assert guard(jnp.array([1, 2])).dtype == jnp.array([1, 2]).dtype  # integers untouched
+    g = jax.grad(lambda v: jnp.sum(guard(v) ** 3))(x)
+    np.testing.assert_allclose(g, 3 * x**2)
+    # 0 * inf in the backward pass of a discarded branch: NaN without, 0 with the guard
+    def bad(v, wrap):
+        v = wrap(v)
+        return jnp.where(v > 0, v, jnp.log(v) * 0.0)
+
+    assert np.isnan(float(jax.grad(lambda v: bad(v, lambda a: a))(0.0)))
+    assert float(jax.grad(lambda v: bad(v, guard))(0.0)) == 0.0
+    tree = guard_tree({"a": x, "n": 3, "s": "text"})
+    assert tree["n"] == 3 and tree["s"] == "text"
+    assert float(jax.jit(jax.grad(lambda v: bad(v, guard)))(0.0)) == 0.0
+    np.testing.assert_allclose(jax.jacfwd(lambda v: guard(v) * 2.0)(x), 2.0 * np.eye(3))
+
+
+def test_json_is_strict_and_files_respect_the_umask(tmp_path):
+    obj = {"a": float("nan"), "b": [1.0, float("inf")], "c": np.float32(2.5),
+           "d": np.array([np.nan, 1.0]), "e": {"f": -float("inf")}, "g": "x", "h": None}
+    p = files.atomic_write_json(tmp_path / "x.json", obj)
+    text = p.read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    back = json.loads(text, parse_constant=lambda c: pytest.fail(f"non-JSON token {c}"))
+    assert back == {"a": None, "b": [1.0, None], "c": 2.5, "d": [None, 1.0], "e": {"f": None},
+                    "g": "x", "h": None}
+    old = os.umask(0o022)
+    try:
+        mode = stat.S_IMODE(files.atomic_write_text(tmp_path / "m.txt", "x").stat().st_mode)
+        assert mode == 0o644
+        os.umask(0o077)
+        mode = stat.S_IMODE(files.atomic_write_text(tmp_path / "m2.txt", "x").stat().st_mode)
+        assert mode == 0o600
+    finally:
+        os.umask(old)
