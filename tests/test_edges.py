@@ -107,3 +107,47 @@ def test_json_is_strict_and_files_respect_the_umask(tmp_path):
         assert mode == 0o600
     finally:
         os.umask(old)
+
+
+@pytest.mark.parametrize("x64", [True, False])
+def test_linear_analysis_is_exact_in_float32_too(x64):
+    from jadrc.analysis import controller_polynomials, plant_polynomials
+
+    with jax.enable_x64(x64):
+        (nc, dc), (nf, _) = controller_polynomials(jadrc.LADRC(2, 1.0, 4.5, 20.0))
+        assert nc.dtype == np.float64
+        # C(s) = wc^2 wo^3 (...)/(...): the constant term of the numerator, the closed form
+        assert nc[-1] == pytest.approx(4.5**2 * 20.0**3, rel=1e-12)
+        wc, wo = 4.5, 20.0  # den = s (s^2 + (3 wo + 2 wc) s + 3 wo^2 + 6 wo wc + wc^2)
+        np.testing.assert_allclose(dc, [1.0, 3 * wo + 2 * wc, 3 * wo**2 + 6 * wo * wc + wc**2,
+                                        0.0], rtol=1e-12, atol=1e-9)
+        (nd, dd), _ = controller_polynomials(jadrc.LADRC(2, 1.0, 4.5, 20.0, dt=1e-3))
+        npl, dpl = plant_polynomials(jadrc.plants.LTIPlant([[0.0, 1.0], [0.0, 0.0]],
+                                                           [[0.0], [1.0]], [[1.0, 0.0]]), 1e-3)
+    with jax.enable_x64(True):
+        (nd64, dd64), _ = controller_polynomials(jadrc.LADRC(2, 1.0, 4.5, 20.0, dt=1e-3))
+    np.testing.assert_allclose(nd, nd64, rtol=1e-12)
+    np.testing.assert_allclose(dd, dd64, rtol=1e-12)
+    # the discrete controller has its integrator at z = 1 exactly (float32 put it at 0.9999966)
+    assert np.min(np.abs(np.roots(dd) - 1.0)) < 1e-9
+    # ZOH double integrator: num = dt^2/2 (z + 1), den = (z - 1)^2
+    np.testing.assert_allclose(dpl, [1.0, -2.0, 1.0], atol=1e-15)
+    np.testing.assert_allclose(npl[-2:], [0.5e-6, 0.5e-6], rtol=1e-9)
+
+
+def test_float32_noise_twin_agrees_with_float64():
+    """The noise-induced control of the default spec's fragile tuning: both precisions see the
+    same noise draws, and agree to a few percent (before, the draws differed by precision)."""
+    from jadrc.config.spec import load_spec
+
+    out = {}
+    for x64 in (True, False):
+        with jax.enable_x64(x64):
+            spec = load_spec(None, tables=())
+            kw = dict(spec.sim_kwargs, t_final=5.0)
+            m = jadrc.simulate(spec.plant, spec.controller, save="metrics", noise_twin=True,
+                               **kw).metrics
+            out[x64] = (float(m.u_noise_var[0]), float(m.u_noise_tv[0]))
+            assert not bool(m.diverged)
+    assert out[False][0] == pytest.approx(out[True][0], rel=0.05)
+    assert out[False][1] == pytest.approx(out[True][1], rel=0.05)

@@ -268,5 +268,7 @@ class WhiteNoise(eqx.Module):
         return jnp.sqrt(self.psd / dt)
 
     def sample(self, key, k, dt, shape=()):
-        z = jax.random.normal(jax.random.fold_in(key, k), shape)
-        return self.sample_std(dt) * z
+        # drawn in float32 whatever the precision, so that a float32 and a float64 run of the
+        # same key see the same noise (to float32 rounding) and can be compared
+        z = jax.random.normal(jax.random.fold_in(key, k), shape, dtype=jnp.float32)
+        return self.sample_std(dt) * z.astype(jnp.result_type(float))

@@ -76,9 +76,28 @@ def noise_to_control_variance(ctrl: LADRC) -> jax.Array:
     return H @ P @ H + kl**2
 
 
+def _concrete(tree) -> bool:
+    return not any(isinstance(a, jax.core.Tracer) for a in jax.tree.leaves(tree))
+
+
+def _in_float64(fn, *objs):
+    """``fn(*objs)`` evaluated in float64 on the host (numpy results), whatever the JAX default:
+    the polynomial coefficients of a loop are differences of large products (cancellation), and
+    float32 loses whole digits (C's constant of order 2, wc = 4.5, wo = 20: 5.7 % off)."""
+    with jax.enable_x64(True):
+        objs64 = jax.tree.map(
+            lambda a: jnp.asarray(a, jnp.float64) if isinstance(a, jax.Array) and jnp.issubdtype(
+                a.dtype, jnp.floating) else a, objs)
+        out = fn(*objs64, jnp.float64)
+        return jax.tree.map(lambda a: np.asarray(a, dtype=np.float64), out)
+
+
 def controller_polynomials(ctrl: LADRC):
     """``((num_C, den), (num_F, den))``, coefficients highest power first, of the linear
     controller ``u = F r - C y`` (scalar reference without derivatives, limits inactive).
+
+    A concrete controller is analysed in float64 on the host (numpy arrays, exact in the
+    default float32 too); under ``jit`` / ``grad`` (traced parameters) in the traced dtype.
 
     Continuous: with ``M = A - L C - B [k, 1]`` (the ESO closed through the law),
     ``C(s) = K (sI - M)^-1 L = [det(sI - M + L K) - det(sI - M)] / det(sI - M)`` and
@@ -97,7 +116,12 @@ def controller_polynomials(ctrl: LADRC):
                          "build the controller without td_speed")
     if ctrl.model is not None:
         raise ValueError("controller_polynomials needs model=None")
-    dtype = jnp.result_type(float, ctrl.wo)
+    if _concrete(ctrl):
+        return _in_float64(_controller_polynomials, ctrl)
+    return _controller_polynomials(ctrl, jnp.result_type(float, ctrl.wo))
+
+
+def _controller_polynomials(ctrl, dtype):
     n = ctrl.order
     K = _linear.law_gains(ctrl, dtype)
     b0 = jnp.asarray(ctrl.b0, dtype)
@@ -144,10 +168,17 @@ def plant_polynomials(plant, dt=None):
     A, B, C = (getattr(plant, k, None) for k in "ABC")
     if A is None:
         raise ValueError("linear analysis needs an LTIPlant (A, B, C matrices)")
-    A, B, C = (jnp.asarray(m, jnp.result_type(float)) for m in (A, B, C))
     if B.shape[1] != 1 or C.shape[0] != 1:
         raise ValueError(f"linear analysis of a SISO loop: the plant has {B.shape[1]} inputs "
                          f"and {C.shape[0]} outputs")
+    if _concrete((A, B, C)):
+        return _in_float64(lambda A, B, C, dtype: _plant_polynomials(A, B, C, dt, dtype),
+                           jnp.asarray(A), jnp.asarray(B), jnp.asarray(C))
+    return _plant_polynomials(A, B, C, dt, jnp.result_type(float))
+
+
+def _plant_polynomials(A, B, C, dt, dtype):
+    A, B, C = (jnp.asarray(m, dtype) for m in (A, B, C))
     if dt is not None:
         A, B = _linear.zoh(A, B, dt)
     den = _linear.charpoly(A)

@@ -72,6 +72,10 @@ def run(args) -> int:
     if over:
         spec = dataclasses.replace(spec, tune=dataclasses.replace(spec.tune, **over))
     out = OutDir(args.out, "autotune")
+    if not args.quiet:
+        print(f"jadrc autotune: {spec.source}: tuning {', '.join(spec.tune.params)} "
+              f"({spec.tune.optimizer}, {spec.tune.iterations} iterations); Ctrl-C stops and "
+              "keeps the best so far", file=sys.stderr, flush=True)
     res = autotune(spec, progress=not args.quiet, baselines=not args.no_baselines)
     problem = Problem(spec)
     tag = _tag(args, out, res.interrupted)

@@ -21,17 +21,17 @@ def write_tuning(out, spec, res, problem, *, figures: bool = True, tag: str = ""
     """
     out = Path(out)
 
-    def name(n):
+    def named(n):
         stem, dot, ext = n.rpartition(".")
         return f"{stem}.{tag}.{ext}" if tag else n
 
-    files.atomic_write_json(out / name("result.json"), res.as_json())
+    files.atomic_write_json(out / named("result.json"), res.as_json())
     if figures:
         from ..io import plotting
 
-        files.atomic_savefig(plotting.plot_loss(res), out / name("loss.png"), dpi=110)
+        files.atomic_savefig(plotting.plot_loss(res), out / named("loss.png"), dpi=110)
         fig = plotting.plot_tradeoff(res, skip_cost=problem.cfg.cost.diverged_penalty)
-        files.atomic_savefig(fig, out / name("tradeoff.png"), dpi=110)
+        files.atomic_savefig(fig, out / named("tradeoff.png"), dpi=110)
         runs = {"initial": res.initial["params"], "final": res.final["params"]}
         for k, v in res.baselines.items():
             if k != "initial" and v["diverged_runs"] == 0 and (
@@ -42,5 +42,5 @@ def write_tuning(out, spec, res, problem, *, figures: bool = True, tag: str = ""
             ctrl = problem.controller(np.exp(np.asarray(problem.z_of(params))))
             sims[name] = simulate(spec.plant, ctrl, **spec.sim_kwargs)
         fig = plotting.plot_response(sims, title="nominal plant, scenario noise on")
-        files.atomic_savefig(fig, out / name("responses.png"), dpi=110)
-    files.atomic_write_text(out / name("report.md"), tune_report_md(spec, res, problem))
+        files.atomic_savefig(fig, out / named("responses.png"), dpi=110)
+    files.atomic_write_text(out / named("report.md"), tune_report_md(spec, res, problem))
