@@ -151,3 +151,75 @@ def test_float32_noise_twin_agrees_with_float64():
             assert not bool(m.diverged)
     assert out[False][0] == pytest.approx(out[True][0], rel=0.05)
     assert out[False][1] == pytest.approx(out[True][1], rel=0.05)
+
+
+BAD_SPECS = [
+    (("tune", "cost", "noise_weight"), -1.0, "tune.cost.noise_weight: must be a finite number"),
+    (("tune", "cost", "loop_weights"), [-1.0], "tune.cost.loop_weights: must be >= 0"),
+    (("scenario", "window"), [50.0, 60.0], "does not overlap the run"),
+    (("scenario", "reference", "t0"), 100.0, "scenario.reference.t0: 100 s is not before the end"),
+    (("scenario", "disturbance", "delay"), 8.0, "scenario.disturbance.delay: 8 s is not before"),
+    (("description",), 3, "description: must be a string"),
+]
+
+
+@pytest.mark.parametrize("path, value, msg", BAD_SPECS)
+def test_careless_spec_values_are_clear_errors(path, value, msg):
+    """Found going through every key once more as a careless user (issue 17, beyond the list)."""
+    import copy
+    import tomllib
+
+    from jadrc.config.spec import SpecError, default_spec_text, parse_spec
+
+    data = copy.deepcopy(tomllib.loads(default_spec_text()))
+    d = data
+    for k in path[:-1]:
+        d = d.setdefault(k, {})
+    d[path[-1]] = value
+    with pytest.raises(SpecError, match=msg.replace("(", r"\(").replace(")", r"\)")):
+        parse_spec(data)
+
+
+def test_simulate_ignores_tune_and_sweep_tables_but_autotune_does_not():
+    import copy
+    import tomllib
+
+    from jadrc.config.spec import SpecError, default_spec_text, parse_spec
+
+    data = copy.deepcopy(tomllib.loads(default_spec_text()))
+    data["tune"]["init"] = {"wc": 1e6}
+    data["sweep"] = {"grid": {"controller.wc": {"values": [-1.0]}}}
+    spec = parse_spec(data, tables=())
+    assert spec.tune is None and spec.sweep is None
+    with pytest.raises(SpecError, match="tune.init.wc"):
+        parse_spec(data, tables=("tune",))
+    with pytest.raises(SpecError, match="sweep.grid.controller.wc: the value -1 is not allowed"):
+        parse_spec(data, tables=("sweep",))
+
+
+def test_sizes_are_refused_before_the_work():
+    ctrl = jadrc.LADRC(2, 1.0, 4.5, 20.0, dt=1e-3)
+    with pytest.raises(ValueError, match="samples; a run has at most"):
+        jadrc.simulate(Nonlinear37(), ctrl, t_final=1e9, save="metrics")
+    from jadrc._resources import available_memory
+
+    avail = available_memory()
+    assert avail is None or avail > 0
+    if avail is not None and avail < 100e9:  # 1e9 samples of ~100 bytes: more than is free
+        with pytest.raises(ValueError, match="of memory but .* are available: use save='metrics'"):
+            jadrc.simulate(Nonlinear37(), ctrl, t_final=1e6)
+
+
+def test_variation_rows_equal_the_table_and_need_only_the_chunk():
+    from pathlib import Path
+
+    from jadrc.config.spec import load_spec
+    from jadrc.sweep import variation_rows, variation_table
+
+    spec = load_spec(Path(__file__).resolve().parents[1] / "tuning" / "sweep_eq37.toml")
+    cfg = spec.sweep
+    table = variation_table(cfg)
+    idx = np.array([0, 7, 41, cfg.size - 1])
+    rows = variation_rows(cfg, idx)
+    for j, n in enumerate(cfg.names):
+        np.testing.assert_array_equal(rows[:, j], table[n][idx])

@@ -116,6 +116,9 @@ def controller_polynomials(ctrl: LADRC):
                          "build the controller without td_speed")
     if ctrl.model is not None:
         raise ValueError("controller_polynomials needs model=None")
+    if getattr(ctrl, "delay_steps", 0):
+        raise ValueError("controller_polynomials: the delayed-input ESO (input_delay > 0) is not "
+                         "supported yet; its transfer function would silently miss the delay")
     if _concrete(ctrl):
         return _in_float64(_controller_polynomials, ctrl)
     return _controller_polynomials(ctrl, jnp.result_type(float, ctrl.wo))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 
 from ._common import EXIT_FAILED, OutDir
@@ -18,6 +19,15 @@ def run(args) -> int:
 
     if not 0.0 <= args.min_fit < 1.0:
         raise ValueError(f"--min-fit must be in [0, 1), got {args.min_fit}")
+    if args.order < 1:
+        raise ValueError(f"--order must be an integer >= 1, got {args.order}")
+    if args.settling_time is not None and not (args.settling_time > 0
+                                               and math.isfinite(args.settling_time)):
+        raise ValueError(f"--settling-time must be a positive time in seconds, got "
+                         f"{args.settling_time}")
+    if not (args.wo_ratio > 1 and math.isfinite(args.wo_ratio)):
+        raise ValueError(f"--wo-ratio must be > 1 (the usual range is 3 to 10), got "
+                         f"{args.wo_ratio}")
     out = OutDir(args.out, "identify") if args.out else None
     t, u, y = load_step_csv(args.data)
     model = identify_step(t, u, y, args.order, delay=not args.no_delay)

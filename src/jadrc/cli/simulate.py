@@ -15,6 +15,15 @@ def run(args) -> int:
 
     spec = load_spec(args.spec, tables=())  # [tune] and [sweep] are ignored here
     out = OutDir(args.out, "simulate")
+    from .._resources import human_bytes
+    from ..sim.closed_loop import check_steps, trajectory_bytes
+
+    kw = spec.sim_kwargs
+    steps = check_steps(kw["t_final"], spec.controller.dt or kw["dt"])
+    need = trajectory_bytes(spec.plant, spec.controller, steps)
+    if need > 100e6:  # a long run says what it will hold before it starts
+        print(f"jadrc simulate: {steps:,} samples: about {human_bytes(need)} of trajectories in "
+              "memory (and in trajectories.npz)", file=sys.stderr)
     t0 = time.perf_counter()
     res = simulate(spec.plant, spec.controller, **spec.sim_kwargs)
     res.metrics.ise.block_until_ready()

@@ -76,6 +76,8 @@ def parse_spec(data: dict, source: str = "<spec>", *, tables=("tune", "sweep")) 
     if unknown:
         raise SpecError(f"{unknown[0]}: unknown table; allowed: plant, controller, scenario, "
                         f"tune, sweep, description")
+    if "description" in data and not isinstance(data["description"], str):
+        raise SpecError(f"description: must be a string, got {data['description']!r}")
     if "plant" not in data:
         raise SpecError("plant: missing table [plant]")
     craw = data.get("controller")
@@ -110,11 +112,22 @@ def parse_spec(data: dict, source: str = "<spec>", *, tables=("tune", "sweep")) 
         if len(s["window"]) != 2 or s["window"][0] >= s["window"][1]:
             raise SpecError(f"scenario.window: must be [t_start, t_end] with t_start < t_end, "
                             f"got {s['window']}")
+        if s["window"][0] >= s["t_final"] or s["window"][1] <= 0:
+            raise SpecError(f"scenario.window: {s['window']} does not overlap the run "
+                            f"[0, {s['t_final']:g}) s: every measure would be 0")
         kw["window"] = tuple(s["window"])
     kw["reference"] = parse_signal("scenario.reference", sc["reference"]) if "reference" in sc \
         else _signals.Constant(0.0)
     if "disturbance" in sc:
         kw["disturbance"] = parse_signal("scenario.disturbance", sc["disturbance"])
+    for part in ("reference", "disturbance"):
+        tbl = sc.get(part, {})
+        for k in ("t0", "delay"):
+            v = tbl.get(k) if isinstance(tbl, dict) else None
+            if isinstance(v, (int, float)) and v >= s["t_final"]:
+                raise SpecError(f"scenario.{part}.{k}: {v:g} s is not before the end of the run "
+                                f"(scenario.t_final = {s['t_final']:g} s): the run would never "
+                                f"see the {part}")
     if "noise" in sc:
         n = check_table("scenario.noise", sc["noise"], NOISE_KEYS)
         if len(n) != 1:
@@ -156,6 +169,8 @@ def load_spec(path: str | Path | None = None, *, tables=("tune", "sweep")) -> Sp
         text, source = default_spec_text(), "<embedded default>"
     else:
         p = Path(path)
+        if p.is_dir():
+            raise SpecError(f"spec: {p} is a directory; name a TOML spec file")
         if not p.is_file():
             raise SpecError(f"spec: no such file: {p}")
         text, source = p.read_text(), str(p)

@@ -56,21 +56,18 @@ def run_baselines(problem: Problem, rng, *, n_evals, evaluated):
             evaluated.append(("random", problem.params(Z[j]), float(Js[j]),
                               float(np.mean(aux["tracking"][j])), float(np.mean(aux["noise"][j]))))
     if bl.nelder_mead:
-        try:
-            from scipy.optimize import minimize
-        except ImportError:  # pragma: no cover - scipy is a dependency
-            minimize = None
-        if minimize is not None:
-            count = [0]
+        from scipy.optimize import minimize  # a core dependency: never skipped
 
-            def f(z):
-                count[0] += 1
-                return problem.value(problem.project(z))[0]
+        count = [0]
 
-            r = minimize(f, problem.project(problem.z0), method="Nelder-Mead",
-                         options={"maxfev": n_evals, "xatol": 1e-6, "fatol": 1e-9})
-            z = problem.project(r.x)
-            J, s = problem.value(z)
-            out["nelder_mead"] = entry(problem, z, J, s, sims=spe * count[0])
-            evaluated.append(("nelder_mead", problem.params(z), J, s["tracking"], s["noise"]))
+        def f(z):
+            count[0] += 1
+            return problem.value(problem.project(z))[0]
+
+        r = minimize(f, problem.project(problem.z0), method="Nelder-Mead",
+                     options={"maxfev": n_evals, "xatol": 1e-6, "fatol": 1e-9})
+        z = problem.project(r.x)
+        J, s = problem.value(z)
+        out["nelder_mead"] = entry(problem, z, J, s, sims=spe * count[0])
+        evaluated.append(("nelder_mead", problem.params(z), J, s["tracking"], s["noise"]))
     return out

@@ -16,6 +16,7 @@ from .._schema import (
     DIST_KEYS,
     INT0,
     INT1,
+    NONNEG,
     NUM,
     NUMLIST,
     POS,
@@ -37,18 +38,18 @@ class CostConfig:
     """``[tune.cost]``."""
 
     tracking: str = key(Choice("ise", "iae", "itae"), "ise", "tracking measure (noise-free run)")
-    tracking_weight: float = key(NUM, 1.0, "")
+    tracking_weight: float = key(NONNEG, 1.0, "")
     loop_weights: list | None = key(NUMLIST, None,
                                     "per-output (loop) weights of the tracking measure")
-    effort_weight: float = key(NUM, 0.0, "weight of the control effort (integral of u^2)")
-    noise_weight: float = key(NUM, 1.0, "weight of the noise-induced control measure (0 when "
+    effort_weight: float = key(NONNEG, 0.0, "weight of the control effort (integral of u^2)")
+    noise_weight: float = key(NONNEG, 1.0, "weight of the noise-induced control measure (0 when "
                                          "the scenario has no noise)")
     noise_measure: str = key(Choice("variance", "total_variation"), "variance",
                              "variance or total variation of u_noisy - u_clean")
-    h2_weight: float = key(NUM, 0.0, "weight of the analytic noise-to-control variance "
+    h2_weight: float = key(NONNEG, 0.0, "weight of the analytic noise-to-control variance "
                                      "(sigma^2 Var_h2)")
-    saturation_weight: float = key(NUM, 0.0, "weight of the time in saturation")
-    overshoot_weight: float = key(NUM, 0.0, "weight of the overshoot (fraction)")
+    saturation_weight: float = key(NONNEG, 0.0, "weight of the time in saturation")
+    overshoot_weight: float = key(NONNEG, 0.0, "weight of the overshoot (fraction)")
     diverged_penalty: float = key(POS, 100.0, "cost of a diverged run")
 
 
@@ -141,6 +142,8 @@ def parse_tune_table(data, *, plant, controller, has_noise) -> TuneConfig:
     if cost.loop_weights is not None and len(cost.loop_weights) != controller.n_outputs:
         raise SpecError(f"tune.cost.loop_weights: must have {controller.n_outputs} value(s), one "
                         f"per loop, got {len(cost.loop_weights)}")
+    if cost.loop_weights is not None and min(cost.loop_weights) < 0:
+        raise SpecError(f"tune.cost.loop_weights: must be >= 0, got {cost.loop_weights}")
     if cost.noise_weight != 0 and not has_noise and cost.h2_weight == 0:
         cost = dataclasses.replace(cost, noise_weight=0.0)  # no noise: nothing to penalize
     return TuneConfig(params=names, bounds=bounds, init=init, constraints=cons, cost=cost,
