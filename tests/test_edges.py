@@ -223,3 +223,24 @@ def test_variation_rows_equal_the_table_and_need_only_the_chunk():
     rows = variation_rows(cfg, idx)
     for j, n in enumerate(cfg.names):
         np.testing.assert_array_equal(rows[:, j], table[n][idx])
+
+
+def test_loop_analysis_of_a_plant_with_dead_time_is_the_sampled_loop():
+    """A dead time of d samples is z^-d in the sampled loop: |L| is unchanged, so the gain
+    crossover is, and the phase margin falls by w_gc d dt, the delay margin by d dt."""
+    from jadrc.analysis import loop_analysis
+    from jadrc.plants import InputDelay, LTIPlant
+
+    dt = 1e-2
+    plant = LTIPlant.from_tf([1.0], [1.0, 1.0])
+    ctrl = jadrc.LADRC(1, 1.0, 1.0, 5.0, dt=dt)
+    base = loop_analysis(ctrl, plant)
+    d = 10
+    dl = loop_analysis(ctrl, InputDelay(plant, d * dt, dt))
+    assert dl.w_gain_crossover == pytest.approx(base.w_gain_crossover, rel=1e-9)
+    assert dl.phase_margin == pytest.approx(
+        base.phase_margin - np.degrees(base.w_gain_crossover * d * dt), abs=1e-6)
+    assert dl.delay_margin == pytest.approx(base.delay_margin - d * dt, abs=1e-9)
+    assert dl.stable and dl.Ms > base.Ms
+    with pytest.raises(ValueError, match="continuous"):
+        loop_analysis(jadrc.LADRC(1, 1.0, 1.0, 5.0), InputDelay(plant, d * dt, dt))

@@ -1,5 +1,6 @@
 """Analysis: linear loop analysis (``linear``), chapter 4's bounds (``bounds``), design rules
-(``design``) and step-response identification (``identify``)."""
+(``design``), step-response identification (``identify``) and the robustness of a tuning
+(``robustness``: Ms, margins, noise gain; nonlinear plants linearized)."""
 
 from . import bounds as bounds
 from . import design as design
@@ -11,7 +12,9 @@ from .linear import equivalent_controller as equivalent_controller
 from .linear import loop_analysis as loop_analysis
 from .linear import noise_to_control_variance as noise_to_control_variance
 from .linear import plant_polynomials as plant_polynomials
+from .robustness import linearize as linearize
+from .robustness import robustness as robustness
 
 __all__ = ["noise_to_control_variance", "discrete_lyapunov", "controller_polynomials",
            "plant_polynomials", "equivalent_controller", "loop_analysis", "LoopAnalysis",
-           "bounds", "design", "identify"]
+           "bounds", "design", "identify", "linearize", "robustness"]

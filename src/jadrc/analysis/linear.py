@@ -166,8 +166,15 @@ def plant_polynomials(plant, dt=None):
     from ..plants import InputDelay
 
     if isinstance(plant, InputDelay):
-        raise ValueError("plant_polynomials: an input delay has no rational transfer function; "
-                         "analyse the wrapped plant and use the delay margin")
+        # the sampled loop: the delay line is exactly z^-d (d whole samples at the line's dt)
+        if dt is None:
+            raise ValueError("plant_polynomials: a dead time has no rational continuous "
+                             "transfer function; analyse the sampled loop (dt set)")
+        if abs(plant.dt - dt) > 1e-12 * dt:
+            raise ValueError(f"plant_polynomials: the delay line runs at dt={plant.dt}, the "
+                             f"analysis at dt={dt}")
+        num, den = plant_polynomials(plant.plant, dt)
+        return num, np.polymul(np.asarray(den), np.r_[1.0, np.zeros(plant.steps)])
     A, B, C = (getattr(plant, k, None) for k in "ABC")
     if A is None:
         raise ValueError("linear analysis needs an LTIPlant (A, B, C matrices)")

@@ -11,7 +11,7 @@ from matplotlib.figure import Figure
 
 __all__ = ["plot_response", "plot_estimation_errors", "plot_loss", "plot_tradeoff", "plot_heatmap",
            "plot_histograms", "plot_extremes", "plot_step_fit", "plot_rate_loss", "plot_rate",
-           "close"]
+           "plot_robustness", "close"]
 
 
 def _finish(fig, axes, title, legend_size):
@@ -294,5 +294,48 @@ def plot_rate(runs: dict, t_rate, title=""):
     for a in (ax, ax2):
         a.legend(fontsize=8)
         a.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def plot_robustness(loops: dict, title: str = "", ms_bound: float = 2.0):
+    """|S| and |T| over frequency and the Nyquist plot of ``L`` for named
+    :class:`~jadrc.analysis.LoopAnalysis` loops (the last is drawn on top), with the
+    ``ms_bound`` line and its circle (|1 + L| >= 1/Ms) around -1."""
+    fig, axes = _subplots(1, 3, figsize=(15, 4.6))
+    names = list(loops)
+    for i, name in enumerate(names):
+        la = loops[name]
+        w, L = np.asarray(la.omega), np.asarray(la.L)
+        S = np.abs(1.0 / (1.0 + L))
+        T = np.abs(L / (1.0 + L))
+        top = i == len(names) - 1
+        kw = dict(color=f"C{i}", lw=2.2 if top else 1.2, zorder=3 if top else 2,
+                  label=f"{name} (Ms {la.Ms:.2f})")
+        axes[0].loglog(w, S, **kw)
+        axes[1].loglog(w, T, **kw)
+        axes[2].plot(L.real, L.imag, **kw)
+        axes[2].plot(L.real, -L.imag, color=f"C{i}", lw=0.8, ls=":", zorder=1)
+    for ax in axes[:2]:
+        ax.axhline(ms_bound, color="k", ls="--", lw=1, label=f"{ms_bound:g} (usual upper limit)")
+        ax.set_xlabel("frequency (rad/s)")
+    axes[0].set_ylabel("|S(jw)| (sensitivity, -)")
+    axes[1].set_ylabel("|T(jw)| (complementary sensitivity, -)")
+    th = np.linspace(0, 2 * np.pi, 200)
+    axes[2].plot(-1 + np.cos(th) / ms_bound, np.sin(th) / ms_bound, "k--", lw=1,
+                 label=f"Ms = {ms_bound:g} circle")
+    axes[2].plot([-1], [0], "k+", ms=10)
+    axes[2].set_xlim(-4, 2)
+    axes[2].set_ylim(-3, 3)
+    axes[2].set_aspect("equal")
+    axes[2].set_xlabel("Re L (-)")
+    axes[2].set_ylabel("Im L (-)")
+    axes[2].set_title("Nyquist (w >= 0 solid)")
+    for ax in axes:
+        ax.grid(alpha=0.3, which="both")
+    axes[0].legend(loc="best", fontsize=7)
+    axes[2].legend(loc="lower left", fontsize=7)
+    if title:
+        fig.suptitle(title)
     fig.tight_layout()
     return fig

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["metrics_dict", "tune_report_md", "rate_report_md"]
+__all__ = ["metrics_dict", "tune_report_md", "rate_report_md", "robustness_md"]
 
 
 def metrics_dict(metrics):
@@ -63,8 +63,46 @@ def tune_report_md(spec, res, problem) -> str:
         lines.append(f"Against the hand tuning: tracking {res.final['tracking']:.5g} vs "
                      f"{h['tracking']:.5g}, noise-induced control {res.final['noise']:.4g} vs "
                      f"{h['noise']:.4g}: {verdict}.")
-    lines += ["", "Figures: loss.png, responses.png, tradeoff.png.", ""]
+    lines += robustness_md(rows)
+    lines += ["", "Figures: loss.png, responses.png, tradeoff.png, robustness.png.", ""]
     return "\n".join(lines)
+
+
+def _num(v, fmt):
+    return "none" if v is None else format(v, fmt)
+
+
+def robustness_md(rows) -> list:
+    """The robustness table of ``(name, entry, ...)`` rows whose entries carry ``robustness``."""
+    have = [(name, d["robustness"]) for name, d, *_ in rows
+            if d.get("robustness", {}).get("available")]
+    if not have:
+        why = next((d.get("robustness", {}).get("reason") for _, d, *_ in rows
+                    if "robustness" in d), None)
+        return ["", "Robustness: not available" + (f" ({why})." if why else ".")]
+    first = have[0][1]
+    where = ("the nominal plant linearized at the final reference's equilibrium (r = "
+             f"{first['operating_point']['r']:g}, disturbance 0)" if first["linearized"]
+             else "the nominal plant (exact sampled-data loop)")
+    out = ["", f"Robustness of each tuning with {where}; practice asks for Ms <= 2, gain "
+           "margin >= 2 and phase margin >= 45 deg:", "",
+           "| method | Ms | Mt | gain margin | phase margin (deg) | delay margin (s) | "
+           "noise gain peak \\|CS\\| | wo/wc | closed loop |", "|---" * 9 + "|"]
+    flags = []
+    for name, r in have:
+        ratio = r.get("wo_over_wc")
+        out.append(f"| {name} | {r['ms']:.3g} | {r['mt']:.3g} | {_num(r['gain_margin'], '.3g')} "
+                   f"| {_num(r['phase_margin'], '.3g')} | {_num(r['delay_margin'], '.3g')} | "
+                   f"{r['noise_gain']:.3g} | {_num(ratio, '.3g')} | "
+                   f"{'stable' if r['stable'] else 'UNSTABLE'} |")
+        if ratio is not None and ratio < 1:
+            flags.append(f"{name}: wo < wc (wo/wc = {ratio:.3g}): the observer is slower than "
+                         "the loop it serves")
+    if not first["plant_stable"]:
+        out += ["", "The plant (linearized) is open-loop unstable: its gain margin is a lower "
+                "one (the loop tolerates gain reductions down to that factor)."]
+    out += [""] + [f"Flag: {f}." for f in flags] if flags else []
+    return out
 
 
 def rate_report_md(res) -> str:

@@ -11,7 +11,7 @@ from .baselines import run_baselines
 from .config import TuneConfig
 from .objective import Problem
 from .optimize import Tracker, run_first_order, run_lbfgs
-from .result import TuneResult, entry
+from .result import TuneResult, add_robustness, entry
 
 __all__ = ["autotune"]
 
@@ -74,6 +74,7 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
                               evaluated=tr.evaluated)
         except KeyboardInterrupt:
             interrupted = True
+    add_robustness(problem, [initial, final, *base.values()])
     return TuneResult(names=problem.names, initial=initial, final=final, baselines=base,
                       history=tr.history, simulations=tr.sims,
                       wall_s=time.perf_counter() - t_start, interrupted=interrupted,

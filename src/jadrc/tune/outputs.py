@@ -43,4 +43,34 @@ def write_tuning(out, spec, res, problem, *, figures: bool = True, tag: str = ""
             sims[name] = simulate(spec.plant, ctrl, **spec.sim_kwargs)
         fig = plotting.plot_response(sims, title="nominal plant, scenario noise on")
         files.atomic_savefig(fig, out / named("responses.png"), dpi=110)
+        loops = _loops(spec, res, problem)
+        if loops:
+            fig = plotting.plot_robustness(loops, title="robustness (nominal plant"
+                                           + (", linearized)" if res.final["robustness"]
+                                              .get("linearized") else ")"))
+            files.atomic_savefig(fig, out / named("robustness.png"), dpi=110)
     files.atomic_write_text(out / named("report.md"), tune_report_md(spec, res, problem))
+
+
+def _loops(spec, res, problem) -> dict:
+    """The loops of the initial point, the best baseline and the final point (drawn last)."""
+    from ..analysis.robustness import analyse
+    from .result import operating_reference
+
+    pick = [("initial", res.initial)]
+    base = {k: v for k, v in res.baselines.items() if k != "initial"
+            and v.get("robustness", {}).get("available")}
+    if base:
+        k = min(base, key=lambda k: base[k]["cost"])
+        pick.append((f"best baseline: {k}", base[k]))
+    pick.append(("final", res.final))
+    loops = {}
+    r_op = operating_reference(spec)
+    for name, e in pick:
+        if not e.get("robustness", {}).get("available"):
+            continue
+        ctrl = problem.controller(np.exp(np.asarray(problem.z_of(e["params"]))))
+        la, _ = analyse(ctrl, spec.plant, r_op)
+        if la is not None:
+            loops[name] = la
+    return loops

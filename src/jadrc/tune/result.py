@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-__all__ = ["TuneResult", "entry"]
+__all__ = ["TuneResult", "entry", "operating_reference", "add_robustness"]
 
 
 @dataclass
@@ -40,3 +40,30 @@ def entry(problem, z, J, summ, sims=None):
     return d
 
 
+
+
+def operating_reference(spec) -> float:
+    """The scenario's final reference value (the operating point of the robustness analysis)."""
+    import numpy as np
+
+    kw = spec.sim_kwargs
+    r = kw.get("reference")
+    if r is None:
+        return 0.0
+    t_end = kw["t_final"] - (spec.controller.dt or kw.get("dt", 0.0))
+    return float(np.ravel(np.asarray(r(t_end)))[0])
+
+
+def add_robustness(problem, entries) -> None:
+    """Give every entry (``{params, ...}``) a ``robustness`` object: Ms, Mt, margins, noise gain
+    and stability of its controller with the spec's nominal plant (exact for LTI plants, at the
+    final reference's equilibrium for nonlinear ones: :func:`jadrc.analysis.robustness`)."""
+    import numpy as np
+
+    from ..analysis.robustness import robustness
+
+    spec = problem.spec
+    r_op = operating_reference(spec)
+    for e in entries:
+        ctrl = problem.controller(np.exp(np.asarray(problem.z_of(e["params"]))))
+        e["robustness"] = robustness(ctrl, spec.plant, r_op)

@@ -1,0 +1,123 @@
+"""Loop robustness of a tuning: sensitivity peaks, margins and noise gain, as a control engineer
+reads them, for the reports of ``autotune`` (computed in float64 on the host).
+
+:func:`linearize` gives the LTI model of a plant at the equilibrium where its output equals a
+reference (Newton on ``dynamics = 0``, ``output = r``, with ``jax.jacfwd`` Jacobians, disturbance
+0); an :class:`~jadrc.plants.InputDelay` keeps its dead time (``z^-d`` in the sampled loop).
+:func:`robustness` is :func:`jadrc.analysis.loop_analysis` of the controller with the plant (LTI
+plants exactly, nonlinear plants at that operating point, stated in the result).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .linear import loop_analysis
+
+__all__ = ["linearize", "robustness", "analyse", "ROBUSTNESS_KEYS"]
+
+#: the quantities of :func:`robustness`, with their units
+ROBUSTNESS_KEYS = {"ms": "peak |S|", "mt": "peak |T|", "gain_margin": "factor",
+                   "phase_margin": "deg", "delay_margin": "s", "noise_gain": "peak |C S|",
+                   "w_gain_crossover": "rad/s", "stable": "closed-loop poles"}
+
+
+def _to64(tree):
+    return jax.tree.map(lambda a: jnp.asarray(a, jnp.float64) if isinstance(a, jax.Array)
+                        and jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
+
+
+def linearize(plant, r: float = 0.0, *, iters: int = 50):
+    """``(lti, x_op, u_op)``: the plant linearized at the equilibrium with output ``r`` (SISO;
+    disturbance 0).  Raises ValueError when Newton finds no such equilibrium."""
+    from ..plants import InputDelay, LTIPlant
+
+    if isinstance(plant, InputDelay):
+        lti, x_op, u_op = linearize(plant.plant, r, iters=iters)
+        return InputDelay(lti, plant.delay, plant.dt), x_op, u_op
+    if isinstance(plant, LTIPlant):
+        return plant, None, None
+    if plant.n_inputs != 1 or plant.n_outputs != 1:
+        raise ValueError(f"linearize: a SISO plant is needed, this one has {plant.n_inputs} "
+                         f"inputs and {plant.n_outputs} outputs")
+    with jax.enable_x64(True):
+        p = _to64(plant)
+        n, q = p.n_states, p.n_disturbances
+        w0 = jnp.zeros((q,), jnp.float64)
+
+        def resid(v):
+            x, u = v[:n], v[n:]
+            return jnp.concatenate([p.dynamics(0.0, x, u, w0), p.output(x) - r])
+
+        v = jnp.concatenate([jnp.asarray(p.initial_state(), jnp.float64), jnp.zeros(1)])
+        v = v.at[0].set(r) if n else v
+        J = jax.jacfwd(resid)
+        for _ in range(iters):
+            F = resid(v)
+            if float(jnp.max(jnp.abs(F))) < 1e-12 * max(1.0, abs(r)):
+                break
+            v = v - jnp.linalg.lstsq(J(v), F)[0]
+        F = resid(v)
+        if not bool(jnp.all(jnp.isfinite(F))) or float(jnp.max(jnp.abs(F))) > 1e-8 * max(
+                1.0, abs(r)):
+            raise ValueError(f"linearize: no equilibrium with output {r:g} found (residual "
+                             f"{float(jnp.max(jnp.abs(F))):.3g})")
+        x_op, u_op = v[:n], v[n:]
+        A = jax.jacfwd(lambda x: p.dynamics(0.0, x, u_op, w0))(x_op)
+        B = jax.jacfwd(lambda u: p.dynamics(0.0, x_op, u, w0))(u_op)
+        C = jax.jacfwd(lambda x: p.output(x))(x_op)
+        lti = LTIPlant(np.asarray(A), np.asarray(B).reshape(n, 1), np.asarray(C).reshape(1, n))
+        return lti, np.asarray(x_op), np.asarray(u_op)
+
+
+def _finite(v):
+    v = float(v)
+    return v if math.isfinite(v) else None  # JSON: an infinite margin is null ("none")
+
+
+def robustness(ctrl, plant, r_op: float = 0.0) -> dict:
+    """See :func:`analyse` (this is its dict)."""
+    return analyse(ctrl, plant, r_op)[1]
+
+
+def analyse(ctrl, plant, r_op: float = 0.0):
+    """``(loop, info)``: the :class:`~jadrc.analysis.LoopAnalysis` (None where unavailable) and
+    ``info = {ms, mt, gain_margin, phase_margin, delay_margin, noise_gain, w_gain_crossover,
+    stable, plant_stable, linearized, operating_point, wo_over_wc}`` of the loop, or
+    ``{"available": False, "reason": ...}`` where the linear analysis does not apply (MIMO,
+    nonlinear controller options, no equilibrium).  Margins that do not exist (the phase never
+    crosses -180 deg) are None; a margin of an unstable loop is meaningless and also None."""
+    from ..plants import InputDelay
+    from .linear import plant_polynomials
+
+    try:
+        lti, x_op, u_op = linearize(plant, r_op)
+        inner = lti.plant if isinstance(lti, InputDelay) else lti
+        num, _ = plant_polynomials(inner)
+        if not np.any(np.abs(np.asarray(num)) > 1e-12):
+            return None, {"available": False, "reason": "the linearization has no gain from u "
+                          f"to y at the operating point r = {r_op:g} (a dead zone or a friction "
+                          "break there?)"}
+        la = loop_analysis(ctrl, lti)
+    except (ValueError, AttributeError, TypeError) as e:
+        return None, {"available": False, "reason": str(e)}
+    eig = np.linalg.eigvals(np.asarray(inner.A, dtype=float))
+    out = {"available": True, "stable": bool(la.stable),
+           "plant_stable": bool(np.all(eig.real < 0)),
+           "linearized": x_op is not None,
+           "operating_point": None if x_op is None else {
+               "r": float(r_op), "x": [float(v) for v in x_op], "u": float(u_op[0])},
+           "ms": float(la.Ms), "mt": float(la.Mt), "noise_gain": float(la.noise_to_control),
+           "w_gain_crossover": _finite(la.w_gain_crossover),
+           "gain_margin": None, "phase_margin": None, "delay_margin": None}
+    if la.stable:
+        out.update(gain_margin=_finite(la.gain_margin), phase_margin=_finite(la.phase_margin),
+                   delay_margin=_finite(la.delay_margin))
+    wc, wo = getattr(ctrl, "wc", None), getattr(ctrl, "wo", None)
+    if wc is not None and wo is not None:
+        out["wo_over_wc"] = float(np.ravel(np.asarray(wo))[0] / np.ravel(np.asarray(wc))[0])
+    return la, out

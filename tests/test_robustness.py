@@ -1,0 +1,77 @@
+"""Issue 16 (first part): the robustness of a tuning (Ms, margins, noise gain), exact for LTI
+plants in both precisions, nonlinear plants linearized at the final reference's equilibrium."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+import jadrc
+from jadrc.analysis import linearize, loop_analysis, robustness
+from jadrc.plants import InputDelay, LTIPlant, MotionStage, Nonlinear37
+
+PLANT = LTIPlant.from_tf([2.0], [1.0, 3.0, 2.0])
+
+
+@pytest.mark.parametrize("x64", [True, False])
+def test_robustness_of_an_lti_loop_is_the_loop_analysis_in_both_precisions(x64):
+    with jax.enable_x64(x64):
+        ctrl = jadrc.LADRC(2, 2.0, 5.0, 25.0, dt=1e-3)
+        r = robustness(ctrl, PLANT)
+    with jax.enable_x64(True):
+        la = loop_analysis(jadrc.LADRC(2, 2.0, 5.0, 25.0, dt=1e-3), PLANT)
+    assert r["available"] and r["stable"] and r["plant_stable"] and not r["linearized"]
+    for k, v in (("ms", la.Ms), ("mt", la.Mt), ("gain_margin", la.gain_margin),
+                 ("phase_margin", la.phase_margin), ("delay_margin", la.delay_margin),
+                 ("noise_gain", la.noise_to_control)):
+        assert r[k] == pytest.approx(v, rel=1e-9), k  # float32 included: host float64
+    assert r["wo_over_wc"] == pytest.approx(5.0)
+    json.dumps(r, allow_nan=False)  # JSON-ready: no inf / NaN
+
+
+def test_nonlinear_plant_is_linearized_at_the_final_reference():
+    lti, x_op, u_op = linearize(Nonlinear37(a3=1.0, a1=0.5, b=2.0), 1.5)
+    # y'' = a3 y'^3 + a1 y + b u at y = 1.5, y' = 0: u = -a1 y / b, A = [[0, 1], [a1, 0]]
+    np.testing.assert_allclose(x_op, [1.5, 0.0], atol=1e-12)
+    assert float(u_op[0]) == pytest.approx(-0.5 * 1.5 / 2.0, rel=1e-12)
+    np.testing.assert_allclose(np.asarray(lti.A), [[0.0, 1.0], [0.5, 0.0]], atol=1e-12)
+    np.testing.assert_allclose(np.asarray(lti.B), [[0.0], [2.0]], atol=1e-12)
+    r = robustness(jadrc.LADRC(2, 2.0, 4.5, 20.0, dt=1e-3), Nonlinear37(a1=0.5, b=2.0), 1.5)
+    assert r["linearized"] and not r["plant_stable"] and r["stable"]
+    assert r["operating_point"]["u"] == pytest.approx(-0.375)
+    assert r["gain_margin"] < 1  # open-loop unstable: a lower gain margin
+
+
+def test_dead_time_is_kept_and_degenerate_linearizations_are_refused():
+    dt = 1e-2
+    ctrl = jadrc.LADRC(1, 1.0, 1.0, 5.0, dt=dt)
+    plain = robustness(ctrl, LTIPlant.from_tf([1.0], [1.0, 1.0]))
+    delayed = robustness(ctrl, InputDelay(LTIPlant.from_tf([1.0], [1.0, 1.0]), 0.1, dt))
+    assert delayed["delay_margin"] == pytest.approx(plain["delay_margin"] - 0.1, abs=1e-9)
+    assert delayed["ms"] > plain["ms"]
+    r = robustness(jadrc.LADRC(2, 25.0, 20.0, 80.0, dt=1e-3), MotionStage(), 0.0)
+    assert not r["available"] and "no gain from u to y" in r["reason"]
+    r = robustness(jadrc.LADRC(2, 1.0, 4.5, 20.0, dt=1e-3, td_speed=50.0), PLANT)
+    assert not r["available"] and "tracking differentiator" in r["reason"]
+    unstable = robustness(jadrc.LADRC(2, -1.0, 4.5, 20.0, dt=1e-3), PLANT)
+    assert not unstable["stable"] and unstable["phase_margin"] is None  # meaningless: None
+
+
+def test_autotune_reports_robustness_of_every_point(tmp_path):
+    from jadrc.config.spec import parse_spec
+    from jadrc.io.reports import tune_report_md
+    from jadrc.tune import Problem, autotune
+
+    spec = parse_spec({
+        "plant": {"type": "lti", "num": [2.0], "den": [1.0, 3.0, 2.0]},
+        "controller": {"order": 2, "b0": 2.0, "wc": 3.0, "wo": 15.0, "dt": 0.002},
+        "scenario": {"t_final": 3.0, "reference": {"type": "step", "t0": 0.1}},
+        "tune": {"params": ["wc", "wo"], "iterations": 3, "optimizer": "adam",
+                 "baselines": {"rule_grid": 2, "nelder_mead": False}}})
+    res = autotune(spec)
+    for e in [res.initial, res.final, *res.baselines.values()]:
+        r = e["robustness"]
+        assert r["available"] and r["ms"] >= 1.0 and r["stable"]
+    md = tune_report_md(spec, res, Problem(spec))
+    assert "| method | Ms | Mt | gain margin" in md and "exact sampled-data loop" in md
