@@ -55,11 +55,11 @@ def test_readme_practical_features_block_runs():
 
 def test_readme_documents_every_tune_key_and_plant_and_signal_parameter():
     from jadrc.config.spec import NOISE_KEYS, PLANT_KEYS, SIGNAL_KEYS
-    from jadrc.tune import BASELINE_KEYS, COST_KEYS, ROBUST_KEYS, TUNE_KEYS
+    from jadrc.tune import BASELINE_KEYS, COST_KEYS, ROBUST_KEYS, ROBUSTNESS_KEYS, TUNE_KEYS
 
     text = README.read_text()
     tune_block = text.split("The `[tune]` table", 1)[1].split("```toml", 1)[1].split("```")[0]
-    for keys in (TUNE_KEYS, COST_KEYS, ROBUST_KEYS, BASELINE_KEYS):
+    for keys in (TUNE_KEYS, COST_KEYS, ROBUST_KEYS, BASELINE_KEYS, ROBUSTNESS_KEYS):
         for k in keys:
             assert re.search(rf"^#?\s*{k}\s*=|\b{k} =", tune_block, re.M), k
     spec_part = text.split("## Spec format (TOML)", 1)[1].split("The `[tune]` table", 1)[0]

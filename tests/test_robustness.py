@@ -75,3 +75,108 @@ def test_autotune_reports_robustness_of_every_point(tmp_path):
         assert r["available"] and r["ms"] >= 1.0 and r["stable"]
     md = tune_report_md(spec, res, Problem(spec))
     assert "| method | Ms | Mt | gain margin" in md and "exact sampled-data loop" in md
+
+
+def _lti_spec(robustness=None, **tune):
+    from jadrc.config.spec import parse_spec
+
+    d = {"plant": {"type": "lti", "num": [2.0], "den": [1.0, 3.0, 2.0]},
+         "controller": {"order": 2, "b0": 2.0, "wc": 3.0, "wo": 15.0, "dt": 0.005},
+         "scenario": {"t_final": 2.0, "reference": {"type": "step", "t0": 0.1},
+                      "disturbance": {"type": "step", "t0": 1.0, "amplitude": 1.0}},
+         "tune": {"params": ["wc", "wo"], "iterations": 6, "optimizer": "lbfgs",
+                  "bounds": {"wc": [0.5, 30.0], "wo": [2.0, 300.0]}, **tune}}
+    if robustness is not None:
+        d["tune"]["robustness"] = robustness
+    return parse_spec(d)
+
+
+def test_robustness_constraints_are_enforced_or_reported():
+    from jadrc.tune import autotune
+
+    free = autotune(_lti_spec(), baselines=False)
+    ms_free = free.final["robustness"]["ms"]
+    ms_init = free.initial["robustness"]["ms"]
+    assert ms_free > ms_init + 0.1  # the unconstrained optimum buys tracking with robustness
+    bound = 0.5 * (ms_free + ms_init)
+    res = autotune(_lti_spec({"ms": bound}), baselines=False)
+    c = res.final["constraints"]["ms"]
+    assert c["met"] and c["value"] <= bound * (1 + 1e-3)
+    assert res.final["robustness"]["ms"] == pytest.approx(c["value"], rel=1e-9)
+    assert res.final["tracking"] >= free.final["tracking"]  # robustness costs tracking
+
+
+def test_an_infeasible_constraint_exits_4_naming_it(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    spec = tmp_path / "s.toml"
+    spec.write_text("""
+[plant]
+type = "lti"
+num = [2.0]
+den = [1.0, 3.0, 2.0]
+[controller]
+order = 2
+b0 = 2.0
+wc = 3.0
+wo = 15.0
+dt = 0.005
+[scenario]
+t_final = 2.0
+[scenario.reference]
+type = "step"
+t0 = 0.1
+[tune]
+params = ["wc", "wo"]
+iterations = 4
+optimizer = "lbfgs"
+[tune.robustness]
+ms = 1.0001
+""")
+    out = tmp_path / "o"
+    p = subprocess.run([sys.executable, "-m", "jadrc.cli", "autotune", str(spec), "--out",
+                        str(out), "--no-baselines", "--no-figures", "--quiet"],
+                       env=dict(os.environ, JAX_PLATFORMS="cpu"), capture_output=True,
+                       text=True, timeout=600)
+    assert p.returncode == 4, p.stderr
+    assert "[tune.robustness] not met: ms <= 1.0001" in p.stderr
+    res = json.loads((out / "result.json").read_text())
+    c = res["final"]["constraints"]["ms"]
+    assert not c["met"] and c["value"] <= res["initial"]["constraints"]["ms"]["value"]
+    assert "NOT MET" in (out / "report.md").read_text()
+
+
+@pytest.mark.parametrize("table, msg", [
+    ({"ms": 1.0}, "tune.robustness.ms: must be > 1"),
+    ({"gain_margin": 0.5}, "tune.robustness.gain_margin: must be a factor > 1"),
+    ({"phase_margin": -10.0}, "tune.robustness.phase_margin: must be a finite number > 0"),
+    ({"phase_margin": 95.0}, "in \\(0, 90\\) degrees"),
+    ({"delay_margin": -1.0}, "tune.robustness.delay_margin: must be a finite number > 0"),
+    ({"Ms": 2.0}, "tune.robustness.Ms: unknown key"),
+])
+def test_robustness_constraint_keys_are_checked(table, msg):
+    from jadrc.config.spec import SpecError
+
+    with pytest.raises(SpecError, match=msg):
+        _lti_spec(table)
+
+
+def test_constraint_gradients_match_central_differences():
+    from jadrc.tune import Problem
+
+    pr = Problem(_lti_spec({"ms": 1.5, "phase_margin": 50.0}))
+    z = jax.numpy.asarray(np.log([4.0, 20.0]))
+    g = pr.robustness.g(z)
+    J = jax.jacfwd(pr.robustness.g)(z)
+    Jr = jax.jacrev(pr.robustness.g)(z)
+    np.testing.assert_allclose(np.asarray(J), np.asarray(Jr), rtol=1e-12)
+    h = 1e-4
+    for j in range(2):
+        e = np.zeros(2)
+        e[j] = h
+        fd = (pr.robustness.violations(np.asarray(z) + e)
+              - pr.robustness.violations(np.asarray(z) - e)) / (2 * h)
+        np.testing.assert_allclose(np.asarray(J)[:, j], fd, rtol=1e-3, atol=1e-6)
+    assert np.asarray(g).shape == (2,)

@@ -32,7 +32,8 @@ if TYPE_CHECKING:
     from ..plants.lti import LTIPlant
 
 __all__ = ["noise_to_control_variance", "discrete_lyapunov", "controller_polynomials",
-           "plant_polynomials", "equivalent_controller", "loop_analysis", "LoopAnalysis"]
+           "plant_polynomials", "equivalent_controller", "loop_analysis", "LoopAnalysis",
+           "loop_from_polynomials"]
 
 
 def discrete_lyapunov(F, Q):
@@ -88,8 +89,21 @@ def _in_float64(fn, *objs):
         objs64 = jax.tree.map(
             lambda a: jnp.asarray(a, jnp.float64) if isinstance(a, jax.Array) and jnp.issubdtype(
                 a.dtype, jnp.floating) else a, objs)
-        out = fn(*objs64, jnp.float64)
+        out = _jitted(fn)(*objs64, jnp.float64)
         return jax.tree.map(lambda a: np.asarray(a, dtype=np.float64), out)
+
+
+_JITTED = {}
+
+
+def _jitted(fn):
+    """``fn`` compiled once per structure (an eager evaluation dispatches hundreds of small
+    ops: 0.2 s per call, which a tuner with robustness constraints pays per step)."""
+    import equinox as eqx
+
+    if fn not in _JITTED:
+        _JITTED[fn] = eqx.filter_jit(fn)
+    return _JITTED[fn]
 
 
 def controller_polynomials(ctrl: LADRC):
@@ -182,8 +196,10 @@ def plant_polynomials(plant, dt=None):
         raise ValueError(f"linear analysis of a SISO loop: the plant has {B.shape[1]} inputs "
                          f"and {C.shape[0]} outputs")
     if _concrete((A, B, C)):
-        return _in_float64(lambda A, B, C, dtype: _plant_polynomials(A, B, C, dt, dtype),
-                           jnp.asarray(A), jnp.asarray(B), jnp.asarray(C))
+        with jax.enable_x64(True):
+            A, B, C = (jnp.asarray(np.asarray(m, dtype=np.float64)) for m in (A, B, C))
+            return tuple(np.asarray(a, dtype=np.float64)
+                         for a in _plant_polynomials(A, B, C, dt, jnp.float64))
     return _plant_polynomials(A, B, C, dt, jnp.result_type(float))
 
 
@@ -242,10 +258,17 @@ def loop_analysis(ctrl: LADRC, plant: LTIPlant, omega=None) -> LoopAnalysis:
     dt = ctrl.dt
     (nc, dc), _ = controller_polynomials(ctrl)
     npl, dpl = plant_polynomials(plant, dt)
+    return loop_from_polynomials(nc, dc, npl, dpl, dt, wc=float(np.ravel(ctrl.wc)[0]),
+                                 wo=float(np.ravel(ctrl.wo)[0]), omega=omega)
+
+
+def loop_from_polynomials(nc, dc, npl, dpl, dt, *, wc, wo, omega=None) -> LoopAnalysis:
+    """:func:`loop_analysis` from the coefficients of ``C = nc / dc`` and ``P = npl / dpl``
+    (in ``z`` for ``dt`` set, else in ``s``); ``wc``, ``wo`` set the default frequency grid."""
     nc, dc, npl, dpl = (_trim(p) for p in (nc, dc, npl, dpl))
     if omega is None:
-        hi = np.pi / dt if dt is not None else 1e4 * max(1.0, float(ctrl.wo))
-        omega = np.geomspace(1e-4 * max(1e-3, float(ctrl.wc)), hi, 20000)
+        hi = np.pi / dt if dt is not None else 1e4 * max(1.0, wo)
+        omega = np.geomspace(1e-4 * max(1e-3, wc), hi, 20000)
         if dt is not None:
             omega = omega[omega < np.pi / dt * (1 - 1e-9)]
     omega = _np(omega)
@@ -265,23 +288,41 @@ def loop_analysis(ctrl: LADRC, plant: LTIPlant, omega=None) -> LoopAnalysis:
     stable = bool(np.all(np.abs(poles) < 1 - 1e-9)) if dt is not None else bool(
         np.all(poles.real < -1e-12))
 
+    def L_of(w):
+        Pw, Cw = at(w)
+        return Pw * Cw
+
     def refine(f, i):
+        """The zero of ``f`` (vectorized) between ``omega[i]`` and ``omega[i + 1]``: four
+        rounds of a 16-point log grid (bracket / 65536), then a secant step."""
         a, b = omega[i], omega[i + 1]
-        fa = f(a)
-        for _ in range(80):
-            m = np.sqrt(a * b)
-            fm = f(m)
-            if np.sign(fm) == np.sign(fa):
-                a, fa = m, fm
-            else:
-                b = m
-        return np.sqrt(a * b)
+        for _ in range(4):
+            w = np.geomspace(a, b, 17)
+            sg = np.sign(f(w))
+            k = np.flatnonzero(sg[:-1] * sg[1:] <= 0)
+            k = int(k[0]) if k.size else 0
+            a, b = w[k], w[k + 1]
+        fa, fb = float(f(np.array([a]))[0]), float(f(np.array([b]))[0])
+        return a - fa * (b - a) / (fb - fa) if fb != fa else np.sqrt(a * b)
+
+    def peak(g, values):
+        """The maximum of ``|g(w)|`` refined around the grid's argmax (two 33-point rounds)."""
+        k = int(np.argmax(values))
+        a, b = omega[max(k - 1, 0)], omega[min(k + 1, omega.size - 1)]
+        best = float(values[k])
+        for _ in range(2):
+            w = np.geomspace(a, b, 33)
+            v = np.abs(g(w))
+            j = int(np.argmax(v))
+            best = max(best, float(v[j]))
+            a, b = w[max(j - 1, 0)], w[min(j + 1, w.size - 1)]
+        return best
 
     mag = np.abs(L)
     gc = np.flatnonzero((mag[:-1] - 1) * (mag[1:] - 1) <= 0)
     if gc.size:
-        wgc = refine(lambda w: np.abs(np.prod(at(w))) - 1, gc[-1])
-        pm = 180.0 + np.degrees(np.angle(np.prod(at(wgc))))
+        wgc = refine(lambda w: np.abs(L_of(w)) - 1, gc[-1])
+        pm = 180.0 + np.degrees(np.angle(L_of(np.array([wgc]))[0]))
         pm = (pm + 180.0) % 360.0 - 180.0
         delay_margin = np.radians(pm) / wgc if pm > 0 else 0.0
     else:
@@ -289,16 +330,18 @@ def loop_analysis(ctrl: LADRC, plant: LTIPlant, omega=None) -> LoopAnalysis:
     im = np.imag(L)
     pc = np.flatnonzero((im[:-1] * im[1:] <= 0) & (np.real(L[:-1]) < 0))
     if pc.size:
-        wpcs = [refine(lambda w: np.imag(np.prod(at(w))), i) for i in pc]
-        gms = [1.0 / abs(np.prod(at(w))) for w in wpcs]
+        wpcs = [refine(lambda w: np.imag(L_of(w)), i) for i in pc]
+        gms = [1.0 / abs(L_of(np.array([w]))[0]) for w in wpcs]
         j = int(np.argmin(gms))
         gm, wpc = gms[j], wpcs[j]
     else:
         gm, wpc = np.inf, np.nan
+    Ms = peak(lambda w: 1.0 / (1.0 + L_of(w)), np.abs(S))
+    Mt = peak(lambda w: L_of(w) / (1.0 + L_of(w)), np.abs(T))
+    noise = peak(lambda w: at(w)[1] / (1.0 + L_of(w)), np.abs(C * S))
     below = np.flatnonzero(np.abs(T) < 1 / np.sqrt(2))
     bw = float(omega[below[0]]) if below.size else np.inf
     return LoopAnalysis(stable=stable, poles=poles, gain_margin=float(gm),
                         phase_margin=float(pm), delay_margin=float(delay_margin),
                         w_gain_crossover=float(wgc), w_phase_crossover=float(wpc),
-                        Ms=float(np.abs(S).max()), Mt=float(np.abs(T).max()), bandwidth=bw,
-                        noise_to_control=float(np.abs(C * S).max()), omega=omega, L=L)
+                        Ms=Ms, Mt=Mt, bandwidth=bw, noise_to_control=noise, omega=omega, L=L)

@@ -96,6 +96,16 @@ def run(args) -> int:
     if f["diverged_runs"] == problem.S:
         print(f"jadrc: error: {_all_diverged_hint(spec, res, problem)}", file=sys.stderr)
         return EXIT_FAILED
+    unmet = {k: c for k, c in f.get("constraints", {}).items() if not c["met"]}
+    if unmet:
+        what = "; ".join(
+            f"{k} {'<=' if c['sense'] == 'max' else '>='} {c['bound']:g} "
+            f"(reached {'none' if c['value'] is None else format(c['value'], '.4g')})"
+            for k, c in unmet.items())
+        print(f"jadrc: error: [tune.robustness] not met: {what}; the least-violating point is "
+              f"kept in {args.out}/. Relax the bound, widen [tune.bounds] or add starts "
+              "(tune.multi_start)", file=sys.stderr)
+        return EXIT_FAILED
     return 0
 
 

@@ -30,7 +30,14 @@ def build_parser():
     from ..apps.gyro import tune as gt
     from ..config.spec import describe_schema
     from ..sweep.config import GRID_KEYS, RANDOM_KEYS, SWEEP_KEYS
-    from ..tune.config import BASELINE_KEYS, COST_KEYS, ROBUST_KEYS, TUNE_KEYS, VARY_KEYS
+    from ..tune.config import (
+        BASELINE_KEYS,
+        COST_KEYS,
+        ROBUST_KEYS,
+        ROBUSTNESS_KEYS,
+        TUNE_KEYS,
+        VARY_KEYS,
+    )
     from . import autotune, identify, simulate, sweep
 
     p = _Parser(prog="jadrc", description="Differentiable active disturbance rejection control "
@@ -59,6 +66,7 @@ def build_parser():
         format_keys("[tune.robust]", ROBUST_KEYS),
         format_keys("[tune.robust.vary.<plant parameter>]", VARY_KEYS),
         format_keys("[tune.baselines]", BASELINE_KEYS),
+        format_keys("[tune.robustness]  (enforced, worst case over the batch)", ROBUSTNESS_KEYS),
         "Outputs in --out: result.json, report.md, loss.png, responses.png, tradeoff.png,",
         "robustness.png (Ms, margins and noise gain of every point are in result.json).",
         "A spec with a [gyro] table tunes the MEMS gyroscope's rate estimator instead",
@@ -69,7 +77,8 @@ def build_parser():
         format_keys("[gyro.estimator]  (default: the dissertation's estimator)", gt.EST_KEYS),
         format_keys(f"[tune]  (params: any of {', '.join(gt.PARAMS)}; [tune.bounds] name = "
                     "[low, high])", gt.TUNE_KEYS),
-        "Exit codes: 0 ok, 2 bad input, 4 every run of the result diverged (no usable tuning),",
+        "Exit codes: 0 ok, 2 bad input, 4 no usable tuning (every run of the result diverged, or a",
+        "[tune.robustness] constraint not met: the least-violating point is written),",
         "130 interrupted (best result so far written; beside, as result.interrupted.json etc.,",
         "when --out holds a complete earlier result)."])
     a = sub.add_parser(

@@ -64,8 +64,27 @@ def tune_report_md(spec, res, problem) -> str:
                      f"{h['tracking']:.5g}, noise-induced control {res.final['noise']:.4g} vs "
                      f"{h['noise']:.4g}: {verdict}.")
     lines += robustness_md(rows)
+    lines += constraints_md(rows)
     lines += ["", "Figures: loss.png, responses.png, tradeoff.png, robustness.png.", ""]
     return "\n".join(lines)
+
+
+def constraints_md(rows) -> list:
+    """The ``[tune.robustness]`` constraints at every point: bound, worst case, met."""
+    have = [(name, d["constraints"]) for name, d, *_ in rows if d.get("constraints")]
+    if not have:
+        return []
+    names = list(have[0][1])
+    head = " | ".join(f"{n} {'<=' if have[0][1][n]['sense'] == 'max' else '>='} "
+                      f"{have[0][1][n]['bound']:g}" for n in names)
+    out = ["", "Constraints [tune.robustness] (worst case over the plant batch; enforced: the "
+           "final point meets them or the run exits 4):", "",
+           f"| method | {head} |", "|---" * (len(names) + 1) + "|"]
+    for name, c in have:
+        cells = " | ".join(("none" if c[n]["value"] is None else f"{c[n]['value']:.4g}")
+                           + ("" if c[n]["met"] else " NOT MET") for n in names)
+        out.append(f"| {name} | {cells} |")
+    return out
 
 
 def _num(v, fmt):

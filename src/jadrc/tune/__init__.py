@@ -9,6 +9,7 @@ from .autotune import autotune as autotune
 from .config import BASELINE_KEYS as BASELINE_KEYS
 from .config import COST_KEYS as COST_KEYS
 from .config import ROBUST_KEYS as ROBUST_KEYS
+from .config import ROBUSTNESS_KEYS as ROBUSTNESS_KEYS
 from .config import TUNE_KEYS as TUNE_KEYS
 from .config import VARY_KEYS as VARY_KEYS
 from .config import BaselineConfig as BaselineConfig
@@ -21,4 +22,4 @@ from .result import TuneResult as TuneResult
 
 __all__ = ["autotune", "Problem", "TuneResult", "TuneConfig", "CostConfig", "RobustConfig",
            "BaselineConfig", "parse_tune_table", "TUNE_KEYS", "COST_KEYS", "ROBUST_KEYS",
-           "VARY_KEYS", "BASELINE_KEYS"]
+           "VARY_KEYS", "BASELINE_KEYS", "ROBUSTNESS_KEYS"]

@@ -75,6 +75,9 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
         except KeyboardInterrupt:
             interrupted = True
     add_robustness(problem, [initial, final, *base.values()])
+    if problem.robustness is not None:  # the constraints, exactly, at every reported point
+        for e in [initial, final, *base.values()]:
+            e["constraints"] = problem.robustness.report(problem.z_of(e["params"]))
     return TuneResult(names=problem.names, initial=initial, final=final, baselines=base,
                       history=tr.history, simulations=tr.sims,
                       wall_s=time.perf_counter() - t_start, interrupted=interrupted,

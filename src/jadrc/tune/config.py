@@ -79,6 +79,32 @@ class BaselineConfig:
 
 
 @dataclass(frozen=True)
+class RobustnessConfig:
+    """``[tune.robustness]``: loop-robustness constraints, enforced (worst case over the plant
+    batch, each plant linearized at the final reference's equilibrium).  None: not imposed."""
+
+    ms: float | None = key(POS, None, "upper bound on the sensitivity peak Ms (> 1; 1.4-2 usual)")
+    mt: float | None = key(POS, None, "upper bound on the complementary sensitivity peak Mt")
+    gain_margin: float | None = key(POS, None, "lower bound on the gain margin (factor > 1)")
+    phase_margin: float | None = key(POS, None, "lower bound on the phase margin, degrees")
+    delay_margin: float | None = key(POS, None, "lower bound on the delay margin, seconds")
+    noise_gain: float | None = key(POS, None, "upper bound on the peak |C S| (noise to control)")
+    penalty: float | None = key(POS, None, "exact-penalty weight per unit relative violation "
+                                "(default: 10 x tune.cost.diverged_penalty)")
+    tolerance: float = key(POS, 1e-3, "relative violation still counted as met")
+
+    @property
+    def active(self) -> dict:
+        """``{name: bound}`` of the imposed constraints."""
+        return {k: getattr(self, k) for k in ROBUSTNESS_NAMES if getattr(self, k) is not None}
+
+
+#: the constraint names of [tune.robustness], with their sense
+ROBUSTNESS_NAMES = {"ms": "max", "mt": "max", "noise_gain": "max", "gain_margin": "min",
+                    "phase_margin": "min", "delay_margin": "min"}
+
+
+@dataclass(frozen=True)
 class TuneConfig:
     """``[tune]``: the tuned parameters, their bounds and start, the ratio constraints
     ``(num, den, k)`` meaning ``num >= k den``, the optimizer settings and the sub-tables."""
@@ -105,9 +131,11 @@ class TuneConfig:
     cost: CostConfig = field(default_factory=CostConfig)
     robust: RobustConfig = field(default_factory=RobustConfig)
     baselines: BaselineConfig = field(default_factory=BaselineConfig)
+    robustness: RobustnessConfig = field(default_factory=RobustnessConfig)
 
 
 TUNE_KEYS = keys_of(TuneConfig)
+ROBUSTNESS_KEYS = keys_of(RobustnessConfig)
 COST_KEYS = keys_of(CostConfig)
 ROBUST_KEYS = keys_of(RobustConfig)
 VARY_KEYS = DIST_KEYS
@@ -119,7 +147,7 @@ def parse_tune_table(data, *, plant, controller, has_noise) -> TuneConfig:
     parameters ``tune.robust.vary`` may vary: its scalar leaves)."""
     if not isinstance(data, dict):
         raise SpecError("tune: must be a table")
-    sub = ("bounds", "init", "constraints", "cost", "robust", "baselines")
+    sub = ("bounds", "init", "constraints", "cost", "robust", "baselines", "robustness")
     raw = {k: v for k, v in data.items() if k not in sub}
     if "params" not in raw:
         raise SpecError("tune.params: required, e.g. params = [\"wc\", \"wo\"]")
@@ -148,7 +176,24 @@ def parse_tune_table(data, *, plant, controller, has_noise) -> TuneConfig:
         cost = dataclasses.replace(cost, noise_weight=0.0)  # no noise: nothing to penalize
     return TuneConfig(params=names, bounds=bounds, init=init, constraints=cons, cost=cost,
                       robust=_robust(data.get("robust", {}), plant),
-                      baselines=_baselines(data.get("baselines", {}), names), **kw)
+                      baselines=_baselines(data.get("baselines", {}), names),
+                      robustness=_robustness(data.get("robustness", {})), **kw)
+
+
+def _robustness(data) -> RobustnessConfig:
+    rc = RobustnessConfig(**check_table("tune.robustness", data, ROBUSTNESS_KEYS))
+    if rc.ms is not None and rc.ms <= 1:
+        raise SpecError(f"tune.robustness.ms: must be > 1 (|S| >= 1 at some frequency for "
+                        f"every loop), got {rc.ms}")
+    if rc.mt is not None and rc.mt < 1:
+        raise SpecError(f"tune.robustness.mt: must be >= 1, got {rc.mt}")
+    if rc.gain_margin is not None and rc.gain_margin <= 1:
+        raise SpecError(f"tune.robustness.gain_margin: must be a factor > 1, got "
+                        f"{rc.gain_margin}")
+    if rc.phase_margin is not None and rc.phase_margin >= 90:
+        raise SpecError(f"tune.robustness.phase_margin: must be in (0, 90) degrees, got "
+                        f"{rc.phase_margin}")
+    return rc
 
 
 def _init_and_bounds(data, names, controller):

@@ -90,6 +90,11 @@ class Problem:
             kw.pop("noise")  # noise not penalized: tune on the noise-free loop
         self.sim_kwargs = kw
         self.sims_per_eval = self.S * (2 if self.twin else 1)
+        self.robustness = None
+        if cfg.robustness.active:
+            from .robustness import RobustnessConstraints
+
+            self.robustness = RobustnessConstraints(self)
         self._value_batch = jax.jit(jax.vmap(self._objective))
         if cfg.mode == "forward":
             self._grad_fn = self._value_and_grad_fwd
@@ -144,6 +149,10 @@ class Problem:
             h2 = noise_to_control_variance(self.controller(theta)) * sigma2
             J = J + self.cfg.cost.h2_weight * h2
             aux["h2"] = h2
+        if self.robustness is not None:
+            pen, g = self.robustness.penalty(z)
+            J = J + pen
+            aux["robust_g"] = g
         aux = dict(aux, costs=costs)
         return J, aux
 
@@ -210,4 +219,6 @@ def summarize_aux(aux):
            "diverged": int(np.sum(aux["diverged"])), "effort": float(np.mean(aux["effort"]))}
     if "h2" in aux:
         out["h2"] = float(aux["h2"])
+    if "robust_g" in aux:  # the worst relative violation of [tune.robustness] (0: all met)
+        out["violation"] = float(max(0.0, float(np.max(np.asarray(aux["robust_g"])))))
     return out

@@ -44,8 +44,16 @@ class Tracker:
         self.history = []
         self.evaluated = []
 
+    def _rank(self, J, summ):
+        """Feasible (every [tune.robustness] constraint met within its tolerance) before
+        infeasible; among infeasible points the least violating; then the cost."""
+        rc = getattr(self.problem, "robustness", None)
+        v = summ.get("violation", 0.0)
+        bad = rc is not None and v > rc.tolerance
+        return (bad, v if bad else 0.0, J)
+
     def offer(self, J, z, summ):
-        if self.best is None or J < self.best[0]:
+        if self.best is None or self._rank(J, summ) < self._rank(self.best[0], self.best[2]):
             self.best = (J, z, summ)
 
     def record(self, si, z, J, summ):

@@ -47,7 +47,8 @@ def write_tuning(out, spec, res, problem, *, figures: bool = True, tag: str = ""
         if loops:
             fig = plotting.plot_robustness(loops, title="robustness (nominal plant"
                                            + (", linearized)" if res.final["robustness"]
-                                              .get("linearized") else ")"))
+                                              .get("linearized") else ")"),
+                                           ms_bound=problem.cfg.robustness.ms or 2.0)
             files.atomic_savefig(fig, out / named("robustness.png"), dpi=110)
     files.atomic_write_text(out / named("report.md"), tune_report_md(spec, res, problem))
 

@@ -1,0 +1,158 @@
+"""Loop-robustness constraints of ``[tune.robustness]`` inside the tuning objective.
+
+Each constraint becomes a relative violation ``g`` (``g <= 0``: met): ``Ms / ms - 1`` for an
+upper bound, ``1 - GM / gain_margin`` for a lower one, worst case over the plant batch (each
+plant linearized at the equilibrium of the scenario's final reference; LTI plants exactly, a
+dead time as ``z^-d``).  An unstable loop violates every constraint by ``1 + (spectral radius of
+its closed-loop poles - 1)``, which still points the way back to stability.
+
+The values come from the exact float64 analysis on the host
+(:func:`jadrc.analysis.loop_from_polynomials`, ``jax.pure_callback``) whatever the JAX default;
+their derivatives are central differences of that host function in the tuner's (log)
+coordinates (``jax.custom_jvp``, so forward and reverse mode, ``jit`` and ``vmap`` work).  The
+exact max over the frequency grid is differentiable wherever its peak is unique, which is where
+a finite difference of it is right.
+
+**Why an exact penalty.**  The objective gains ``rho * sum(max(0, g) + max(0, g)^2)``: with
+``rho`` above the largest improvement of the cost a violation can buy, the minimizers of the
+penalized cost are the constrained minimizers (exact penalty), and it works unchanged with both
+optimizers (L-BFGS's line search, Adam's projected steps).  Enforcement does not rest on ``rho``:
+the tracker keeps the best point that meets every constraint (within ``tolerance``); where none
+does, the least-violating one, and the run says which constraint it could not meet.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .config import ROBUSTNESS_NAMES
+
+__all__ = ["RobustnessConstraints"]
+
+
+class RobustnessConstraints:
+    """The constraints of a :class:`~jadrc.tune.Problem` (``g(z)``, differentiable)."""
+
+    def __init__(self, problem):
+        from ..analysis.linear import plant_polynomials
+        from ..analysis.robustness import linearize
+        from .result import operating_reference
+
+        rc = problem.cfg.robustness
+        self.active = rc.active
+        self.names = list(self.active)
+        self.tolerance = rc.tolerance
+        self.rho = rc.penalty if rc.penalty is not None else 10.0 * \
+            problem.cfg.cost.diverged_penalty
+        self.problem = problem
+        self.dt = problem.spec.controller.dt
+        r_op = operating_reference(problem.spec)
+        self.plants = []
+        for i in range(problem.S):
+            plant = jax.tree.map(lambda a, i=i: a[i] if isinstance(a, jax.Array) and a.ndim
+                                 else a, problem.plants)
+            try:
+                lti, _, _ = linearize(plant, r_op)
+                self.plants.append(plant_polynomials(lti, self.dt))
+            except (ValueError, AttributeError, TypeError) as e:
+                raise ValueError(f"tune.robustness: the loop of plant {i} of the batch cannot "
+                                 f"be analysed ({e})") from None
+        self.h = 1e-5  # central-difference step in the tuner's log coordinates
+        k, p = len(self.names), len(problem.names)
+
+        @jax.custom_jvp
+        def g(z):
+            return jax.pure_callback(self._host_g, jax.ShapeDtypeStruct((k,), z.dtype), z,
+                                     vmap_method="sequential")
+
+        @g.defjvp
+        def g_jvp(primals, tangents):
+            (z,), (t,) = primals, tangents
+            J = jax.pure_callback(self._host_jac, jax.ShapeDtypeStruct((k, p), z.dtype), z,
+                                  vmap_method="sequential")
+            return g(z), J @ t
+
+        self.g = g
+
+    # -- host side (float64)
+    def measures(self, z) -> list[dict]:
+        """Per plant of the batch: ``{name: value}`` of every constraint's quantity, and
+        ``stable`` / ``radius`` (the largest closed-loop pole modulus or real part)."""
+        from .._params import set_params
+        from ..analysis.linear import controller_polynomials, loop_from_polynomials
+        from ..analysis.robustness import _to64
+
+        theta = np.exp(np.asarray(z, dtype=np.float64))
+        with jax.enable_x64(True):  # float64 leaves: a float32 theta would spoil the differences
+            ctrl = set_params(_to64(self.problem.spec.controller), self.problem.names,
+                              list(theta))
+            (nc, dc), _ = controller_polynomials(ctrl)
+            wc, wo = (float(np.ravel(np.asarray(getattr(ctrl, n)))[0]) for n in ("wc", "wo"))
+        out = []
+        for npl, dpl in self.plants:
+            la = loop_from_polynomials(nc, dc, npl, dpl, self.dt, wc=wc, wo=wo)
+            poles = np.asarray(la.poles)
+            radius = float(np.max(np.abs(poles))) if self.dt is not None else float(
+                np.max(poles.real))
+            out.append({"ms": la.Ms, "mt": la.Mt, "noise_gain": la.noise_to_control,
+                        "gain_margin": la.gain_margin, "phase_margin": la.phase_margin,
+                        "delay_margin": la.delay_margin, "stable": la.stable,
+                        "radius": radius})
+        return out
+
+    def violations(self, z) -> np.ndarray:
+        """``g`` per constraint, worst case over the batch (``<= 0``: met)."""
+        g = np.full(len(self.names), -np.inf)
+        for m in self.measures(z):
+            for i, n in enumerate(self.names):
+                bound = self.active[n]
+                if not m["stable"]:
+                    excess = m["radius"] - (1.0 if self.dt is not None else 0.0)
+                    v = 1.0 + max(excess, 0.0)
+                else:
+                    q = m[n]
+                    if ROBUSTNESS_NAMES[n] == "max":
+                        v = q / bound - 1.0
+                    else:  # a margin that does not exist (no crossover) is infinite: met
+                        v = -1.0 if not math.isfinite(q) else 1.0 - q / bound
+                g[i] = max(g[i], v)
+        return g
+
+    def _host_g(self, z):
+        dtype = np.asarray(z).dtype
+        return self.violations(np.asarray(z, dtype=np.float64)).astype(dtype)
+
+    def _host_jac(self, z):
+        dtype = np.asarray(z).dtype
+        z = np.asarray(z, dtype=np.float64)
+        J = np.zeros((len(self.names), z.size))
+        for j in range(z.size):
+            e = np.zeros(z.size)
+            e[j] = self.h
+            J[:, j] = (self.violations(z + e) - self.violations(z - e)) / (2 * self.h)
+        return np.where(np.isfinite(J), J, 0.0).astype(dtype)
+
+    # -- in the objective
+    def penalty(self, z):
+        """``(rho * sum(max(0, g) + max(0, g)^2), g)`` for the objective."""
+        g = self.g(z)
+        v = jnp.maximum(g, 0.0)
+        return self.rho * jnp.sum(v + v**2), g
+
+    def report(self, z) -> dict:
+        """``{name: {bound, value (worst case), met}}`` at ``z`` (host, exact)."""
+        ms = self.measures(z)
+        g = self.violations(z)
+        out = {}
+        for i, n in enumerate(self.names):
+            vals = [m[n] for m in ms]
+            worst = max(vals) if ROBUSTNESS_NAMES[n] == "max" else min(vals)
+            out[n] = {"bound": self.active[n], "sense": ROBUSTNESS_NAMES[n],
+                      "value": float(worst) if math.isfinite(worst) else None,
+                      "stable": all(m["stable"] for m in ms),
+                      "met": bool(g[i] <= self.tolerance)}
+        return out
