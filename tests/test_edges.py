@@ -157,8 +157,6 @@ BAD_SPECS = [
     (("tune", "cost", "noise_weight"), -1.0, "tune.cost.noise_weight: must be a finite number"),
     (("tune", "cost", "loop_weights"), [-1.0], "tune.cost.loop_weights: must be >= 0"),
     (("scenario", "window"), [50.0, 60.0], "does not overlap the run"),
-    (("scenario", "reference", "t0"), 100.0, "scenario.reference.t0: 100 s is not before the end"),
-    (("scenario", "disturbance", "delay"), 8.0, "scenario.disturbance.delay: 8 s is not before"),
     (("description",), 3, "description: must be a string"),
 ]
 

@@ -120,14 +120,6 @@ def parse_spec(data: dict, source: str = "<spec>", *, tables=("tune", "sweep")) 
         else _signals.Constant(0.0)
     if "disturbance" in sc:
         kw["disturbance"] = parse_signal("scenario.disturbance", sc["disturbance"])
-    for part in ("reference", "disturbance"):
-        tbl = sc.get(part, {})
-        for k in ("t0", "delay"):
-            v = tbl.get(k) if isinstance(tbl, dict) else None
-            if isinstance(v, (int, float)) and v >= s["t_final"]:
-                raise SpecError(f"scenario.{part}.{k}: {v:g} s is not before the end of the run "
-                                f"(scenario.t_final = {s['t_final']:g} s): the run would never "
-                                f"see the {part}")
     if "noise" in sc:
         n = check_table("scenario.noise", sc["noise"], NOISE_KEYS)
         if len(n) != 1:
