@@ -127,12 +127,18 @@ def test_interrupted_autotune_never_overwrites_a_complete_result(tmp_path):
     assert not _strict(out / "result.json")["interrupted"]
     env = dict(os.environ, JAX_PLATFORMS="cpu")
 
+    # the child installs Python's own SIGINT handler (a pytest worker may ignore SIGINT, and
+    # the child would inherit that); no preexec_fn: forking a multithreaded JAX process and
+    # running Python before exec can deadlock
+    boot = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler);"
+            " sys.argv = ['jadrc'] + sys.argv[1:]; runpy.run_module('jadrc.cli', "
+            "run_name='__main__')")
+
     def interrupt(wait_for):
         proc = subprocess.Popen(
-            [sys.executable, "-m", "jadrc.cli", "autotune", str(spec), "--out", str(out),
+            [sys.executable, "-c", boot, "autotune", str(spec), "--out", str(out),
              "--iterations", "200"], cwd=tmp_path,
-            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         while True:  # the start line (spec parsed), or a progress line (iterating)
             line = proc.stderr.readline()
             assert line, "the command ended before the interrupt"

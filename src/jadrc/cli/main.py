@@ -173,6 +173,21 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("jadrc: interrupted", file=sys.stderr)
         return 130
+    except Exception as e:  # an interrupt that a library wrapped (e.g. inside a compilation)
+        if _interrupted(e):
+            print("jadrc: interrupted", file=sys.stderr)
+            return 130
+        raise
+
+
+def _interrupted(e: BaseException) -> bool:
+    seen = set()
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
 
 
 if __name__ == "__main__":  # pragma: no cover
