@@ -373,3 +373,24 @@ def test_estimator_filter_matches_its_transfer_function(x64):
                     H *= (s * s + w2**2) / (s * s + b * s + w2**2)
                 # the ZOH input adds a half-sample delay: |H| is unchanged, the depth is ~1e-5
                 assert abs(np.hypot(*c) - abs(H)) < (2e-5 if x64 else 2e-4), (notch, w)
+
+
+def test_diverged_run_errors_are_worst_and_gradients_finite():
+    """Issue 17: a diverged gyro run never scores better than a healthy one, and the gradient
+    through a diverging run is finite (the guarded step, as in jadrc.sim)."""
+    plant = MEMSGyro()
+    good = _run(plant, t_final=T).metrics
+    bad_ctrl = gyro.dissertation_controller(DT, b0=-0.8338 / 2e-9, u_limit=None)
+    bad = _run(plant, controller=bad_ctrl, t_final=T).metrics
+    assert bool(bad.diverged) and not bool(good.diverged)
+    for name in ("drive_amp_err", "drive_track_err", "sense_peak", "sense_rms",
+                 "rate_peak_err", "rate_rms_err"):
+        assert float(getattr(bad, name)) > float(getattr(good, name)), name
+
+    def J(log_wo):
+        c = eqx.tree_at(lambda c: c.wo, bad_ctrl, jnp.stack([bad_ctrl.wo[0], jnp.exp(log_wo)]))
+        m = gyro.simulate_gyro(plant, c, None, t_final=T).metrics
+        return m.rate_rms_err + m.sense_rms
+
+    g = jax.grad(J)(jnp.log(2e7))
+    assert np.isfinite(float(g)) and float(g) == 0.0  # the penalty is constant in the tuning

@@ -9,6 +9,7 @@ import jax
 import numpy as np
 import pytest
 
+import jadrc
 from jadrc import cli
 from jadrc.config.spec import SpecError, default_spec_text, parse_spec
 from jadrc.tune import Problem, autotune
@@ -249,3 +250,28 @@ def test_loop_weights_scale_the_tracking_cost():
     base["tune"]["cost"]["loop_weights"] = [1.0, 2.0]
     with pytest.raises(SpecError, match="loop_weights: must have 1 value"):
         parse_spec(base)
+
+
+def test_noise_measure_is_the_mean_over_fixed_noise_keys():
+    """One noise draw must not decide the result: with noise_keys = K the measure is the mean
+    of K fixed realizations (the same for every candidate)."""
+    data = _short_default()
+    data["scenario"]["t_final"] = 3.0
+    data["tune"]["cost"]["noise_keys"] = 4
+    spec = parse_spec(data)
+    p = Problem(spec)
+    assert p.sims_per_eval == 8
+    z = np.log([4.5, 20.0])
+    J, summ = p.value(z)
+    kw = {k: v for k, v in spec.sim_kwargs.items() if k != "key"}
+    ctrl = p.controller(np.exp(z))
+    one = [float(jadrc.simulate(spec.plant, ctrl, key=k, save="metrics", noise_twin=True,
+                                **kw).metrics.u_noise_var[0])
+           for k in jax.random.split(p.keys[0], 4)]
+    assert summ["noise"] == pytest.approx(np.mean(one), rel=1e-9)
+    assert np.std(one) > 0.05 * np.mean(one)  # the draws differ: the mean is not one of them
+    assert p.value(z)[0] == J  # fixed keys: the same value again
+    with pytest.raises(SpecError, match=r"tune\.cost\.noise_keys"):
+        bad = _short_default()
+        bad["tune"]["cost"]["noise_keys"] = 0
+        parse_spec(bad)

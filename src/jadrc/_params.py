@@ -1,7 +1,8 @@
 """Named access to the tunable leaves of a controller or plant pytree.
 
 A scalar array field ``wc`` is addressed as ``"wc"``; a vector field (one value per loop of a
-:class:`jadrc.DDC`) as ``"wc.1"``, ``"wc.2"``, ... (1-based).  Setting values rebuilds the
+:class:`jadrc.DDC`) as ``"wc.1"``, ``"wc.2"``, ... (1-based); a matrix entry as ``"A.1.2"``
+(row 1, column 2).  Setting values rebuilds the
 pytree with ``eqx.tree_at`` (works on traced values: no recompilation, gradients flow).
 """
 
@@ -25,15 +26,19 @@ def param_names(obj):
             out.append(f)
         elif v.ndim == 1:
             out += [f"{f}.{i + 1}" for i in range(v.shape[0])]
+        elif v.ndim == 2:  # matrices (an LTI plant's A, B, C, E): row.column, 1-based
+            out += [f"{f}.{i + 1}.{j + 1}" for i in range(v.shape[0]) for j in range(v.shape[1])]
     return out
 
 
 def _split(name):
-    if "." in name:
-        field, idx = name.rsplit(".", 1)
-        if idx.isdigit():
-            return field, int(idx) - 1
-    return name, None
+    """``"wc"`` -> ``("wc", None)``; ``"wc.2"`` -> ``("wc", (1,))``; ``"A.1.2"`` ->
+    ``("A", (0, 1))``."""
+    parts = name.split(".")
+    idx = []
+    while len(parts) > 1 and parts[-1].isdigit():
+        idx.insert(0, int(parts.pop()) - 1)
+    return ".".join(parts), (tuple(idx) if idx else None)
 
 
 def get_param(obj, name):

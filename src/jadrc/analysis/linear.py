@@ -81,14 +81,19 @@ def _concrete(tree) -> bool:
     return not any(isinstance(a, jax.core.Tracer) for a in jax.tree.leaves(tree))
 
 
+def to_float64(tree):
+    """``tree`` with every floating array leaf cast to float64 (call inside
+    ``jax.enable_x64(True)``; other leaves unchanged)."""
+    return jax.tree.map(lambda a: jnp.asarray(a, jnp.float64) if isinstance(a, jax.Array)
+                        and jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
+
+
 def _in_float64(fn, *objs):
     """``fn(*objs)`` evaluated in float64 on the host (numpy results), whatever the JAX default:
     the polynomial coefficients of a loop are differences of large products (cancellation), and
     float32 loses whole digits (C's constant of order 2, wc = 4.5, wo = 20: 5.7 % off)."""
     with jax.enable_x64(True):
-        objs64 = jax.tree.map(
-            lambda a: jnp.asarray(a, jnp.float64) if isinstance(a, jax.Array) and jnp.issubdtype(
-                a.dtype, jnp.floating) else a, objs)
+        objs64 = to_float64(objs)
         out = _jitted(fn)(*objs64, jnp.float64)
         return jax.tree.map(lambda a: np.asarray(a, dtype=np.float64), out)
 
@@ -119,9 +124,13 @@ def controller_polynomials(ctrl: LADRC):
     Discrete (zoh or euler, any form): from the difference equation
     ``a(q) w = n_y(q) y + n_u(q) u`` of :func:`jadrc._linear.difference_equation`,
     ``C = -n_y / (a - n_u)`` and ``F = (k_1 / b0) a / (a - n_u)``, in powers of ``z``.
+    A delayed-input ESO (``input_delay``: it sees ``u_(k-d)``) puts ``q^d`` on ``n_u``.
     The error-based form is one-degree-of-freedom: ``F = C``.  Nonlinear options (fal, TD) have
     no transfer function and raise.
     """
+    if hasattr(ctrl, "transfer_polynomials"):  # e.g. jadrc.control.PID: its own closed form
+        return ctrl.transfer_polynomials() if _concrete(ctrl) else ctrl.transfer_polynomials(
+            jnp.result_type(float, ctrl.kp))
     if getattr(ctrl, "eso_fal_delta", None) is not None or \
             getattr(ctrl, "sef_fal_delta", None) is not None:
         raise ValueError("controller_polynomials needs a linear controller (no fal options)")
@@ -130,9 +139,6 @@ def controller_polynomials(ctrl: LADRC):
                          "build the controller without td_speed")
     if ctrl.model is not None:
         raise ValueError("controller_polynomials needs model=None")
-    if getattr(ctrl, "delay_steps", 0):
-        raise ValueError("controller_polynomials: the delayed-input ESO (input_delay > 0) is not "
-                         "supported yet; its transfer function would silently miss the delay")
     if _concrete(ctrl):
         return _in_float64(_controller_polynomials, ctrl)
     return _controller_polynomials(ctrl, jnp.result_type(float, ctrl.wo))
@@ -153,6 +159,11 @@ def _controller_polynomials(ctrl, dtype):
         num_f = (k1 / b0) * _linear.charpoly(ALC)
     else:
         a, ny, nu = _linear.difference_equation(ctrl, dtype)
+        d = getattr(ctrl, "delay_steps", 0)
+        if d:  # the delayed-input ESO sees u_(k-d): nu(q) q^d, all in powers of z^(N + d)
+            zeros = jnp.zeros((d,), dtype)
+            a, ny, nu = (jnp.concatenate([a, zeros]), jnp.concatenate([ny, zeros]),
+                         jnp.concatenate([zeros, nu]))
         den = a - nu
         num_c = -ny
         num_f = (k1 / b0) * a
@@ -177,8 +188,29 @@ def plant_polynomials(plant, dt=None):
     """``(num, den)`` of a SISO :class:`~jadrc.plants.LTIPlant` (input ``u`` to ``y``),
     continuous (``dt=None``) or ZOH-discretized with sample time ``dt``, coefficients highest
     power first: ``G = C (sI - A)^-1 B = [det(sI - A + B C) - det(sI - A)] / det(sI - A)``."""
-    from ..plants import InputDelay
+    from ..plants import InputDelay, ProcessPlant
 
+    if isinstance(plant, ProcessPlant):
+        # the rational part's ZOH, times the delay line's FIR sum_j h_j z^-j (the model the
+        # simulation steps: exact for whole samples, interpolated for a fractional dead time)
+        if dt is None:
+            if plant.line:
+                raise ValueError("plant_polynomials: a dead time has no rational continuous "
+                                 "transfer function; analyse the sampled loop (dt set)")
+            return plant_polynomials(plant.lti())
+        if plant.dt is not None and abs(plant.dt - dt) > 1e-12 * dt:
+            raise ValueError(f"plant_polynomials: the delay line runs at dt={plant.dt}, the "
+                             f"analysis at dt={dt}")
+        num, den = plant_polynomials(plant.lti(), dt)
+        if not plant.line:
+            return num, den
+        if _concrete(plant):
+            s = min(max(float(np.asarray(plant.dead_time)) / plant.dt, 0.0), plant.line)
+            h = np.maximum(0.0, 1.0 - np.abs(np.arange(plant.line + 1) - s))
+            return np.polymul(num, h), np.polymul(den, np.r_[1.0, np.zeros(plant.line)])
+        h = plant.delay_weights(jnp.result_type(num))
+        zl = jnp.zeros(plant.line + 1, den.dtype).at[0].set(1.0)
+        return jnp.convolve(num, h), jnp.convolve(den, zl)
     if isinstance(plant, InputDelay):
         # the sampled loop: the delay line is exactly z^-d (d whole samples at the line's dt)
         if dt is None:
@@ -258,8 +290,16 @@ def loop_analysis(ctrl: LADRC, plant: LTIPlant, omega=None) -> LoopAnalysis:
     dt = ctrl.dt
     (nc, dc), _ = controller_polynomials(ctrl)
     npl, dpl = plant_polynomials(plant, dt)
-    return loop_from_polynomials(nc, dc, npl, dpl, dt, wc=float(np.ravel(ctrl.wc)[0]),
-                                 wo=float(np.ravel(ctrl.wo)[0]), omega=omega)
+    wc, wo = frequency_scale(ctrl)
+    return loop_from_polynomials(nc, dc, npl, dpl, dt, wc=wc, wo=wo, omega=omega)
+
+
+def frequency_scale(ctrl) -> tuple[float, float]:
+    """``(low, high)`` rad/s that set the analysis grid: ``(wc, wo)`` of an LADRC, the
+    controller's own ``frequency_scale()`` otherwise."""
+    if hasattr(ctrl, "frequency_scale"):
+        return ctrl.frequency_scale()
+    return float(np.ravel(np.asarray(ctrl.wc))[0]), float(np.ravel(np.asarray(ctrl.wo))[0])
 
 
 def loop_from_polynomials(nc, dc, npl, dpl, dt, *, wc, wo, omega=None) -> LoopAnalysis:

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .linear import loop_analysis
+from .linear import loop_analysis, to_float64
 
 __all__ = ["linearize", "robustness", "analyse", "ROBUSTNESS_KEYS"]
 
@@ -26,26 +26,21 @@ ROBUSTNESS_KEYS = {"ms": "peak |S|", "mt": "peak |T|", "gain_margin": "factor",
                    "w_gain_crossover": "rad/s", "stable": "closed-loop poles"}
 
 
-def _to64(tree):
-    return jax.tree.map(lambda a: jnp.asarray(a, jnp.float64) if isinstance(a, jax.Array)
-                        and jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
-
-
 def linearize(plant, r: float = 0.0, *, iters: int = 50):
     """``(lti, x_op, u_op)``: the plant linearized at the equilibrium with output ``r`` (SISO;
     disturbance 0).  Raises ValueError when Newton finds no such equilibrium."""
-    from ..plants import InputDelay, LTIPlant
+    from ..plants import InputDelay, LTIPlant, ProcessPlant
 
+    if isinstance(plant, (LTIPlant, ProcessPlant)):
+        return plant, None, None
     if isinstance(plant, InputDelay):
         lti, x_op, u_op = linearize(plant.plant, r, iters=iters)
         return InputDelay(lti, plant.delay, plant.dt), x_op, u_op
-    if isinstance(plant, LTIPlant):
-        return plant, None, None
     if plant.n_inputs != 1 or plant.n_outputs != 1:
         raise ValueError(f"linearize: a SISO plant is needed, this one has {plant.n_inputs} "
                          f"inputs and {plant.n_outputs} outputs")
     with jax.enable_x64(True):
-        p = _to64(plant)
+        p = to_float64(plant)
         n, q = p.n_states, p.n_disturbances
         w0 = jnp.zeros((q,), jnp.float64)
 
@@ -91,12 +86,13 @@ def analyse(ctrl, plant, r_op: float = 0.0):
     ``{"available": False, "reason": ...}`` where the linear analysis does not apply (MIMO,
     nonlinear controller options, no equilibrium).  Margins that do not exist (the phase never
     crosses -180 deg) are None; a margin of an unstable loop is meaningless and also None."""
-    from ..plants import InputDelay
+    from ..plants import InputDelay, ProcessPlant
     from .linear import plant_polynomials
 
     try:
         lti, x_op, u_op = linearize(plant, r_op)
         inner = lti.plant if isinstance(lti, InputDelay) else lti
+        inner = inner.lti() if isinstance(inner, ProcessPlant) else inner
         num, _ = plant_polynomials(inner)
         if not np.any(np.abs(np.asarray(num)) > 1e-12):
             return None, {"available": False, "reason": "the linearization has no gain from u "

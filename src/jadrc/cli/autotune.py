@@ -91,6 +91,11 @@ def run(args) -> int:
           f"{' [interrupted]' if res.interrupted else ''}; wrote {where}")
     for k, b in res.baselines.items():
         print(f"  baseline {k:<16} objective {b['cost']:.6g}  ({b.get('simulations', '')} sims)")
+    for k, b in res.references.items():
+        ms = b.get("robustness", {}).get("ms")
+        print(f"  reference {k:<15} objective {b['cost']:.6g}  ({b.get('simulations', '')} sims"
+              f"{f', Ms {ms:.3g}' if ms is not None else ''}; "
+              + ", ".join(f"{n}={v:.4g}" for n, v in b["params"].items()) + ")")
     if res.interrupted:
         return 130
     if f["diverged_runs"] == problem.S:

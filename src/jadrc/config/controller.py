@@ -20,13 +20,17 @@ from .._schema import (
     check_table,
 )
 from ..analysis.design import wc_from_settling_time
-from ..control import DDC, FORMS, LADRC
+from ..control import DDC, FORMS, LADRC, PID
+from ..control.pid import ANTI_WINDUP, PID_FORMS
 from ._build import construct
 from .scenario import SCENARIO_KEYS
 
-__all__ = ["CONTROLLER_KEYS", "DDC_KEYS", "siso_controller", "ddc_controller"]
+__all__ = ["CONTROLLER_KEYS", "PID_KEYS", "DDC_KEYS", "siso_controller", "ddc_controller"]
+
+_TYPE = (Choice("ladrc", "pid"), "ladrc", "ladrc (default) or pid (the reference controller)")
 
 CONTROLLER_KEYS = {
+    "type": _TYPE,
     "order": (INT1, 2, "plant order n (the ESO has n + 1 states)"),
     "b0": (NUM, 1.0, "input gain estimate, nonzero"),
     "wc": (POS, None, "controller bandwidth, rad/s (this or settling_time required)"),
@@ -57,6 +61,27 @@ CONTROLLER_KEYS = {
                                  "plant's input_delay)"),
 }
 
+# [controller] with type = "pid": jadrc.control.PID (discrete)
+PID_KEYS = {
+    "type": _TYPE,
+    "kp": (POS, None, "proportional gain (required; > 0; K of the series form)"),
+    "ki": (NONNEG, 0.0, "integral gain, 1/s (parallel form)"),
+    "kd": (NONNEG, 0.0, "derivative gain, s (parallel form)"),
+    "form": (Choice(*PID_FORMS), "parallel", "parallel (kp, ki, kd) or series "
+                                             "K (1 + 1/(ti s)) (1 + td s) (kp, ti, td)"),
+    "ti": (POS, None, "integral time, s (series form)"),
+    "td": (NONNEG, None, "derivative time, s (series form)"),
+    "n_filter": (POS, 10.0, "derivative filter: T_f = kd / (kp n_filter)"),
+    "b": (NONNEG, 1.0, "setpoint weight of the proportional part"),
+    "c": (NONNEG, 0.0, "setpoint weight of the derivative part (0: derivative on y)"),
+    "u_min": (NUM, -math.inf, "lower control limit"),
+    "u_max": (NUM, math.inf, "upper control limit"),
+    "anti_windup": (Choice(*ANTI_WINDUP), "back_calculation", "integrator anti-windup"),
+    "tt": (POS, None, "back-calculation tracking time, s (default sqrt(ti td), ti for a PI)"),
+    "sign": (NUM, 1.0, "sign of the process gain: 1 or -1"),
+    "dt": (POS, 0.001, "sample time, s"),
+}
+
 # [controller] of a square MIMO plant: one LADRC loop per output (jadrc.DDC)
 DDC_KEYS = {
     "order": (INTS, 1, "loop orders n_i (one per loop; a number applies to every loop)"),
@@ -75,8 +100,16 @@ DDC_KEYS = {
 
 
 def siso_controller(data, plant):
-    """``(LADRC, dt)`` of the ``[controller]`` table of a SISO plant."""
-    c = check_table("controller", data["controller"], CONTROLLER_KEYS)
+    """``(LADRC or PID, dt)`` of the ``[controller]`` table of a SISO plant."""
+    raw = data["controller"]
+    if isinstance(raw, dict) and raw.get("type") == "pid":
+        c = check_table("controller", raw, PID_KEYS)
+        c.pop("type")
+        if "kp" not in c:
+            raise SpecError(f"controller.kp: required ({PID_KEYS['kp'][2]})")
+        return construct("controller", PID, **c), c["dt"]
+    c = check_table("controller", raw, CONTROLLER_KEYS)
+    c.pop("type")
     sc_raw = data.get("scenario", {})
     _bandwidths(c, sc_raw.get("settle_band", SCENARIO_KEYS["settle_band"][1])
                 if isinstance(sc_raw, dict) else 0.02)

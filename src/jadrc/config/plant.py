@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .._schema import BOOL, MATRIX, NONNEG, NUM, NUMLIST, POS, SpecError, check_table
-from ..plants import CSTR, LTIPlant, MotionStage, Nonlinear37, WoodBerry
+from ..plants import CSTR, LTIPlant, MotionStage, Nonlinear37, ProcessPlant, WoodBerry
 from ._build import construct
 
 __all__ = ["PLANT_KEYS", "INPUT_DELAY_KEY", "build_plant", "parse_plant"]
@@ -45,6 +45,19 @@ PLANT_KEYS = {
         ("A", 50.0, "heat transfer area, m^2"), ("MH", -140.0, "reaction enthalpy"),
         ("Vj", 0.2, "jacket volume, m^3"), ("rho_w", 998.0, "coolant density"),
         ("Cp_w", 4.181, "coolant heat capacity"), ("Tw", 290.0, "coolant inlet temperature, K"))},
+    "process": {
+        "K": (NUM, 1.0, "static gain (nonzero; output units per input unit, or per second "
+                        "for an integrating process)"),
+        "tau": (NUMLIST, [1.0], "lag time constants, s (one or more, each > 0)"),
+        "tz": (NUM, 0.0, "zero time constant, s: numerator (1 + tz s); tz < 0 is a "
+                         "non-minimum-phase zero"),
+        "dead_time": (NONNEG, 0.0, "dead time, s (any value: a fractional delay in the "
+                                   "sampled loop)"),
+        "max_dead_time": (NONNEG, None, "the delay line's length, s (default dead_time; "
+                                        "set it to the largest dead_time a sweep or robust "
+                                        "batch uses)"),
+        "integrating": (BOOL, False, "an integrator in series (G(s) / s)"),
+    },
     "lti": {
         "num": (NUMLIST, None, "SISO transfer function numerator, highest power first"),
         "den": (NUMLIST, None, "SISO transfer function denominator, highest power first"),
@@ -71,6 +84,8 @@ def build_plant(kind: str, params: dict, dt=None):
         return WoodBerry(**kw, delays=delays, dt=dt if delays else None)
     if kind == "cstr":
         return CSTR(**params)
+    if kind == "process":
+        return ProcessPlant(**params, dt=dt)
     if "num" in params:
         return LTIPlant.from_tf(num=params["num"], den=params["den"])
     return LTIPlant(A=params["A"], B=params["B"], C=params["C"], E=params.get("E"))

@@ -12,6 +12,9 @@ from .eso import ESO as ESO
 from .ladrc import FORMS as FORMS
 from .ladrc import LADRC as LADRC
 from .ladrc import LADRCState as LADRCState
+from .pid import PID as PID
+from .pid import PIDState as PIDState
 
-__all__ = ["AbstractController", "LADRC", "LADRCState", "FORMS", "ESO", "DDC", "DMC",
+__all__ = ["AbstractController", "LADRC", "LADRCState", "PID", "PIDState", "FORMS", "ESO",
+           "DDC", "DMC",
            "dmc_gain", "relative_gains", "gains", "han"]

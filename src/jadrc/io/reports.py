@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["metrics_dict", "tune_report_md", "rate_report_md", "robustness_md"]
+__all__ = ["metrics_dict", "tune_report_md", "rate_report_md", "robustness_md", "pid_md"]
 
 
 def metrics_dict(metrics):
@@ -63,8 +63,10 @@ def tune_report_md(spec, res, problem) -> str:
         lines.append(f"Against the hand tuning: tracking {res.final['tracking']:.5g} vs "
                      f"{h['tracking']:.5g}, noise-induced control {res.final['noise']:.4g} vs "
                      f"{h['noise']:.4g}: {verdict}.")
-    lines += robustness_md(rows)
-    lines += constraints_md(rows)
+    refs = [(k, v) for k, v in getattr(res, "references", {}).items()]
+    lines += robustness_md(rows + [(k, v) for k, v in refs])
+    lines += constraints_md(rows + [(k, v) for k, v in refs])
+    lines += pid_md(res)
     lines += ["", "Figures: loss.png, responses.png, tradeoff.png, robustness.png.", ""]
     return "\n".join(lines)
 
@@ -84,6 +86,47 @@ def constraints_md(rows) -> list:
         cells = " | ".join(("none" if c[n]["value"] is None else f"{c[n]['value']:.4g}")
                            + ("" if c[n]["met"] else " NOT MET") for n in names)
         out.append(f"| {name} | {cells} |")
+    return out
+
+
+def pid_md(res) -> list:
+    """The PID references (SIMC and tuned PID) and the plain verdict against the tuned ADRC."""
+    refs = getattr(res, "references", {}) or {}
+    skipped = getattr(res, "references_skipped", {}) or {}
+    if not refs:
+        return ["", f"PID references: not run ({'; '.join(skipped.values())})."] if skipped \
+            else []
+    out = ["", "PID references on the same objective (scenario, plant batch, noise keys), with "
+           "the ADRC's limits and sample time:", "",
+           "| reference | kp | ki | kd | objective | tracking | Ms | gain margin | phase margin "
+           "(deg) | simulations |", "|---" * 10 + "|"]
+    for k, e in refs.items():
+        r = e.get("robustness", {})
+        ms = f"{r['ms']:.3g}" if r.get("available") else "n/a"
+        out.append(f"| {k} | {e['params']['kp']:.4g} | {e['params']['ki']:.4g} | "
+                   f"{e['params']['kd']:.4g} | {e['cost']:.6g} | {e['tracking']:.5g} | {ms} | "
+                   f"{_num(r.get('gain_margin'), '.3g')} | {_num(r.get('phase_margin'), '.3g')} "
+                   f"| {e.get('simulations', '')} |")
+    rule = refs.get("simc_pid", {}).get("simc")
+    if rule:
+        tau = ", ".join(f"{n} = {rule[n]:.4g} s" for n in ("tau1", "tau2") if rule[n])
+        out += ["", f"SIMC (Skogestad 2003, tau_c = theta): half-rule {rule['model']} model K = "
+                f"{rule['K']:.4g}, {tau + ', ' if tau else ''}theta = {rule['theta']:.4g} s "
+                f"(dt/2 included); {rule['form']} {rule['formulas']}: K_c = {rule['kc']:.4g}, "
+                f"T_i = {rule['ti']:.4g} s, T_d = {rule['td']:.4g} s."]
+    f = res.final
+    fr = f.get("robustness", {})
+    for k, e in refs.items():
+        er = e.get("robustness", {})
+        if not (fr.get("available") and er.get("available")):
+            continue
+        better = f["cost"] < e["cost"]
+        robust = fr["ms"] <= er["ms"] * (1 + 1e-3)
+        verdict = ("the tuned ADRC BEATS it" if better else "the tuned ADRC does NOT beat it")
+        verdict += (" at equal or better robustness" if robust
+                    else " but at a higher sensitivity peak")
+        out.append(f"Against {k}: objective {f['cost']:.6g} vs {e['cost']:.6g}, Ms "
+                   f"{fr['ms']:.3g} vs {er['ms']:.3g}: {verdict}.")
     return out
 
 

@@ -12,7 +12,8 @@ from .motion import MotionStage as MotionStage
 from .nonlinear import ChainPlant as ChainPlant
 from .nonlinear import Nonlinear37 as Nonlinear37
 from .nonlinear import Nonlinear37Model as Nonlinear37Model
+from .process import ProcessPlant as ProcessPlant
 
 __all__ = ["AbstractPlant", "AbstractSampledPlant", "Plant",
            "CSTR", "InputDelay", "LTIPlant", "MEMSGyro", "MotionStage", "ChainPlant",
-           "Nonlinear37", "Nonlinear37Model", "WoodBerry"]
+           "Nonlinear37", "Nonlinear37Model", "ProcessPlant", "WoodBerry"]

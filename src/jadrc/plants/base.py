@@ -64,6 +64,11 @@ class AbstractPlant(eqx.Module):
         """The addressable scalar parameters (``name`` or ``name.i``, 1-based)."""
         return param_names(self)
 
+    def param_bounds(self) -> dict:
+        """``{name: (low, high)}`` of parameters whose range the plant's structure fixes (e.g.
+        a dead time within its delay line); variations outside are refused (default: none)."""
+        return {}
+
     def with_params(self, names, values) -> AbstractPlant:
         """This plant with the parameters ``names`` set to ``values`` (traced values welcome:
         the one variation mechanism of tuning, sweeps and robust batches)."""

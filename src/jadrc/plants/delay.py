@@ -90,6 +90,9 @@ class InputDelay(AbstractSampledPlant):
         """The wrapped plant's parameters (the delay is structure)."""
         return self.plant.parameter_names()
 
+    def param_bounds(self):
+        return self.plant.param_bounds()
+
     def with_params(self, names, values):
         """The wrapped plant's parameters set (the delay line is unchanged)."""
         return eqx.tree_at(lambda o: o.plant, self, self.plant.with_params(names, values))

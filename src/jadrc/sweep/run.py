@@ -33,7 +33,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .._resources import check_fits
-from ..sim.closed_loop import simulate
+from ..sim.closed_loop import check_steps, simulate
 from .config import METRICS, SweepConfig
 from .variations import apply_variation, random_draws, variation_rows
 
@@ -86,7 +86,7 @@ def _batch_fn(spec, cfg, names):
     kw, _ = _sim_options(spec, cfg)
     t_final = kw["t_final"]
     dt = spec.controller.dt or kw["dt"]
-    t_end = (int(round(t_final / dt)) - 1) * dt
+    t_end = (check_steps(t_final, dt) - 1) * dt
 
     def one(row, key):
         parts = apply_variation(spec, names, row)
@@ -145,7 +145,7 @@ def result_bytes(spec, cfg: SweepConfig) -> int:
 def estimate(spec, cfg: SweepConfig) -> dict:
     """What a sweep will cost, before it runs: variations, plant-steps and result memory."""
     kw, twin = _sim_options(spec, cfg)
-    steps = int(round(kw["t_final"] / (spec.controller.dt or kw["dt"])))
+    steps = check_steps(kw["t_final"], spec.controller.dt or kw["dt"])
     return {"variations": cfg.size, "steps": steps,
             "plant_steps": cfg.size * steps * (2 if twin else 1),
             "result_bytes": result_bytes(spec, cfg)}
@@ -238,7 +238,7 @@ def run_sweep(spec, cfg: SweepConfig | None = None, *, chunk: int | None = None,
     leaves = [a[:N] for a in leaves]
     metrics_obj, unstable, settled = jax.tree.unflatten(treedef, leaves)
     kw, twin = _sim_options(spec, cfg)
-    steps = int(round(kw["t_final"] / (spec.controller.dt or kw["dt"])))
+    steps = check_steps(kw["t_final"], spec.controller.dt or kw["dt"])
     metrics = {}
     for name in METRICS:
         if name == "u_noise_var" and not twin:

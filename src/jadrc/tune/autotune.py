@@ -7,10 +7,12 @@ import time
 import numpy as np
 
 from ..io.progress import Progress
+from ..plants import ProcessPlant
 from .baselines import run_baselines
 from .config import TuneConfig
 from .objective import Problem
 from .optimize import Tracker, run_first_order, run_lbfgs
+from .pid_reference import pid_references
 from .result import TuneResult, add_robustness, entry
 
 __all__ = ["autotune"]
@@ -74,6 +76,16 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
                               evaluated=tr.evaluated)
         except KeyboardInterrupt:
             interrupted = True
+    refs, skipped, pid_problem = {}, {}, None
+    bl = cfg.baselines
+    if baselines and not interrupted and (bl.simc_pid or bl.tuned_pid) and \
+            isinstance(spec.plant, ProcessPlant):
+        try:
+            refs, skipped, pid_problem = pid_references(problem, tuned=bl.tuned_pid)
+            if not bl.simc_pid:
+                refs.pop("simc_pid", None)
+        except KeyboardInterrupt:
+            interrupted = True
     add_robustness(problem, [initial, final, *base.values()])
     if problem.robustness is not None:  # the constraints, exactly, at every reported point
         for e in [initial, final, *base.values()]:
@@ -81,6 +93,8 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
     return TuneResult(names=problem.names, initial=initial, final=final, baselines=base,
                       history=tr.history, simulations=tr.sims,
                       wall_s=time.perf_counter() - t_start, interrupted=interrupted,
-                      starts=start_info, evaluated=tr.evaluated, mode=cfg.mode)
+                      starts=start_info, evaluated=tr.evaluated, mode=cfg.mode,
+                      references=refs, references_skipped=skipped,
+                      reference_problem=pid_problem)
 
 

@@ -46,6 +46,8 @@ class CostConfig:
                                          "the scenario has no noise)")
     noise_measure: str = key(Choice("variance", "total_variation"), "variance",
                              "variance or total variation of u_noisy - u_clean")
+    noise_keys: int = key(INT1, 1, "noise realizations per plant (fixed keys, common to every "
+                                   "candidate); the noise measure is their mean")
     h2_weight: float = key(NONNEG, 0.0, "weight of the analytic noise-to-control variance "
                                      "(sigma^2 Var_h2)")
     saturation_weight: float = key(NONNEG, 0.0, "weight of the time in saturation")
@@ -76,6 +78,10 @@ class BaselineConfig:
     random_search: bool = key(BOOL, True,
                               "random search with the gradient run's simulation count")
     nelder_mead: bool = key(BOOL, True, "scipy Nelder-Mead with the same simulation count")
+    simc_pid: bool = key(BOOL, True, "Skogestad's SIMC PI/PID (tau_c = theta) from the process "
+                                     "model (plant type 'process' only)")
+    tuned_pid: bool = key(BOOL, True, "a PID tuned by the same objective and constraints, "
+                                      "started at SIMC (plant type 'process' only)")
 
 
 @dataclass(frozen=True)
@@ -262,9 +268,20 @@ def _robust(rdata, plant) -> RobustConfig:
             raise SpecError(f"{path}: not a scalar parameter of the plant "
                             f"({type(plant).__name__}); allowed: {', '.join(allowed)}")
         vary[pname] = check_distribution(path, d)
+        _check_bounds(path, pname, vary[pname], plant)
     if vary and rkw["samples"] < 2:
         raise SpecError("tune.robust.samples: must be >= 2 when tune.robust.vary is given")
     return RobustConfig(vary=vary, **rkw)
+
+
+def _check_bounds(path, name, d, plant):
+    """A variation within the plant's structural range (e.g. a dead time within its delay
+    line); normal draws are checked when they are drawn (:class:`~jadrc.tune.Problem`)."""
+    lo, hi = plant.param_bounds().get(name, (-math.inf, math.inf))
+    if d["dist"] != "normal" and (d["low"] < lo or d["high"] > hi):
+        hint = " (raise plant.max_dead_time)" if name == "dead_time" else ""
+        raise SpecError(f"{path}: the range [{d['low']:g}, {d['high']:g}] leaves the plant's "
+                        f"allowed [{lo:g}, {hi:g}]{hint}")
 
 
 def _baselines(bl, names) -> BaselineConfig:

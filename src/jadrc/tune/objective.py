@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -75,6 +76,14 @@ class Problem:
         self.hi = np.log([cfg.bounds[n][1] for n in self.names])
         self.z0 = np.log([cfg.init[n] for n in self.names])
         self.S, vals = sample_variations(cfg)
+        for name, v in vals.items():  # normal draws can leave a structural range
+            lo, hi = spec.plant.param_bounds().get(name, (-math.inf, math.inf))
+            v = np.asarray(v)
+            if v.min() < lo or v.max() > hi:
+                raise ValueError(f"tune.robust.vary.{name}: drawn values span [{v.min():g}, "
+                                 f"{v.max():g}], outside the plant's allowed [{lo:g}, {hi:g}]"
+                                 + (" (raise plant.max_dead_time)" if name == "dead_time"
+                                    else ""))
         self.variations = {k: np.asarray(v).tolist() for k, v in vals.items()}
         names = list(vals)
         self.plants = jax.vmap(lambda v: spec.plant.with_params(names, [v[n] for n in names]))(
@@ -89,7 +98,7 @@ class Problem:
         elif self.noise is not None:
             kw.pop("noise")  # noise not penalized: tune on the noise-free loop
         self.sim_kwargs = kw
-        self.sims_per_eval = self.S * (2 if self.twin else 1)
+        self.sims_per_eval = self.S * (2 * cfg.cost.noise_keys if self.twin else 1)
         self.robustness = None
         if cfg.robustness.active:
             from .robustness import RobustnessConstraints
@@ -110,12 +119,21 @@ class Problem:
     def per_plant(self, theta, plant, key):
         cfg = self.cfg.cost
         ctrl = self.controller(theta)
-        m = simulate(plant, ctrl, key=key, save="metrics", **self.sim_kwargs).metrics
+        K = cfg.noise_keys if self.twin else 1
+        if K == 1:
+            m = simulate(plant, ctrl, key=key, save="metrics", **self.sim_kwargs).metrics
+            noise_var, noise_tv = m.u_noise_var, m.u_noise_tv
+        else:  # K noise realizations (fixed keys): the clean run is the same in each
+            ms = jax.vmap(lambda k: simulate(plant, ctrl, key=k, save="metrics",
+                                             **self.sim_kwargs).metrics)(jax.random.split(key, K))
+            m = jax.tree.map(lambda a: a[0], ms)
+            m = eqx.tree_at(lambda o: o.diverged, m, jnp.any(ms.diverged))
+            noise_var, noise_tv = jnp.mean(ms.u_noise_var, 0), jnp.mean(ms.u_noise_tv, 0)
         per_loop = getattr(m, cfg.tracking)
         if cfg.loop_weights is not None:
             per_loop = per_loop * jnp.asarray(cfg.loop_weights, per_loop.dtype)
         tracking = jnp.sum(per_loop)
-        noise = jnp.sum(m.u_noise_var if cfg.noise_measure == "variance" else m.u_noise_tv)
+        noise = jnp.sum(noise_var if cfg.noise_measure == "variance" else noise_tv)
         c = cfg.tracking_weight * tracking
         if cfg.effort_weight:
             c = c + cfg.effort_weight * jnp.sum(m.effort)

@@ -41,6 +41,12 @@ def write_tuning(out, spec, res, problem, *, figures: bool = True, tag: str = ""
         for name, params in runs.items():
             ctrl = problem.controller(np.exp(np.asarray(problem.z_of(params))))
             sims[name] = simulate(spec.plant, ctrl, **spec.sim_kwargs)
+        pp = res.reference_problem
+        for name, e in res.references.items():  # the PID references, before the final run
+            if e["diverged_runs"] == 0 and pp is not None:
+                ctrl = pp.controller(np.exp(np.asarray(pp.z_of(e["params"]))))
+                sims[name] = simulate(spec.plant, ctrl, **spec.sim_kwargs)
+        sims["final"] = sims.pop("final")  # drawn last: on top
         fig = plotting.plot_response(sims, title="nominal plant, scenario noise on")
         files.atomic_savefig(fig, out / named("responses.png"), dpi=110)
         loops = _loops(spec, res, problem)
@@ -64,13 +70,18 @@ def _loops(spec, res, problem) -> dict:
     if base:
         k = min(base, key=lambda k: base[k]["cost"])
         pick.append((f"best baseline: {k}", base[k]))
+    pp = res.reference_problem
+    for k, e in res.references.items():
+        if pp is not None and e.get("robustness", {}).get("available"):
+            pick.append((k, e))
     pick.append(("final", res.final))
     loops = {}
     r_op = operating_reference(spec)
     for name, e in pick:
         if not e.get("robustness", {}).get("available"):
             continue
-        ctrl = problem.controller(np.exp(np.asarray(problem.z_of(e["params"]))))
+        prob = pp if e.get("controller") == "pid" else problem
+        ctrl = prob.controller(np.exp(np.asarray(prob.z_of(e["params"]))))
         la, _ = analyse(ctrl, spec.plant, r_op)
         if la is not None:
             loops[name] = la

@@ -23,12 +23,19 @@ class TuneResult:
     starts: list = field(default_factory=list)
     evaluated: list = field(default_factory=list)  # (method, params, cost, tracking, noise)
     mode: str = "reverse"
+    #: PID references (simc_pid, tuned_pid) on the same objective, why any was skipped, and
+    #: the PID's Problem (to simulate them; not serialized)
+    references: dict = field(default_factory=dict)
+    references_skipped: dict = field(default_factory=dict)
+    reference_problem: object = field(default=None, repr=False)
 
     def as_json(self):
         return {"initial": self.initial, "final": self.final, "baselines": self.baselines,
                 "history": self.history, "simulations": self.simulations, "wall_s": self.wall_s,
                 "interrupted": self.interrupted, "parameters": self.names,
-                "gradient_mode": self.mode, "starts": self.starts}
+                "gradient_mode": self.mode, "starts": self.starts,
+                "pid_references": self.references,
+                "pid_references_skipped": self.references_skipped}
 
 
 def entry(problem, z, J, summ, sims=None):

@@ -83,15 +83,19 @@ class RobustnessConstraints:
         """Per plant of the batch: ``{name: value}`` of every constraint's quantity, and
         ``stable`` / ``radius`` (the largest closed-loop pole modulus or real part)."""
         from .._params import set_params
-        from ..analysis.linear import controller_polynomials, loop_from_polynomials
-        from ..analysis.robustness import _to64
+        from ..analysis.linear import (
+            controller_polynomials,
+            frequency_scale,
+            loop_from_polynomials,
+            to_float64,
+        )
 
         theta = np.exp(np.asarray(z, dtype=np.float64))
         with jax.enable_x64(True):  # float64 leaves: a float32 theta would spoil the differences
-            ctrl = set_params(_to64(self.problem.spec.controller), self.problem.names,
+            ctrl = set_params(to_float64(self.problem.spec.controller), self.problem.names,
                               list(theta))
             (nc, dc), _ = controller_polynomials(ctrl)
-            wc, wo = (float(np.ravel(np.asarray(getattr(ctrl, n)))[0]) for n in ("wc", "wo"))
+            wc, wo = frequency_scale(ctrl)
         out = []
         for npl, dpl in self.plants:
             la = loop_from_polynomials(nc, dc, npl, dpl, self.dt, wc=wc, wo=wo)

@@ -36,11 +36,12 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from ..._guard import guard_tree
 from ..._rk4 import rk4
 from ..._validate import check_dt, check_positive_int
 from ...control.ddc import DDC
 from ...plants.mems import MASS, MEMSGyro
-from ...sim._loop import freeze, scan_samples, sqrt_block, state_limit, tree_ok
+from ...sim._loop import benign, freeze, scan_samples, sqrt_block, state_limit, tree_ok
 from .estimator import (
     DRIVE_AMPLITUDE,
     DRIVE_FREQUENCY,
@@ -78,7 +79,9 @@ class GyroMetrics(eqx.Module):
       ``[sin, cos, 1]`` at ``f_rate`` for ``t >= t_rate``: amplitude, phase lag (rad, positive
       = estimate lags) and offset;
     * ``u_peak``: max ``|u|`` per input over the whole run; ``u_peak_after``: for ``t >= t_drive``;
-    * ``diverged``: the state left the plant's divergence bound (the run is frozen from then on).
+    * ``diverged``: the state left the plant's divergence bound ``B`` (the run is frozen from then
+      on); every error metric above of a diverged run is ``B`` (worse than any healthy run's,
+      finite, with zero gradient).
     """
 
     drive_amp_err: jax.Array
@@ -164,7 +167,6 @@ def _simulate_gyro(plant, controller, est, noise, key, t_drive, t_rate, A, w, *,
                    save_every, checkpoint, sense_open, unroll):
     dtype = jnp.result_type(float)
     Ad, Bd = est.discretize(dt)
-    sense = controller.loop(1)
     bound = plant.divergence_bound
     big = state_limit(dtype)
     two_pi_f = 2 * jnp.pi * plant.f_rate
@@ -179,11 +181,22 @@ def _simulate_gyro(plant, controller, est, noise, key, t_drive, t_rate, A, w, *,
                 upk=jnp.zeros((2,), dtype), upk2=jnp.zeros((2,), dtype))
     carry0 = (x0, cs0, z0, acc0, jnp.array(False))
 
+    guarded = (plant, controller, est, A, w, Ad, Bd)
+
     def step(carry, inp):
+        # every input passes the gradient guard (as in jadrc.sim.closed_loop): a derivative
+        # leaving a step is finite even where a diverging step overflowed
+        return _step(*guard_tree(guarded), guard_tree(carry), guard_tree(inp))
+
+    def _step(plant, controller, est, A, w, Ad, Bd, carry, inp):
         k, wv = inp
-        x, cs, z, acc, div = carry
+        x_real, cs_real, z_real, acc, div = carry
         t = k.astype(dtype) * dt
         valid = k < steps
+        # a frozen (or padding) step computes from the initial state, whose values are benign
+        # (double-where): its discarded results stay finite
+        live = valid & ~div
+        x, cs, z = benign(live, x_real, x0), benign(live, cs_real, cs0), benign(live, z_real, z0)
         c, s = jnp.cos(w * t), jnp.sin(w * t)
         r = jnp.stack([jnp.stack([A * c, -A * w * s, -A * w**2 * c]), jnp.zeros(3, dtype)])
         if noise is not None:
@@ -194,7 +207,7 @@ def _simulate_gyro(plant, controller, est, noise, key, t_drive, t_rate, A, w, *,
         u, cs_new = controller.sim_step(cs, y_meas, r)
         if sense_open:
             u = u.at[1].set(0.0)
-        xh_s = sense.estimate(cs_new[1])
+        xh_s = controller.loop(1).estimate(cs_new[1])
         qh = est.qhat(xh_s)
         d = est.demodulate(t, qh)
         om_hat = est.output(z, d)
@@ -203,9 +216,9 @@ def _simulate_gyro(plant, controller, est, noise, key, t_drive, t_rate, A, w, *,
         ok = tree_ok(x_new, bound) & tree_ok((u, z_new))
         active = valid & ~div
         newly = active & ~ok
-        x_next = freeze(active, x_new, x, bound)
-        cs_next = freeze(active, cs_new, cs, big)
-        z_next = freeze(active, z_new, z, big)
+        x_next = freeze(active, x_new, x_real, bound)
+        cs_next = freeze(active, cs_new, cs_real, big)
+        z_next = freeze(active, z_new, z_real, big)
         om = plant.rate(t)
         err = om_hat - om
         in_d = active & (t >= t_drive)
@@ -253,10 +266,16 @@ def _simulate_gyro(plant, controller, est, noise, key, t_drive, t_rate, A, w, *,
     G = acc["G"] + 1e-30 * jnp.eye(3, dtype=dtype)
     coef = jnp.linalg.solve(G, acc["h"])
     ne = jnp.maximum(acc["ne"], 1.0)
+    worst = jnp.asarray(bound, dtype)  # a diverged run's errors: worse than any healthy run's
+
+    def err(v):
+        return jnp.where(div, worst, v)
+
     metrics = GyroMetrics(
-        drive_amp_err=acc["amp"], drive_track_err=acc["track"], sense_peak=acc["ypk"],
-        sense_rms=jnp.sqrt(acc["ysq"] / jnp.maximum(acc["ny"], 1.0)),
-        rate_peak_err=acc["epk"], rate_rms_err=jnp.sqrt(acc["esq"] / ne),
+        drive_amp_err=err(acc["amp"]), drive_track_err=err(acc["track"]),
+        sense_peak=err(acc["ypk"]),
+        sense_rms=err(jnp.sqrt(acc["ysq"] / jnp.maximum(acc["ny"], 1.0))),
+        rate_peak_err=err(acc["epk"]), rate_rms_err=err(jnp.sqrt(acc["esq"] / ne)),
         rate_amp=jnp.hypot(coef[0], coef[1]), rate_lag=jnp.arctan2(-coef[1], coef[0]),
         rate_offset=coef[2], u_peak=acc["upk"], u_peak_after=acc["upk2"], diverged=div)
     if outs is None:
