@@ -1,6 +1,6 @@
-"""Wall time of ``autotune`` on the embedded default spec with and without a robustness
-constraint (``[tune.robustness] phase_margin``), in the same process; prints the tunings,
-their robustness and the ratio (issue 16 asks for <= 1.5x).
+"""Wall time of ``autotune`` on the embedded default spec without its robustness constraint,
+with it (``ms = 2``) and with ``phase_margin`` instead, in the same process; prints the
+tunings, their robustness and the ratios (issue 16 asks for <= 1.5x).
 
     python benchmarks/bench_robust_constraint.py [--pm 45] [--no-baselines]
 """
@@ -34,12 +34,16 @@ def main():
     ap.add_argument("--no-baselines", action="store_true")
     a = ap.parse_args()
     base = tomllib.loads(default_spec_text())
-    print("unconstrained:")
-    t_free = run(base, not a.no_baselines)
+    free = dict(base, tune={k: v for k, v in base["tune"].items() if k != "robustness"})
+    print("unconstrained (the default spec without its [tune.robustness]):")
+    t_free = run(free, not a.no_baselines)
+    print(f"the default spec ({base['tune'].get('robustness')}):")
+    t_def = run(base, not a.no_baselines)
     cons = dict(base, tune=dict(base["tune"], robustness={"phase_margin": a.pm}))
     print(f"phase_margin >= {a.pm:g} deg:")
     t_cons = run(cons, not a.no_baselines)
-    print(f"wall time ratio constrained / unconstrained: {t_cons / t_free:.2f}")
+    print(f"wall time ratio, default constraint / unconstrained: {t_def / t_free:.2f}")
+    print(f"wall time ratio, phase margin / unconstrained: {t_cons / t_free:.2f}")
 
 
 if __name__ == "__main__":

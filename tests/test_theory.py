@@ -84,6 +84,11 @@ def test_diffrax_fixed_step_gradient_and_divergence():
     ok = simulate_ode(Nonlinear37(), jadrc.LADRC(2, 1.0, 4.5, 20.0), t_final=3.0,
                       reference=Step(1.0))
     assert not bool(ok.diverged)
+    # a diverged run never scores better than a healthy one, and its gradient is finite
+    assert float(r.ise) > float(ok.ise) and float(r.iae) > float(ok.iae)
+    g = jax.grad(lambda wc: simulate_ode(Nonlinear37(), jadrc.LADRC(2, 1.0, wc, 20.0),
+                                         t_final=3.0, reference=Step(1.0)).ise)(6.0)
+    assert np.isfinite(float(g))
 
 
 def test_diffrax_sde_measurement_and_process_noise():

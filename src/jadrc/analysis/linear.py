@@ -319,10 +319,18 @@ def loop_from_polynomials(nc, dc, npl, dpl, dt, *, wc, wo, omega=None) -> LoopAn
         P = np.polyval(npl, s) / np.polyval(dpl, s)
         return P, C
 
+    def closed(w):
+        """``(S, T, C S)`` from the polynomials (no inf / inf where C or P has a pole on the
+        grid or overflows): ``S = dc dp / chi``, ``T = nc np / chi``, ``C S = nc dp / chi``."""
+        s = np.exp(1j * w * dt) if dt is not None else 1j * w
+        a, b = np.polyval(nc, s), np.polyval(dc, s)
+        c, d = np.polyval(npl, s), np.polyval(dpl, s)
+        chi = b * d + a * c
+        return b * d / chi, a * c / chi, a * d / chi
+
     P, C = at(omega)
     L = P * C
-    S = 1.0 / (1.0 + L)
-    T = L * S
+    S, T, CS = closed(omega)
     char = np.polyadd(np.polymul(dpl, dc), np.polymul(npl, nc))
     poles = np.roots(char)
     stable = bool(np.all(np.abs(poles) < 1 - 1e-9)) if dt is not None else bool(
@@ -376,9 +384,9 @@ def loop_from_polynomials(nc, dc, npl, dpl, dt, *, wc, wo, omega=None) -> LoopAn
         gm, wpc = gms[j], wpcs[j]
     else:
         gm, wpc = np.inf, np.nan
-    Ms = peak(lambda w: 1.0 / (1.0 + L_of(w)), np.abs(S))
-    Mt = peak(lambda w: L_of(w) / (1.0 + L_of(w)), np.abs(T))
-    noise = peak(lambda w: at(w)[1] / (1.0 + L_of(w)), np.abs(C * S))
+    Ms = peak(lambda w: closed(w)[0], np.abs(S))
+    Mt = peak(lambda w: closed(w)[1], np.abs(T))
+    noise = peak(lambda w: closed(w)[2], np.abs(CS))
     below = np.flatnonzero(np.abs(T) < 1 / np.sqrt(2))
     bw = float(omega[below[0]]) if below.size else np.inf
     return LoopAnalysis(stable=stable, poles=poles, gain_margin=float(gm),

@@ -14,8 +14,11 @@ fixed-step SDE solver on a :class:`diffrax.VirtualBrownianTree` (the same key gi
 
 Fixed-step (``adaptive=False``) and adaptive (PID step-size control) solvers are available; the
 solve is differentiable (``diffrax.RecursiveCheckpointAdjoint``: memory O(sqrt(steps))).  A run
-whose state leaves the plant's ``divergence_bound`` stops there (a diffrax event) and is flagged
-``diverged``; the saved values after it repeat the last finite sample (never NaN).
+whose state leaves the plant's ``divergence_bound`` ``B`` stops there (a diffrax event) and is
+flagged ``diverged``; the saved values after it repeat the last finite sample (never NaN), and
+its ``ise`` / ``iae`` are those of the worst error ``|r| + B`` over the horizon plus over the
+time after the stop (worse than any run within the bound; zero gradient), as in
+:mod:`jadrc.sim.metrics`.
 
 This is the reference the sampled-data ``lax.scan`` path is cross-validated against (see
 ``tests/test_theory.py``): the scan with the continuous controller converges to it at order 4
@@ -29,6 +32,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from .._guard import guard_tree
 from .._validate import check_dt
 from ..signals import Constant, Signal
 
@@ -105,6 +109,10 @@ def simulate_ode(plant, controller, *, t_final, reference=0.0, disturbance=None,
 @eqx.filter_jit
 def _solve(plant, controller, reference, disturbance, x0, mpsd, ppsd, key, *, t_final, solver,
            adaptive, rtol, atol, dt0, n_save, max_steps, bound, sde):
+    # the gradient guard on every input (as in jadrc.sim.closed_loop): the adjoint of a run that
+    # diverged multiplies zero cotangents by huge Jacobians, and 0 * inf must not reach them
+    plant, controller, reference, disturbance, x0 = guard_tree(
+        (plant, controller, reference, disturbance, x0))
     dtype = jnp.result_type(float)
     R = controller.reference_order
     q = plant.n_disturbances
@@ -132,6 +140,7 @@ def _solve(plant, controller, reference, disturbance, x0, mpsd, ppsd, key, *, t_
         return controller.sim_output(state, r_at(t))
 
     def drift(t, z, args):
+        z = guard_tree(z)
         x, xh = split(z)
         u = control(t, xh)
         y = plant.output(x)
@@ -188,5 +197,15 @@ def _solve(plant, controller, reference, disturbance, x0, mpsd, ppsd, key, *, t_
     u = jax.vmap(control)(ts, xh)
     y = jax.vmap(plant.output)(x)
     r = jax.vmap(lambda t: r_at(t)[:, 0])(ts)
-    return ODEResult(t=ts, y=y, r=r, u=u, x=x, xhat=xh, ise=zT[-3], iae=zT[-2], effort=zT[-1],
+    # a stopped (diverged) run scores worse than any run that stays within the bound B, as in
+    # jadrc.sim.metrics: the worst error |r| + B integrated over the horizon, plus over the time
+    # after the stop (constant in the parameters: zero gradient)
+    trap = jax.scipy.integrate.trapezoid
+    worst = jax.lax.stop_gradient(jnp.abs(r[:, 0]) + bound)
+    after = ts >= jnp.where(stopped, t_div, jnp.inf)
+    pen_ise = trap(worst**2, ts) + trap(jnp.where(after, worst**2, 0.0), ts)
+    pen_iae = trap(worst, ts) + trap(jnp.where(after, worst, 0.0), ts)
+    ise = jnp.where(stopped, pen_ise, zT[-3])
+    iae = jnp.where(stopped, pen_iae, zT[-2])
+    return ODEResult(t=ts, y=y, r=r, u=u, x=x, xhat=xh, ise=ise, iae=iae, effort=zT[-1],
                      diverged=stopped, t_diverged=t_div, steps=sol.stats["num_accepted_steps"])
