@@ -200,6 +200,9 @@ def _spec(extra="", plant="", controller=None):
     ("", "[controller]\ntype = 'pid'\nkp = 1.0\nkd = -0.5\ndt = 0.2\n", r"controller\.kd"),
     ("", "[controller]\ntype = 'pid'\nkp = 1.0\nwc = 3.0\ndt = 0.2\n", r"controller\.wc"),
     ("", "[controller]\ntype = 'pid'\nkp = 1.0\nsign = 2.0\ndt = 0.2\n", r"sign must be 1"),
+    ("", "[controller]\ntype = 'PID'\nkp = 1.0\ndt = 0.2\n", r"controller\.type: must be one"),
+    ("", "[controller]\norder = 1\nb0 = 1.0\nwc = 1.0\nwo = 4.0\ncontinuous = true\n",
+     r"plant\.dead_time: needs a discrete controller"),
 ])
 def test_spec_errors_name_the_key(plant, controller, match):
     if match is None:

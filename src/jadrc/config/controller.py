@@ -102,6 +102,8 @@ DDC_KEYS = {
 def siso_controller(data, plant):
     """``(LADRC or PID, dt)`` of the ``[controller]`` table of a SISO plant."""
     raw = data["controller"]
+    if isinstance(raw, dict) and raw.get("type", "ladrc") not in ("ladrc", "pid"):
+        raise SpecError(f"controller.type: must be one of 'ladrc', 'pid', got {raw['type']!r}")
     if isinstance(raw, dict) and raw.get("type") == "pid":
         c = check_table("controller", raw, PID_KEYS)
         c.pop("type")

@@ -109,6 +109,10 @@ def parse_plant(data, dt=None):
                                 "(and E)")
         elif not all(k in kw for k in "ABC"):
             raise SpecError("plant: an 'lti' plant needs num and den, or A, B and C")
+    if kind == "process" and dt is None and (kw.get("dead_time", 0.0) or
+                                             kw.get("max_dead_time", 0.0)):
+        raise SpecError("plant.dead_time: needs a discrete controller (continuous = false): the "
+                        "delay line runs in the sampled loop")
     if kind == "wood_berry":
         for k, shape in (("K", (2, 2)), ("T", (2, 2)), ("Kd", (2,)), ("Td", (2,))):
             if k in kw and np.shape(kw[k]) != shape:
