@@ -341,3 +341,17 @@ rank_by = "iae"
     bad = sweep.replace("0.95, 2", "1.4, 2")
     with pytest.raises(SpecError, match=r"plant\.dead_time.*raise plant\.max_dead_time"):
         _spec(bad, plant="max_dead_time = 1.0\n", controller=pid)
+
+
+def test_shipped_process_spec_parses_and_its_references_exist():
+    from pathlib import Path
+
+    from jadrc.config.spec import load_spec
+
+    spec = load_spec(Path(__file__).parents[1] / "tuning" / "process_sopdt.toml")
+    assert isinstance(spec.plant, ProcessPlant) and spec.tune.robustness.ms == 1.6
+    assert spec.tune.params == ["wc", "wo", "b0"]
+    rule = simc(spec.plant, spec.controller.dt)
+    assert rule["form"] == "PID" and rule["theta"] == pytest.approx(1.5 + 0.05)
+    r = robustness(spec.controller, spec.plant)
+    assert r["available"] and r["stable"] and r["ms"] < 1.6  # a feasible start

@@ -298,7 +298,8 @@ def plot_rate(runs: dict, t_rate, title=""):
     return fig
 
 
-def plot_robustness(loops: dict, title: str = "", ms_bound: float = 2.0):
+def plot_robustness(loops: dict, title: str = "", ms_bound: float = 2.0,
+                    bound_label: str = "usual upper limit"):
     """|S| and |T| over frequency and the Nyquist plot of ``L`` for named
     :class:`~jadrc.analysis.LoopAnalysis` loops (the last is drawn on top), with the
     ``ms_bound`` line and its circle (|1 + L| >= 1/Ms) around -1."""
@@ -317,7 +318,7 @@ def plot_robustness(loops: dict, title: str = "", ms_bound: float = 2.0):
         axes[2].plot(L.real, L.imag, **kw)
         axes[2].plot(L.real, -L.imag, color=f"C{i}", lw=0.8, ls=":", zorder=1)
     for ax in axes[:2]:
-        ax.axhline(ms_bound, color="k", ls="--", lw=1, label=f"{ms_bound:g} (usual upper limit)")
+        ax.axhline(ms_bound, color="k", ls="--", lw=1, label=f"{ms_bound:g} ({bound_label})")
         ax.set_xlabel("frequency (rad/s)")
     axes[0].set_ylabel("|S(jw)| (sensitivity, -)")
     axes[1].set_ylabel("|T(jw)| (complementary sensitivity, -)")

@@ -116,17 +116,30 @@ def pid_md(res) -> list:
                 f"T_i = {rule['ti']:.4g} s, T_d = {rule['td']:.4g} s."]
     f = res.final
     fr = f.get("robustness", {})
+    pp = getattr(res, "reference_problem", None)
+    cost = pp.cfg.cost if pp is not None else None
+    wt, wn = (cost.tracking_weight, cost.noise_weight) if cost else (1.0, 0.0)
+
+    def perf(e):  # the objective's tracking and noise terms, without any constraint penalty
+        return wt * e["tracking"] + wn * e["noise"]
+
     for k, e in refs.items():
         er = e.get("robustness", {})
         if not (fr.get("available") and er.get("available")):
             continue
-        better = f["cost"] < e["cost"]
+        better = perf(f) < perf(e)
         robust = fr["ms"] <= er["ms"] * (1 + 1e-3)
-        verdict = ("the tuned ADRC BEATS it" if better else "the tuned ADRC does NOT beat it")
-        verdict += (" at equal or better robustness" if robust
-                    else " but at a higher sensitivity peak")
-        out.append(f"Against {k}: objective {f['cost']:.6g} vs {e['cost']:.6g}, Ms "
-                   f"{fr['ms']:.3g} vs {er['ms']:.3g}: {verdict}.")
+        if better and robust:
+            verdict = "the tuned ADRC BEATS it at equal or better robustness"
+        elif better:
+            verdict = "the tuned ADRC performs better, but at a higher sensitivity peak"
+        elif robust:
+            verdict = "the tuned ADRC does NOT beat it (it is only more robust)"
+        else:
+            verdict = "the tuned ADRC does NOT beat it, and is less robust"
+        out.append(f"Against {k}: performance (tracking and noise terms, no penalty) "
+                   f"{perf(f):.5g} vs {perf(e):.5g}, Ms {fr['ms']:.3g} vs {er['ms']:.3g}: "
+                   f"{verdict}.")
     return out
 
 

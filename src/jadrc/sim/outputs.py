@@ -28,10 +28,14 @@ def write_simulation(out, spec, res, wall_s: float, *, figures: bool = True) -> 
 
         orders = getattr(spec.controller, "orders", None)
         title = spec.raw.get("description", spec.source)
-        runs = {"LADRC" if orders is None else "DDC": res}
+        from ..control import PID
+
+        pid = isinstance(spec.controller, PID)
+        runs = {("PID" if pid else "LADRC") if orders is None else "DDC": res}
         figs = [("response.png", plotting.plot_response(runs, title=title))]
-        # the error-based form estimates y - r, the transfer-function form has no estimate
-        if getattr(spec.controller, "form", "positional") in ("positional", "incremental"):
+        # the error-based form estimates y - r, the transfer-function form and a PID have none
+        if not pid and getattr(spec.controller, "form", "positional") in ("positional",
+                                                                          "incremental"):
             figs.append(("estimation_errors.png",
                          plotting.plot_estimation_errors(runs, title=title, orders=orders)))
         for name, fig in figs:

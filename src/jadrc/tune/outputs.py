@@ -54,7 +54,10 @@ def write_tuning(out, spec, res, problem, *, figures: bool = True, tag: str = ""
             fig = plotting.plot_robustness(loops, title="robustness (nominal plant"
                                            + (", linearized)" if res.final["robustness"]
                                               .get("linearized") else ")"),
-                                           ms_bound=problem.cfg.robustness.ms or 2.0)
+                                           ms_bound=problem.cfg.robustness.ms or 2.0,
+                                           bound_label="the ms constraint"
+                                           if problem.cfg.robustness.ms else
+                                           "usual upper limit")
             files.atomic_savefig(fig, out / named("robustness.png"), dpi=110)
     files.atomic_write_text(out / named("report.md"), tune_report_md(spec, res, problem))
 
