@@ -205,8 +205,8 @@ def plant_polynomials(plant, dt=None):
         if not plant.line:
             return num, den
         if _concrete(plant):
-            s = min(max(float(np.asarray(plant.dead_time)) / plant.dt, 0.0), plant.line)
-            h = np.maximum(0.0, 1.0 - np.abs(np.arange(plant.line + 1) - s))
+            with jax.enable_x64(True):
+                h = np.asarray(to_float64(plant).delay_weights(jnp.float64), dtype=np.float64)
             return np.polymul(num, h), np.polymul(den, np.r_[1.0, np.zeros(plant.line)])
         h = plant.delay_weights(jnp.result_type(num))
         zl = jnp.zeros(plant.line + 1, den.dtype).at[0].set(1.0)

@@ -69,6 +69,18 @@ class AbstractPlant(eqx.Module):
         a dead time within its delay line); variations outside are refused (default: none)."""
         return {}
 
+    def bounds_hint(self, name: str) -> str:
+        """How to widen the structural range of ``name`` (appended to the error; default none)."""
+        return ""
+
+    def check_range(self, name: str, vmin: float, vmax: float) -> None:
+        """Raise ValueError when values of ``name`` in ``[vmin, vmax]`` leave
+        :meth:`param_bounds` (the one check of robust batches and sweeps)."""
+        lo, hi = self.param_bounds().get(name, (-float("inf"), float("inf")))
+        if vmin < lo or vmax > hi:
+            raise ValueError(f"values in [{vmin:g}, {vmax:g}] leave the plant's allowed "
+                             f"[{lo:g}, {hi:g}]{self.bounds_hint(name)}")
+
     def with_params(self, names, values) -> AbstractPlant:
         """This plant with the parameters ``names`` set to ``values`` (traced values welcome:
         the one variation mechanism of tuning, sweeps and robust batches)."""

@@ -93,6 +93,9 @@ class InputDelay(AbstractSampledPlant):
     def param_bounds(self):
         return self.plant.param_bounds()
 
+    def bounds_hint(self, name):
+        return self.plant.bounds_hint(name)
+
     def with_params(self, names, values):
         """The wrapped plant's parameters set (the delay line is unchanged)."""
         return eqx.tree_at(lambda o: o.plant, self, self.plant.with_params(names, values))

@@ -118,6 +118,9 @@ class ProcessPlant(AbstractPlant):
         """``dead_time`` within the delay line (``[0, max_dead_time]`` rounded up to samples)."""
         return {"dead_time": (0.0, self.line * self.dt if self.line else 0.0)}
 
+    def bounds_hint(self, name: str) -> str:
+        return " (raise plant.max_dead_time)" if name == "dead_time" else ""
+
     # -- the rational part
     def _chain(self, x, v):
         tau = self.tau

@@ -155,12 +155,10 @@ def check_values(spec, names_values: dict, path: str, rebuild):
             continue
         part, leaf = n.split(".", 1)
         if part == "plant":
-            lo, hi = spec.plant.param_bounds().get(leaf, (-np.inf, np.inf))
-            if v.min() < lo or v.max() > hi:
-                raise SpecError(f"{path}.{n}: values in [{v.min():g}, {v.max():g}] leave the "
-                                f"plant's allowed [{lo:g}, {hi:g}]"
-                                + (" (raise plant.max_dead_time)" if leaf == "dead_time"
-                                   else ""))
+            try:
+                spec.plant.check_range(leaf, float(v.min()), float(v.max()))
+            except ValueError as e:
+                raise SpecError(f"{path}.{n}: {e}") from None
         for x in sorted({float(v.min()), float(v.max()), float(v[np.argmin(np.abs(v))])}):
             try:
                 rebuild(_with_value(raw, spec, n, x))

@@ -277,11 +277,11 @@ def _robust(rdata, plant) -> RobustConfig:
 def _check_bounds(path, name, d, plant):
     """A variation within the plant's structural range (e.g. a dead time within its delay
     line); normal draws are checked when they are drawn (:class:`~jadrc.tune.Problem`)."""
-    lo, hi = plant.param_bounds().get(name, (-math.inf, math.inf))
-    if d["dist"] != "normal" and (d["low"] < lo or d["high"] > hi):
-        hint = " (raise plant.max_dead_time)" if name == "dead_time" else ""
-        raise SpecError(f"{path}: the range [{d['low']:g}, {d['high']:g}] leaves the plant's "
-                        f"allowed [{lo:g}, {hi:g}]{hint}")
+    if d["dist"] != "normal":
+        try:
+            plant.check_range(name, d["low"], d["high"])
+        except ValueError as e:
+            raise SpecError(f"{path}: {e}") from None
 
 
 def _baselines(bl, names) -> BaselineConfig:

@@ -77,13 +77,11 @@ class Problem:
         self.z0 = np.log([cfg.init[n] for n in self.names])
         self.S, vals = sample_variations(cfg)
         for name, v in vals.items():  # normal draws can leave a structural range
-            lo, hi = spec.plant.param_bounds().get(name, (-math.inf, math.inf))
             v = np.asarray(v)
-            if v.min() < lo or v.max() > hi:
-                raise ValueError(f"tune.robust.vary.{name}: drawn values span [{v.min():g}, "
-                                 f"{v.max():g}], outside the plant's allowed [{lo:g}, {hi:g}]"
-                                 + (" (raise plant.max_dead_time)" if name == "dead_time"
-                                    else ""))
+            try:
+                spec.plant.check_range(name, float(v.min()), float(v.max()))
+            except ValueError as e:
+                raise ValueError(f"tune.robust.vary.{name}: drawn {e}") from None
         self.variations = {k: np.asarray(v).tolist() for k, v in vals.items()}
         names = list(vals)
         self.plants = jax.vmap(lambda v: spec.plant.with_params(names, [v[n] for n in names]))(
