@@ -38,7 +38,7 @@ def build_parser():
         TUNE_KEYS,
         VARY_KEYS,
     )
-    from . import autotune, identify, simulate, sweep
+    from . import autotune, export, identify, simulate, sweep
 
     p = _Parser(prog="jadrc", description="Differentiable active disturbance rejection control "
                 "(ADRC) in JAX: simulate, tune and sweep ADRC loops.",
@@ -145,6 +145,26 @@ def build_parser():
     d.add_argument("--accept-poor-fit", action="store_true",
                    help="use a poor fit anyway (exit 0, outputs written)")
     d.set_defaults(func=identify.run)
+    x = sub.add_parser(
+        "export", help="write a tuned controller as C, JSON or Python for a target",
+        description="Write the exact discrete controller of a result.json (jadrc autotune) or "
+        "of a spec's [controller] as C99 (<prefix>_controller.h/.c: no heap, no includes), "
+        "JSON (schema jadrc.controller/1) or a dependency-free Python module.  Linear LADRC of "
+        "any order and form (limits, rate limit, half-gain, input delay) and PID; nonlinear "
+        "options (fal, TD, model information) are refused with the reason.")
+    x.add_argument("source", help="result.json of jadrc autotune, or a TOML spec")
+    x.add_argument("--format", choices=("c", "json", "python"), default="c",
+                   help="output format (default c)")
+    x.add_argument("--out", default="export", help="output directory (default ./export)")
+    x.add_argument("--precision", choices=("double", "float"), default="double",
+                   help="C arithmetic type (jadrc_real; default double)")
+    x.add_argument("--prefix", default="jadrc",
+                   help="name prefix of the C types, functions and files (default jadrc; "
+                   "distinct prefixes put several controllers in one firmware)")
+    x.add_argument("--point", default="final",
+                   help="which point of a result.json: final (default), initial, a baseline "
+                   "or a PID reference (simc_pid, tuned_pid)")
+    x.set_defaults(func=export.run)
     sp = sub.add_parser("show-spec", help="print the embedded default spec")
     sp.set_defaults(func=_show_spec)
     return p

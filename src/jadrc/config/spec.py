@@ -58,6 +58,8 @@ class Spec:
     plant_params: dict = field(default_factory=dict)
     tune: Any = None
     sweep: Any = None
+    #: the TOML text the spec was read from ("" when built from a dict)
+    text: str = field(default="", repr=False)
 
 
 def parse_spec(data: dict, source: str = "<spec>", *, tables=("tune", "sweep")) -> Spec:
@@ -170,7 +172,7 @@ def load_spec(path: str | Path | None = None, *, tables=("tune", "sweep")) -> Sp
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SpecError(f"spec: {source} is not valid TOML: {e}") from None
-    return parse_spec(data, source, tables=tables)
+    return dataclasses.replace(parse_spec(data, source, tables=tables), text=text)
 
 
 def describe_schema() -> str:

@@ -25,7 +25,8 @@ def write_tuning(out, spec, res, problem, *, figures: bool = True, tag: str = ""
         stem, dot, ext = n.rpartition(".")
         return f"{stem}.{tag}.{ext}" if tag else n
 
-    files.atomic_write_json(out / named("result.json"), res.as_json())
+    files.atomic_write_json(out / named("result.json"), {
+        **res.as_json(), "spec": {"source": spec.source, "toml": spec.text}})
     if figures:
         from ..io import plotting
 

@@ -83,18 +83,26 @@ def simc(plant, dt: float, tau_c: float | None = None) -> dict:
             "formulas": formulas, "half_rule": "Skogestad 2003, incl. dt/2 for the sampled loop"}
 
 
+def reference_pid(spec, gains: dict):
+    """The reference :class:`~jadrc.control.PID` of ``spec`` with ``gains`` (``kp``, and
+    ``ki`` / ``kd``, 0 when absent): the spec controller's sample time and limits, the sign of
+    the process gain."""
+    from ..control import PID
+
+    c = spec.controller
+    umin, umax = (float(np.ravel(np.asarray(v))[0]) for v in c.limits())
+    sign = 1.0 if float(np.asarray(spec.plant.K)) > 0 else -1.0
+    return PID(kp=gains["kp"], ki=gains.get("ki", 0.0), kd=gains.get("kd", 0.0), dt=c.dt,
+               u_min=umin, u_max=umax, sign=sign)
+
+
 def _pid_problem(problem, gains: dict):
     """A :class:`~jadrc.tune.Problem` of the same objective with a PID in the loop."""
-    from ..control import PID
     from .config import BaselineConfig
     from .objective import Problem
 
     spec, cfg = problem.spec, problem.cfg
-    c = spec.controller
-    umin, umax = (float(np.ravel(np.asarray(v))[0]) for v in c.limits())
-    sign = 1.0 if float(np.asarray(spec.plant.K)) > 0 else -1.0
-    pid = PID(kp=gains["kp"], ki=gains["ki"], kd=gains["kd"], dt=c.dt, u_min=umin, u_max=umax,
-              sign=sign)
+    pid = reference_pid(spec, gains)
     names = [n for n in ("kp", "ki", "kd") if gains[n] > 0]
     spec2 = dataclasses.replace(spec, controller=pid)
     cfg2 = dataclasses.replace(
