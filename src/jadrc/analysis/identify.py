@@ -102,54 +102,115 @@ def identify_step(t, u, y, order, *, delay=True):
                      fit_fraction=1.0 - math.sqrt(e) / tot if tot > 0 else 0.0)
 
 
-def load_step_csv(path):
-    """``(t, u, y)`` from a CSV with a header naming the columns ``t`` (or ``time``), ``u`` and
-    ``y`` (any order, other columns ignored).  The delimiter (``,``, ``;``, tab or spaces) is
-    detected; an empty file, a missing column or a cell that is not a finite number is an error
+def load_step_csv(path, *, dt=None, columns=None):
+    """``(t, u, y)`` from a logger CSV.
+
+    The delimiter (``,``, ``;``, tab or spaces) is sniffed; ``#`` lines are comments.  With a
+    header row the columns are found by name: ``t`` (or ``time``), ``u`` and ``y`` (any order,
+    other columns ignored); without one (the first row is all numbers) by position: ``t, u, y``
+    (three or more columns) or ``u, y`` (two; then ``dt`` is needed).  ``columns``: three names
+    or 1-based numbers ``(t, u, y)`` for other layouts (``t`` may be ``None``).  ``dt``: the
+    sample time in seconds when the time column is a sample index (``t = (k - k_0) dt``) or
+    absent.  An empty file, a missing column or a cell that is not a finite number is an error
     naming the row and column."""
     import csv
 
     p = Path(path)
     if not p.is_file():
         raise ValueError(f"no such file: {p}")
+    if dt is not None and not (dt > 0 and math.isfinite(dt)):
+        raise ValueError(f"--dt must be a positive sample time in seconds, got {dt}")
     try:
         text = p.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError:
         raise ValueError(f"{p}: not a text (UTF-8) CSV file") from None
-    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
-    if not lines:
+    numbered = [(i + 1, ln) for i, ln in enumerate(text.splitlines())
+                if ln.strip() and not ln.lstrip().startswith("#")]
+    if not numbered:
         raise ValueError(f"{p}: the file is empty; expected a header row naming t, u, y and "
                          "one row per sample")
+    lines = [ln for _, ln in numbered]
     try:
-        dialect = csv.Sniffer().sniff(lines[0], delimiters=",;\t ")
-        delim = dialect.delimiter
+        delim = csv.Sniffer().sniff(lines[0] if len(lines) == 1 else "\n".join(lines[:5]),
+                                    delimiters=",;\t ").delimiter
     except csv.Error:
         delim = ","
     rows = list(csv.reader(lines, delimiter=delim, skipinitialspace=True))
-    header = [h.strip() for h in rows[0]]
-    names = {h.lower(): i for i, h in enumerate(header)}
-    tcol = names.get("t", names.get("time"))
-    missing = [c for c, v in (("t (or time)", tcol), ("u", names.get("u")),
-                              ("y", names.get("y"))) if v is None]
-    if missing:
-        raise ValueError(f"{p}: missing column(s) {', '.join(missing)}; the header row has "
-                         f"{', '.join(repr(h) for h in header) or 'no names'} (delimiter "
-                         f"{delim!r}; a CSV with a header row naming t, u, y is expected)")
-    cols = {"t": tcol, "u": names["u"], "y": names["y"]}
-    if len(rows) < 2:
+
+    def number(cell):
+        try:
+            return float(cell)
+        except ValueError:
+            return None
+
+    has_header = any(number(c.strip()) is None for c in rows[0] if c.strip())
+    header = [h.strip() for h in rows[0]] if has_header else \
+        [f"column {i + 1}" for i in range(len(rows[0]))]
+    names = {h.lower(): i for i, h in enumerate(header)} if has_header else {}
+
+    def col(spec, what):
+        if spec is None:
+            return None
+        s = str(spec).strip()
+        if s.isdigit():
+            i = int(s) - 1
+            if not 0 <= i < len(header):
+                raise ValueError(f"{p}: --columns: {what} column {s} does not exist (the file "
+                                 f"has {len(header)} columns)")
+            return i
+        if s.lower() not in names:
+            raise ValueError(f"{p}: --columns: no column named {s!r} for {what}; the header "
+                             f"has {', '.join(repr(h) for h in header)}")
+        return names[s.lower()]
+
+    if columns is not None:
+        if len(columns) != 3:
+            raise ValueError(f"--columns needs three entries t,u,y (names or 1-based numbers; "
+                             f"t may be '-' when there is none), got {list(columns)}")
+        tcol = None if str(columns[0]).strip() in ("-", "", "None") else col(columns[0], "t")
+        ucol, ycol = col(columns[1], "u"), col(columns[2], "y")
+    elif has_header:
+        tcol = names.get("t", names.get("time"))
+        ucol, ycol = names.get("u"), names.get("y")
+        missing = [c for c, v in (("t (or time)", tcol if dt is None else 0), ("u", ucol),
+                                  ("y", ycol)) if v is None]
+        if missing:
+            raise ValueError(f"{p}: missing column(s) {', '.join(missing)}; the header row has "
+                             f"{', '.join(repr(h) for h in header) or 'no names'} (delimiter "
+                             f"{delim!r}; name the columns t, u, y, or give --columns)")
+    else:
+        ncol = len(rows[0])
+        if ncol >= 3:
+            tcol, ucol, ycol = 0, 1, 2
+        elif ncol == 2:
+            if dt is None:
+                raise ValueError(f"{p}: two columns and no header: read as u, y, which needs "
+                                 "the sample time --dt")
+            tcol, ucol, ycol = None, 0, 1
+        else:
+            raise ValueError(f"{p}: one column; expected t, u, y (or u, y with --dt)")
+    data_rows = rows[1:] if has_header else rows
+    if not data_rows:
         raise ValueError(f"{p}: only a header row, no samples")
-    out = {k: np.empty(len(rows) - 1) for k in cols}
-    for r, row in enumerate(rows[1:], start=2):
+    cols = {"t": tcol, "u": ucol, "y": ycol}
+    out = {k: np.empty(len(data_rows)) for k, c in cols.items() if c is not None}
+    lineno = [n for n, _ in numbered[1:]] if has_header else [n for n, _ in numbered]
+    for r, row in enumerate(data_rows):
         for k, c in cols.items():
+            if c is None:
+                continue
             cell = row[c].strip() if c < len(row) else ""
-            try:
-                v = float(cell)
-            except ValueError:
-                v = math.nan
-            if not math.isfinite(v):
-                raise ValueError(f"{p}: row {r}, column {header[c]!r}: must be a finite number, "
-                                 f"got {cell!r}")
-            out[k][r - 2] = v
+            v = number(cell)
+            if v is None or not math.isfinite(v):
+                raise ValueError(f"{p}: row {lineno[r]}, column {header[c]!r}: must be a finite "
+                                 f"number, got {cell!r}")
+            out[k][r] = v
+    if dt is not None:
+        if "t" in out:
+            idx = out["t"]
+            out["t"] = (idx - idx[0]) * dt
+        else:
+            out["t"] = np.arange(len(data_rows)) * float(dt)
     return out["t"], out["u"], out["y"]
 
 
@@ -180,8 +241,10 @@ def model_dict(model: StepModel, data="") -> dict:
             "fit_fraction": model.fit_fraction}
 
 
-def write_identify(out, t, y, model: StepModel, result: dict, block: str, *, figures=True):
-    """Write ``identify.json``, ``controller.toml`` and (``figures``) ``fit.png`` to ``out``."""
+def write_identify(out, t, u, y, fit, result: dict, block: str, *, figures=True):
+    """Write ``identify.json``, ``controller.toml`` and (``figures``) ``fit.png`` (the record,
+    every candidate model, the residual and the input) to ``out``; ``fit`` is the
+    :class:`~jadrc.analysis.process_id.ProcessFit`."""
     from ..io import files
 
     out = Path(out)
@@ -190,4 +253,4 @@ def write_identify(out, t, y, model: StepModel, result: dict, block: str, *, fig
     if figures:
         from ..io import plotting
 
-        files.atomic_savefig(plotting.plot_step_fit(t, y, model), out / "fit.png", dpi=110)
+        files.atomic_savefig(plotting.plot_process_fit(t, u, y, fit), out / "fit.png", dpi=110)

@@ -128,12 +128,24 @@ def build_parser():
     w.add_argument("--quiet", action="store_true", help="no progress output")
     w.set_defaults(func=sweep.run)
     d = sub.add_parser(
-        "identify", help="b0 (and a starting tuning) from a measured step response CSV",
-        description="Fit K exp(-L s)/(T s + 1)^n to a step response (CSV with columns t, u, y) "
-        "and print b0 = K/T^n with a suggested [controller] table (wc from a settling time, "
-        "wo from a ratio).")
-    d.add_argument("data", help="CSV with a header naming t (or time), u and y")
-    d.add_argument("--order", type=int, default=2, help="ADRC order n (default 2)")
+        "identify", help="fit a process model with dead time to a step-test CSV (b0, tuning)",
+        description="Fit first- and second-order models with dead time and an integrating "
+        "model to a recorded test (CSV with t, u, y; the fit simulates the recorded input, "
+        "which need not be a clean step), choose one by BIC, report the parameters with "
+        "standard errors and print b0 with a suggested [controller] table.  Relay tests and "
+        "closed-loop records are out of scope (open the loop for the test).")
+    d.add_argument("data", help="CSV: a header naming t (or time), u and y, or no header "
+                   "(columns t, u, y; or u, y with --dt)")
+    d.add_argument("--model", default="auto",
+                   choices=("auto", "fopdt", "sopdt", "ipdt", "pt1", "pt2", "pt3", "pt4"),
+                   help="candidate model (default auto: fopdt, sopdt, ipdt, lowest BIC)")
+    d.add_argument("--order", type=int, default=None,
+                   help="LADRC order of the suggestion (default: from the model); alone, "
+                   "it also fits the PTn model K e^(-Ls)/(Ts+1)^n of earlier versions")
+    d.add_argument("--dt", type=float, default=None,
+                   help="sample time, s, when the time column is a sample index or absent")
+    d.add_argument("--columns", default=None,
+                   help="t,u,y column names or 1-based numbers (t may be '-')")
     d.add_argument("--no-delay", action="store_true", help="fit without a dead time")
     d.add_argument("--settling-time", type=float, default=None,
                    help="desired closed-loop settling time, s (default: from the fit)")
@@ -141,9 +153,11 @@ def build_parser():
     d.add_argument("--out", default=None, help="also write identify.json, controller.toml, fit.png")
     d.add_argument("--no-figures", action="store_true", help="skip fit.png")
     d.add_argument("--min-fit", type=float, default=0.8,
-                   help="fit fraction below which the fit is poor (default 0.8)")
-    d.add_argument("--accept-poor-fit", action="store_true",
+                   help="fit fraction below which a fit whose residual is more than noise is "
+                   "poor (default 0.8)")
+    d.add_argument("--accept", action="store_true",
                    help="use a poor fit anyway (exit 0, outputs written)")
+    d.add_argument("--accept-poor-fit", action="store_true", help=argparse.SUPPRESS)
     d.set_defaults(func=identify.run)
     x = sub.add_parser(
         "export", help="write a tuned controller as C, JSON or Python for a target",

@@ -267,6 +267,40 @@ def plot_step_fit(t, y, model):
     return fig
 
 
+def plot_process_fit(t, u, y, fit):
+    """The record, the fitted models (the chosen one bold), the chosen model's residual and
+    the input (:class:`~jadrc.analysis.process_id.ProcessFit`)."""
+    from ..analysis.process_id import simulate_model
+
+    t = np.asarray(t, dtype=float)
+    fig, (ax, ar, au) = _subplots(3, 1, figsize=(7, 6.5), sharex=True,
+                                  gridspec_kw={"height_ratios": [3, 1.3, 1.3]})
+    ax.plot(t, y, color="0.6", lw=0.8, label="measured y")
+    best = fit.best
+    w = np.asarray(u, dtype=float) - best.u0
+    for kind, m in sorted(fit.candidates.items(), key=lambda kv: kv[1].bic):
+        ym = m.offset + simulate_model(m.K, m.tau, m.dead_time, w, fit.dt,
+                                       integrating=m.integrating)
+        chosen = m is best
+        ax.plot(t, ym, lw=2.0 if chosen else 1.0, ls="-" if chosen else "--",
+                label=f"{kind}{' (chosen)' if chosen else ''}: {m.describe()}, "
+                      f"fit {m.fit_fraction:.1%}")
+        if chosen:
+            ar.plot(t, np.asarray(y) - ym, lw=0.7, color="C3")
+    ar.axhline(0.0, color="k", lw=0.6)
+    for s in (2, -2):
+        ar.axhline(s * best.noise_std, color="k", lw=0.6, ls=":")
+    ax.set(ylabel="y (output units)", title=f"step-test fit: {best.kind} chosen by BIC")
+    ar.set(ylabel="residual")
+    au.step(t, u, where="post", color="C2")
+    au.set(xlabel="t (s)", ylabel="u (input units)")
+    ax.legend(fontsize=7)
+    for a in (ax, ar, au):
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
 def plot_rate_loss(history):
     """The mean-square rate error over the rate tuner's iterations."""
     fig, ax = _subplots(figsize=(6, 3.5))
