@@ -241,15 +241,16 @@ def model_dict(model: StepModel, data="") -> dict:
             "fit_fraction": model.fit_fraction}
 
 
-def write_identify(out, t, u, y, fit, result: dict, block: str, *, figures=True):
-    """Write ``identify.json``, ``controller.toml`` and (``figures``) ``fit.png`` (the record,
-    every candidate model, the residual and the input) to ``out``; ``fit`` is the
-    :class:`~jadrc.analysis.process_id.ProcessFit`."""
+def write_identify(out, t, u, y, fit, result: dict, block: str | None, *, figures=True):
+    """Write ``identify.json``, ``controller.toml`` (unless ``block`` is None) and
+    (``figures``) ``fit.png`` (the record, every candidate model, the residual and the input)
+    to ``out``; ``fit`` is the :class:`~jadrc.analysis.process_id.ProcessFit`."""
     from ..io import files
 
     out = Path(out)
     files.atomic_write_json(out / "identify.json", result)
-    files.atomic_write_text(out / "controller.toml", block + "\n")
+    if block is not None:
+        files.atomic_write_text(out / "controller.toml", block + "\n")
     if figures:
         from ..io import plotting
 

@@ -63,6 +63,15 @@ def run(args) -> int:
     from ..tune.config import TUNE_KEYS
     from ..tune.outputs import write_tuning
 
+    out = None
+    if getattr(args, "from_step", None) is not None:
+        if args.spec is not None:
+            raise ValueError("give a spec or --from-step DATA.csv, not both")
+        out = OutDir(args.out, "autotune")
+        path = _from_step(args, out)
+        if path is None:
+            return EXIT_FAILED
+        args.spec = str(path)
     if args.spec is not None and _is_rate_spec(args.spec):
         return run_rate(args)
     spec = load_spec(args.spec, tables=("tune",))  # a [sweep] table is ignored here
@@ -71,7 +80,7 @@ def run(args) -> int:
     over = _overrides(args, TUNE_KEYS)
     if over:
         spec = dataclasses.replace(spec, tune=dataclasses.replace(spec.tune, **over))
-    out = OutDir(args.out, "autotune")
+    out = out or OutDir(args.out, "autotune")
     if not args.quiet:
         print(f"jadrc autotune: {spec.source}: tuning {', '.join(spec.tune.params)} "
               f"({spec.tune.optimizer}, {spec.tune.iterations} iterations); Ctrl-C stops and "
@@ -112,6 +121,45 @@ def run(args) -> int:
               "(tune.multi_start)", file=sys.stderr)
         return EXIT_FAILED
     return 0
+
+
+def _from_step(args, out):
+    """Identify, write spec.toml / identify.json / fit.png into ``--out``; returns the spec's
+    path (None: a poor fit, nothing tuned)."""
+    from types import SimpleNamespace
+
+    from ..analysis.identify import write_identify
+    from ..io import files
+    from ..tune.from_step import spec_from_fit
+    from . import identify
+
+    if args.order not in ("auto", "1", "2"):
+        raise ValueError(f"--order must be auto, 1 or 2, got {args.order!r}")
+    if args.robust_samples < 1:
+        raise ValueError(f"--robust-samples must be >= 1, got {args.robust_samples}")
+    if args.sample_time is not None and not args.sample_time > 0:
+        raise ValueError(f"--sample-time must be > 0 s, got {args.sample_time}")
+    order = None if args.order == "auto" else int(args.order)
+    ia = SimpleNamespace(data=args.from_step, model=args.model, order=None, dt=args.dt,
+                         columns=args.columns, no_delay=False, min_fit=0.8, settling_time=None,
+                         wo_ratio=5.0)
+    t, u, y, fit = identify.fit_record(ia)
+    problems = identify.report(ia, t, fit)
+    if problems and not args.accept:
+        print("jadrc: error: poor fit: nothing tuned (--accept tunes from it anyway); exit 4",
+              file=sys.stderr)
+        return None
+    text = spec_from_fit(fit, args.from_step, ms=args.ms, order=order, dt=args.sample_time,
+                         samples=args.robust_samples, iterations=args.iterations or 30)
+    b = fit.best
+    res = {"data": str(args.from_step), **b.as_dict(), "dt": fit.dt, "criterion": fit.criterion,
+           "candidates": {k: m.as_dict() for k, m in fit.candidates.items()},
+           "poor_fit": bool(problems), "problems": problems, "warnings": b.warnings()}
+    write_identify(out.path, t, u, y, fit, res, None, figures=not args.no_figures)
+    path = files.atomic_write_text(out.path / "spec.toml", text)
+    print(f"jadrc autotune: wrote {path} (the generated spec; edit and re-run it)",
+          file=sys.stderr)
+    return path
 
 
 def run_rate(args) -> int:

@@ -93,6 +93,27 @@ def build_parser():
     a.add_argument("--no-baselines", action="store_true", help="skip the baselines")
     a.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     a.add_argument("--quiet", action="store_true", help="no progress bar")
+    g = a.add_argument_group(
+        "from a step test", "jadrc autotune --from-step DATA.csv: identify a process model "
+        "(as jadrc identify), write spec.toml (process plant, LADRC with b0 from the model and "
+        "tuned, setpoint and load steps, the record's noise, a robust batch over the model's "
+        "uncertainty, the Ms constraint) with identify.json and fit.png into --out, then tune")
+    g.add_argument("--from-step", default=None, metavar="DATA.csv",
+                   help="a step-test CSV (instead of a spec)")
+    g.add_argument("--ms", type=float, default=1.7, help="sensitivity peak bound (default 1.7)")
+    g.add_argument("--order", default="auto", help="LADRC order: auto (from the model), 1 or 2")
+    g.add_argument("--model", default="auto",
+                   choices=("auto", "fopdt", "sopdt", "ipdt"), help="process model (default "
+                   "auto: lowest BIC)")
+    g.add_argument("--sample-time", type=float, default=None,
+                   help="controller sample time, s (default: the record's)")
+    g.add_argument("--robust-samples", type=int, default=4,
+                   help="plants in the robust batch over the model's uncertainty (default 4; "
+                   "1: the nominal model only)")
+    g.add_argument("--dt", type=float, default=None,
+                   help="the record's sample time when its time column is a sample index")
+    g.add_argument("--columns", default=None, help="t,u,y column names or 1-based numbers")
+    g.add_argument("--accept", action="store_true", help="tune from a poor fit anyway")
     a.set_defaults(func=autotune.run)
 
     sweep_help = "\n".join([

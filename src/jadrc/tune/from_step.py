@@ -1,0 +1,179 @@
+"""``jadrc autotune --from-step``: a tuning spec built from an identified process model.
+
+:func:`spec_from_fit` writes the TOML a control engineer would write by hand from the model of
+:func:`jadrc.analysis.process_id.identify_process`:
+
+* ``[plant]``: the ``process`` plant with the identified ``K``, lags and dead time;
+* ``[controller]``: LADRC of the model's order (or ``order``), ``b0`` from the model (tuned),
+  the dead time in the delayed-input ESO (whole samples), and a start that is equivalent to
+  Skogestad's SIMC PI for order 1 (``tau_c = theta``: a stable, Ms ~ 1.6 - 1.8 start);
+* ``[scenario]``: a unit setpoint step at ``t = 0`` and a load step at the plant input half-way
+  (``1 / |K|``: it would move the open-loop output by one setpoint step), measurement noise at
+  the level estimated from the record;
+* ``[tune]``: ``wc``, ``wo``, ``b0`` by L-BFGS on the IAE of both steps plus the noise term,
+  ``[tune.robustness] ms`` enforced on every plant of a robust batch that varies ``K``, the
+  lags and the dead time by +-2 standard errors of the fit (at least +-10 %).
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["spec_from_fit", "simc_equivalent_start"]
+
+
+def simc_equivalent_start(model, wo_ratio: float = 5.0) -> dict:
+    """``{wc, wo, b0}`` of the order-1 LADRC whose PI equivalent (continuous, ``wo = ratio
+    wc``: ``Kp = wo (2 wc + wo) / (b0 (2 wo + wc))``, ``Ki = wc wo^2 / (b0 (2 wo + wc))``) is
+    Skogestad's SIMC PI of the FOPDT approximation (half rule) of ``model``."""
+    taus = list(model.tau)
+    theta = model.dead_time
+    if model.integrating:
+        tau1 = math.inf
+        theta += sum(taus)
+    else:
+        tau1 = taus[0] + (0.5 * taus[1] if len(taus) > 1 else 0.0)
+        theta += 0.5 * taus[1] if len(taus) > 1 else 0.0
+        theta += sum(taus[2:])
+    theta = max(theta, 1e-9)
+    tc = theta
+    K = abs(model.K)
+    if math.isinf(tau1):  # integrating: Kc = 1 / (K' (tc + theta)), tau_I = 4 (tc + theta)
+        kc = 1.0 / (K * (tc + theta))
+    else:
+        kc = tau1 / (K * (tc + theta))
+    ti = min(tau1, 4.0 * (tc + theta))
+    r = wo_ratio
+    wc = (2.0 + r) / (r * ti)
+    wo = r * wc
+    b0 = wo * (2.0 * wc + wo) / (kc * (2.0 * wo + wc))
+    return {"wc": wc, "wo": wo, "b0": math.copysign(b0, model.K)}
+
+
+def feasible_start(model, start: dict, order: int, dt: float, delay: float, ms: float):
+    """``(start, Ms)``: ``start`` with ``wc`` and ``wo`` lowered together (by 0.75 per try, at
+    most 12 tries) until the nominal loop is stable with ``Ms <= ms`` (the tuner then starts
+    feasible; the robust batch may still need it lower).  The Ms is of the linear sampled loop
+    with the model (:func:`jadrc.analysis.robustness.robustness`)."""
+    import jax
+
+    from ..analysis.robustness import robustness
+    from ..control import LADRC
+    from ..plants import ProcessPlant
+
+    with jax.enable_x64(True):
+        plant = ProcessPlant(K=model.K, tau=list(model.tau), dead_time=model.dead_time,
+                             integrating=model.integrating, dt=dt)
+        s = dict(start)
+        info = None
+        for _ in range(12):
+            ctrl = LADRC(order, s["b0"], s["wc"], s["wo"], dt=dt, input_delay=delay)
+            info = robustness(ctrl, plant)
+            if info.get("available") and info["stable"] and info["ms"] <= ms:
+                return s, info["ms"]
+            s = {"wc": 0.75 * s["wc"], "wo": 0.75 * s["wo"], "b0": s["b0"]}
+    return dict(start), (info or {}).get("ms")
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.6g}"
+
+
+def spec_from_fit(fit, data: str = "", *, ms: float = 1.7, order: int | None = None,
+                  dt: float | None = None, samples: int = 4, iterations: int = 30) -> str:
+    """The TOML text of the tuning spec for the chosen model of ``fit`` (see the module).
+    ``dt``: the controller's sample time (default the record's)."""
+    from ..analysis.process_id import suggest_tuning
+
+    if not ms > 1:
+        raise ValueError(f"--ms must be > 1 (a sensitivity peak; 1.2 - 2.0 is the usual range), "
+                         f"got {ms}")
+    m = fit.best
+    dt = fit.dt if dt is None else float(dt)
+    if not dt > 0:
+        raise ValueError(f"the sample time must be > 0, got {dt}")
+    n = m.adrc_order() if order is None else int(order)
+    if n not in (1, 2):
+        raise ValueError(f"--order must be auto, 1 or 2 for a process model, got {order}")
+    if n == 1:
+        start = simc_equivalent_start(m)
+        why = "the order-1 LADRC equivalent to Skogestad's SIMC PI (tau_c = theta)"
+    else:
+        vals, _ = suggest_tuning(m, 2, dt=dt)
+        start = {"wc": vals["wc"], "wo": vals["wo"], "b0": vals["b0"]}
+        why = "wc from a settling time of 2 sum(T) + 4 L, wo = 5 wc, b0 from the model"
+    # keep the start inside what the sample time resolves
+    cap = 0.3 / dt
+    if start["wo"] > cap:
+        f = cap / start["wo"]
+        start = {"wc": start["wc"] * f, "wo": cap, "b0": start["b0"]}
+    delay = round(m.dead_time / dt) * dt
+    start, start_ms = feasible_start(m, start, n, dt, delay, ms)
+    why += f"; nominal Ms {start_ms:.3g}" if start_ms is not None else ""
+    scale = sum(m.tau) + m.dead_time
+    t_load = max(5.0 * scale * (2.0 if m.integrating else 1.0), 50 * dt)
+    t_final = 2.0 * t_load
+    steps = t_final / dt
+    if steps > 20000:
+        raise ValueError(f"the scenario would take {steps:.0f} samples (the process scale "
+                         f"{scale:.4g} s at dt = {dt:g} s); give a larger controller sample time "
+                         f"(--sample-time)")
+    sd = dict(m.std)
+    vals = {"K": m.K, "dead_time": m.dead_time,
+            **{f"tau.{i + 1}": v for i, v in enumerate(m.tau)}}
+    vary = {}
+    for k, v in vals.items():
+        s = sd.get(k, math.nan)
+        half = max(2.0 * s if math.isfinite(s) else 0.0, 0.1 * abs(v))
+        half = min(half, 0.5 * abs(v))  # a model this uncertain: vary by +-50 % at most
+        if k == "dead_time" and v <= 0:
+            continue
+        lo, hi = v - half, v + half
+        if k != "K":
+            lo = max(lo, 1e-3 * max(abs(v), dt)) if k != "dead_time" else max(lo, 0.0)
+        vary[k] = (lo, hi)
+    params = ["wc", "wo", "b0"] if m.K > 0 else ["wc", "wo"]
+    lag = ", ".join(_fmt(v) for v in m.tau)
+    lines = [
+        f"# Generated by jadrc autotune --from-step {data}",
+        f"# Identified: {m.kind}  {m.describe()}  (fit {m.fit_fraction:.1%}, chosen by BIC; "
+        f"standard errors " + ", ".join(f"{k} {v:.3g}" for k, v in sd.items()) + ")",
+        "# Edit and re-run: jadrc autotune spec.toml",
+        f'description = "from a step test ({m.kind}), setpoint and load steps, Ms <= {ms:g}"',
+        "", "[plant]", 'type = "process"', f"K = {_fmt(m.K)}", f"tau = [{lag}]",
+        f"dead_time = {_fmt(m.dead_time)}"]
+    if m.integrating:
+        lines.append("integrating = true")
+    if "dead_time" in vary:
+        lines.append(f"max_dead_time = {_fmt(vary['dead_time'][1] + dt)}   "
+                     "# the delay line covers the robust batch")
+    lines += ["", "[controller]", f"order = {n}",
+              f"b0 = {_fmt(start['b0'])}", f"wc = {_fmt(start['wc'])}",
+              f"wo = {_fmt(start['wo'])}   # start: {why}", f"dt = {_fmt(dt)}"]
+    if delay > 0:
+        lines.append(f"input_delay = {_fmt(delay)}   # the fitted dead time in whole samples "
+                     "(delayed-input ESO)")
+    lines += ["", "[scenario]", f"t_final = {_fmt(t_final)}", "",
+              "[scenario.reference]", 'type = "step"', "t0 = 0.0", "",
+              "[scenario.disturbance]   # a load step at the plant input", 'type = "step"',
+              f"t0 = {_fmt(t_load)}", f"amplitude = {_fmt(1.0 / abs(m.K))}"]
+    if m.noise_std > 0 and math.isfinite(m.noise_std):
+        lines += ["", "[scenario.noise]   # the measurement noise of the record",
+                  f"std = {_fmt(m.noise_std)}"]
+    lo_hi = {"wc": (start["wc"] / 10, min(start["wc"] * 10, 0.5 / dt)),
+             "wo": (start["wo"] / 10, min(start["wo"] * 10, 1.0 / dt)),
+             "b0": (abs(start["b0"]) / 4, abs(start["b0"]) * 4)}
+    lines += ["", "[tune]", "params = [" + ", ".join(f'"{p}"' for p in params) + "]",
+              'optimizer = "lbfgs"', f"iterations = {iterations}", "",
+              "[tune.bounds]"]
+    lines += [f"{p} = [{_fmt(lo_hi[p][0])}, {_fmt(lo_hi[p][1])}]" for p in params]
+    lines += ["", "[tune.cost]", 'tracking = "iae"', "noise_keys = 2", "",
+              "[tune.robustness]", f"ms = {ms:g}"]
+    if vary and samples > 1:
+        lines += ["", "[tune.robust]   # the model's uncertainty: +-2 standard errors, "
+                  "at least +-10 %", f"samples = {samples}"]
+        for k, (lo, hi) in vary.items():
+            lines += ["", f'[tune.robust.vary."{k}"]', 'dist = "uniform"',
+                      f"low = {_fmt(lo)}", f"high = {_fmt(hi)}"]
+    lines += ["", "[tune.baselines]", "rule_k = [3.0, 5.0, 10.0]", ""]
+    return "\n".join(lines)
