@@ -94,14 +94,12 @@ class ProcessModel:
         return len(self.tau) + int(self.integrating)
 
     def adrc_order(self) -> int:
-        """The LADRC order this model suggests: 1 for ``fopdt`` (and ``ipdt`` with a small
-        lag), 2 for a second-order model whose second lag matters."""
-        if self.kind == "fopdt":
-            return 1
-        if self.integrating:
-            return 2 if self.tau[0] > 0.5 * max(self.dead_time, 1e-12) else 1
-        if len(self.tau) >= 2 and self.tau[1] >= 0.25 * self.tau[0]:
-            return 2
+        """The LADRC order this model suggests: 1, with the dead time in the delayed-input
+        ESO and a second lag folded into the first by the half rule (``b0 = K / (T1 + T2/2)``).
+        Measured on the example step test (``docs/data/step_test.csv``, SOPDT, Ms <= 1.7):
+        order 1 from the SIMC-equivalent start tuned to an IAE of 19.8, order 2 from the
+        settling-time start to 67 (L-BFGS stops in a poor local minimum); order 2 stays
+        available (``--order 2``)."""
         return 1
 
     def b0(self, order: int | None = None) -> float:

@@ -101,7 +101,8 @@ def build_parser():
     g.add_argument("--from-step", default=None, metavar="DATA.csv",
                    help="a step-test CSV (instead of a spec)")
     g.add_argument("--ms", type=float, default=1.7, help="sensitivity peak bound (default 1.7)")
-    g.add_argument("--order", default="auto", help="LADRC order: auto (from the model), 1 or 2")
+    g.add_argument("--order", default="auto",
+                   help="LADRC order: auto (1, which tunes better on process models), 1 or 2")
     g.add_argument("--model", default="auto",
                    choices=("auto", "fopdt", "sopdt", "ipdt"), help="process model (default "
                    "auto: lowest BIC)")
