@@ -212,3 +212,31 @@ def test_cli_autotune_needs_a_tune_table(tmp_path, capsys):
     spec.write_text("[plant]\ntype='nonlinear37'\n[controller]\nwc=4.5\nwo=20.0\n")
     assert cli.main(["autotune", str(spec), "--out", str(tmp_path / "o")]) == 2
     assert "has no [tune] table" in capsys.readouterr().err
+
+
+def test_cli_persistent_compilation_cache(tmp_path):
+    """The CLI fills its compilation cache (JADRC_CACHE_DIR), and --no-cache / JADRC_NO_CACHE
+    leave it alone; the second run's results equal the first's."""
+    spec = tmp_path / "s.toml"
+    spec.write_text('[plant]\ntype = "process"\nK = 2.0\ntau = [1.0]\n'
+                    '[controller]\norder = 1\nb0 = 2.0\nwc = 1.0\nwo = 5.0\ndt = 0.05\n'
+                    '[scenario]\nt_final = 5.0\n')
+
+    def run(*extra, env_extra=None):
+        env = {k: v for k, v in os.environ.items() if k != "JADRC_NO_CACHE"}
+        env.update({"JADRC_CACHE_DIR": str(tmp_path / "cache"), **(env_extra or {})})
+        p = subprocess.run([sys.executable, "-m", "jadrc.cli", *extra, "simulate", str(spec),
+                            "--out", str(tmp_path / "o"), "--no-figures"], env=env,
+                           capture_output=True, text=True)
+        assert p.returncode == 0, p.stderr
+        m = json.loads((tmp_path / "o" / "metrics.json").read_text())
+        m.pop("wall_s")
+        return m
+
+    run("--no-cache")
+    run(env_extra={"JADRC_NO_CACHE": "1"})
+    assert not (tmp_path / "cache").exists() or not any((tmp_path / "cache").iterdir())
+    m1 = run()
+    entries = list((tmp_path / "cache").iterdir())
+    assert entries, "the compilation cache stayed empty"
+    assert run() == m1

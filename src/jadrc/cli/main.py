@@ -8,7 +8,9 @@ answer is not usable (autotune: every run diverged; identify: a poor fit), 130 i
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from pathlib import Path
 
 from ._common import EXIT_BAD_INPUT
 
@@ -45,6 +47,8 @@ def build_parser():
                 epilog="Exit codes: 0 ok, 2 bad input, 3 simulation diverged, 4 no usable answer "
                 "(autotune: every run diverged; identify: poor fit), 130 interrupted.")
     p.add_argument("--version", action="version", version=_version())
+    p.add_argument("--no-cache", action="store_true",
+                   help="do not use the persistent XLA compilation cache (also JADRC_NO_CACHE=1)")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     s = sub.add_parser(
         "simulate", help="simulate a closed loop from a TOML spec",
@@ -206,6 +210,38 @@ def build_parser():
     return p
 
 
+def cache_dir() -> Path:
+    """Where the command line keeps JAX's persistent compilation cache: ``$JADRC_CACHE_DIR``,
+    else ``$XDG_CACHE_HOME/jadrc/xla`` (default ``~/.cache/jadrc/xla``)."""
+    if os.environ.get("JADRC_CACHE_DIR"):
+        return Path(os.environ["JADRC_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "jadrc" / "xla"
+
+
+def compilation_cache(*, disabled: bool = False):
+    """Turn on JAX's persistent compilation cache for this process (a command run again with
+    the same structure loads its compiled functions instead of compiling them).  Off with
+    ``--no-cache`` or ``JADRC_NO_CACHE=1``; a cache directory that cannot be created is
+    skipped silently (the run is only slower).  JAX writes entries atomically (temporary file
+    and rename), so concurrent runs share it safely; no size cap is set (JAX's LRU eviction is
+    off), so delete the directory to reclaim space."""
+    if disabled or os.environ.get("JADRC_NO_CACHE", "") not in ("", "0"):
+        return None
+    path = cache_dir()
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        if not os.access(path, os.W_OK):
+            return None
+    except OSError:
+        return None
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    return path
+
+
 def _version():
     from .. import __version__
 
@@ -218,6 +254,7 @@ def main(argv=None) -> int:
     if not getattr(args, "command", None):
         parser.print_help()
         return EXIT_BAD_INPUT
+    compilation_cache(disabled=args.no_cache)
     try:
         return args.func(args)
     except ValueError as e:  # SpecError and construction errors
