@@ -180,3 +180,21 @@ def test_constraint_gradients_match_central_differences():
               - pr.robustness.violations(np.asarray(z) - e)) / (2 * h)
         np.testing.assert_allclose(np.asarray(J)[:, j], fd, rtol=1e-3, atol=1e-6)
     assert np.asarray(g).shape == (2,)
+
+
+def test_a_point_that_cannot_be_analysed_is_the_worst_not_a_crash():
+    """An L-BFGS trial far outside the bounds (exp(z) overflows) crashed the host callback
+    with LinAlgError ("Array must not contain infs or NaNs"); it now violates every constraint
+    by UNUSABLE, worse than any analysable (even unstable) loop, and the penalized objective
+    stays finite."""
+    from jadrc.tune import Problem
+
+    pr = Problem(_lti_spec({"ms": 1.5, "phase_margin": 50.0}))
+    rc = pr.robustness
+    for z in ([800.0, 3.0], [3.0, float("nan")], [300.0, 300.0]):
+        g = rc.violations(np.asarray(z))
+        assert np.all(np.isfinite(g)) and np.all(g == rc.UNUSABLE), (z, g)
+        assert np.all(np.isfinite(np.asarray(rc.g(jax.numpy.asarray(z)))))
+    ok = rc.violations(np.log([4.0, 20.0]))
+    unstable = rc.violations(np.log([4.0, 1e4]))
+    assert np.all(ok < rc.UNUSABLE) and np.all(unstable < rc.UNUSABLE)

@@ -37,6 +37,9 @@ __all__ = ["RobustnessConstraints"]
 class RobustnessConstraints:
     """The constraints of a :class:`~jadrc.tune.Problem` (``g(z)``, differentiable)."""
 
+    #: the violation of a point whose loop cannot be analysed at all
+    UNUSABLE = 1e3
+
     def __init__(self, problem):
         from ..analysis.linear import plant_polynomials
         from ..analysis.robustness import linearize
@@ -109,9 +112,21 @@ class RobustnessConstraints:
         return out
 
     def violations(self, z) -> np.ndarray:
-        """``g`` per constraint, worst case over the batch (``<= 0``: met)."""
+        """``g`` per constraint, worst case over the batch (``<= 0``: met).  A point whose
+        loop cannot be analysed (a line-search trial far outside the bounds: ``exp(z)``
+        overflows, the polynomials are not finite) violates every constraint by
+        :attr:`UNUSABLE`, more than any unstable loop that can still be analysed."""
+        z = np.asarray(z, dtype=np.float64)
+        bad = np.full(len(self.names), self.UNUSABLE)
+        if not np.all(np.isfinite(z)) or np.any(np.abs(z) > 700.0):
+            return bad
         g = np.full(len(self.names), -np.inf)
-        for m in self.measures(z):
+        try:
+            with np.errstate(over="ignore", invalid="ignore"):
+                measures = self.measures(z)
+        except (np.linalg.LinAlgError, ValueError, FloatingPointError, OverflowError):
+            return bad
+        for m in measures:
             for i, n in enumerate(self.names):
                 bound = self.active[n]
                 if not m["stable"]:
@@ -123,8 +138,8 @@ class RobustnessConstraints:
                         v = q / bound - 1.0
                     else:  # a margin that does not exist (no crossover) is infinite: met
                         v = -1.0 if not math.isfinite(q) else 1.0 - q / bound
-                g[i] = max(g[i], v)
-        return g
+                g[i] = max(g[i], v if math.isfinite(v) or v < 0 else self.UNUSABLE)
+        return np.minimum(g, self.UNUSABLE)
 
     def _host_g(self, z):
         dtype = np.asarray(z).dtype
