@@ -23,7 +23,7 @@ def main():
     if names:
         paths = [p for p in paths if p.stem in names]
     os.environ.pop("JADRC_SMALL", None)
-    os.environ["MPLBACKEND"] = "Agg"
+    os.environ.pop("MPLBACKEND", None)  # the kernel's inline backend shows the figures
     for p in paths:
         t0 = time.time()
         nb = nbformat.read(p, as_version=4)
