@@ -10,7 +10,8 @@ closed-loop Ms, gain and phase margin of the tuned controller with the TRUE proc
 acceptance: Ms within the bound + 10 %, i.e. <= 1.87), and the IAE of the setpoint and load
 steps on the true process against Skogestad's SIMC PI/PID of the identified model.
 
-    python benchmarks/bench_from_step.py [--quick]     (--quick: 1 % noise only, 10 iterations)
+    python benchmarks/bench_from_step.py [--quick] [PROCESS ...]
+        (--quick: 1 % noise only, 10 iterations; PROCESS: some of the names below)
 """
 
 import sys
@@ -76,7 +77,10 @@ def main():
     print(f"{'process':18s} {'noise':>5s} {'model':6s} {'K (true)':>14s} {'T1 (true)':>14s} "
           f"{'L (true)':>12s} | {'Ms true':>7s} {'GM':>5s} {'PM':>5s} | {'IAE adrc':>8s} "
           f"{'IAE simc':>8s} | {'s':>5s}")
+    names = [a for a in sys.argv[1:] if not a.startswith("--")] or list(TRUTH)
     for name, (K, tau, tz, L, integ) in TRUTH.items():
+        if name not in names:
+            continue
         for noise in noises:
             t0 = time.time()
             t, u, y = record(name, noise)
