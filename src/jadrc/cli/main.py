@@ -254,7 +254,8 @@ def main(argv=None) -> int:
     if not getattr(args, "command", None):
         parser.print_help()
         return EXIT_BAD_INPUT
-    compilation_cache(disabled=args.no_cache)
+    # the command line only: main([...]) called from Python leaves JAX's configuration alone
+    compilation_cache(disabled=args.no_cache or argv is not None)
     try:
         return args.func(args)
     except ValueError as e:  # SpecError and construction errors
