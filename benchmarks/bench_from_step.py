@@ -11,7 +11,8 @@ acceptance: Ms within the bound + 10 %, i.e. <= 1.87), and the IAE of the setpoi
 steps on the true process against Skogestad's SIMC PI/PID of the identified model.
 
     python benchmarks/bench_from_step.py [--quick] [PROCESS ...]
-        (--quick: 1 % noise only, 10 iterations; PROCESS: some of the names below)
+        (--quick: 1 % noise only, 10 iterations; --noise=0.05: one noise level;
+         PROCESS: some of the names below)
 """
 
 import sys
@@ -74,6 +75,9 @@ def record(name, noise, seed=0):
 def main():
     quick = "--quick" in sys.argv
     noises = [0.01] if quick else [0.01, 0.05]
+    for a in sys.argv[1:]:
+        if a.startswith("--noise="):  # e.g. --noise=0.05: one noise level
+            noises = [float(a.split("=", 1)[1])]
     print(f"{'process':18s} {'noise':>5s} {'model':6s} {'K (true)':>14s} {'T1 (true)':>14s} "
           f"{'L (true)':>12s} | {'Ms true':>7s} {'GM':>5s} {'PM':>5s} | {'IAE adrc':>8s} "
           f"{'IAE simc':>8s} | {'s':>5s}")
