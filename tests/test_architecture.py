@@ -15,7 +15,7 @@ LAYERS = {
     "sim": 2,
     "analysis": 3,
     "tune": 4, "sweep": 4, "apps": 4,
-    "config": 5,
+    "config": 5, "export": 5,
     "cli": 6,
 }
 

@@ -117,6 +117,13 @@ class ProcessModel:
             return self.K / t1
         return self.K / float(np.prod(taus[:order]))
 
+    def output(self, u, dt: float):
+        """The model's output for the recorded input ``u`` (absolute units: the fitted offset
+        plus the response to ``u - u0``), sampled like the record."""
+        return self.offset + simulate_model(self.K, self.tau, self.dead_time,
+                                            np.asarray(u, dtype=float) - self.u0, dt,
+                                            integrating=self.integrating)
+
     def describe(self) -> str:
         lags = "".join(f"({t:.4g} s + 1)" for t in self.tau)
         den = ("s " if self.integrating else "") + lags

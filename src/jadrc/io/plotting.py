@@ -270,17 +270,13 @@ def plot_step_fit(t, y, model):
 def plot_process_fit(t, u, y, fit):
     """The record, the fitted models (the chosen one bold), the chosen model's residual and
     the input (:class:`~jadrc.analysis.process_id.ProcessFit`)."""
-    from ..analysis.process_id import simulate_model
-
     t = np.asarray(t, dtype=float)
     fig, (ax, ar, au) = _subplots(3, 1, figsize=(7, 6.5), sharex=True,
                                   gridspec_kw={"height_ratios": [3, 1.3, 1.3]})
     ax.plot(t, y, color="0.6", lw=0.8, label="measured y")
     best = fit.best
-    w = np.asarray(u, dtype=float) - best.u0
     for kind, m in sorted(fit.candidates.items(), key=lambda kv: kv[1].bic):
-        ym = m.offset + simulate_model(m.K, m.tau, m.dead_time, w, fit.dt,
-                                       integrating=m.integrating)
+        ym = m.output(u, fit.dt)
         chosen = m is best
         ax.plot(t, ym, lw=2.0 if chosen else 1.0, ls="-" if chosen else "--",
                 label=f"{kind}{' (chosen)' if chosen else ''}: {m.describe()}, "
