@@ -12,6 +12,7 @@ import numpy as np
 
 from .._validate import check_positive_int
 from .design import _ptn_step
+from .process_id import check_record
 
 __all__ = ["identify_step", "StepModel", "load_step_csv", "suggest_controller", "model_dict",
            "write_identify"]
@@ -47,12 +48,7 @@ def identify_step(t, u, y, order, *, delay=True):
     least-squares search over ``(T, L)`` with ``K`` solved linearly, refined on finer grids.
     """
     n = check_positive_int("order", order)
-    t, u, y = (np.asarray(a, dtype=float).reshape(-1) for a in (t, u, y))
-    if not (t.size == u.size == y.size) or t.size < 10:
-        raise ValueError(f"t, u and y must have equal lengths of at least 10 samples, got "
-                         f"{t.size}, {u.size}, {y.size}")
-    if not (np.isfinite(t).all() and np.isfinite(u).all() and np.isfinite(y).all()):
-        raise ValueError("t, u and y must be finite (no NaN or inf)")
+    t, u, y = check_record(t, u, y)
     if np.any(np.diff(t) <= 0):
         raise ValueError("t must be strictly increasing")
     jumps = np.diff(u)

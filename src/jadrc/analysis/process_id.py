@@ -283,6 +283,17 @@ def _unpack(kind, p):
     return K, [T], L, off
 
 
+def check_record(t, u, y):
+    """``(t, u, y)`` as flat float arrays of equal length (at least 10 samples), all finite."""
+    t, u, y = (np.asarray(a, dtype=float).reshape(-1) for a in (t, u, y))
+    if not (t.size == u.size == y.size) or t.size < 10:
+        raise ValueError(f"t, u and y must have equal lengths of at least 10 samples, got "
+                         f"{t.size}, {u.size}, {y.size}")
+    if not (np.isfinite(t).all() and np.isfinite(u).all() and np.isfinite(y).all()):
+        raise ValueError("t, u and y must be finite (no NaN or inf)")
+    return t, u, y
+
+
 def identify_process(t, u, y, *, models=MODELS, delay=True):
     """Fit every model in ``models`` (any of ``fopdt``, ``sopdt``, ``ipdt``, ``pt<n>``) to the
     record and return a :class:`ProcessFit` whose ``best`` has the lowest BIC.  ``t`` must be
@@ -290,12 +301,7 @@ def identify_process(t, u, y, *, models=MODELS, delay=True):
     steps: any input, it is simulated as recorded)."""
     from scipy.optimize import least_squares
 
-    t, u, y = (np.asarray(a, dtype=float).reshape(-1) for a in (t, u, y))
-    if not (t.size == u.size == y.size) or t.size < 10:
-        raise ValueError(f"t, u and y must have equal lengths of at least 10 samples, got "
-                         f"{t.size}, {u.size}, {y.size}")
-    if not (np.isfinite(t).all() and np.isfinite(u).all() and np.isfinite(y).all()):
-        raise ValueError("t, u and y must be finite (no NaN or inf)")
+    t, u, y = check_record(t, u, y)
     steps = np.diff(t)
     if np.any(steps <= 0):
         k = int(np.nonzero(steps <= 0)[0][0])

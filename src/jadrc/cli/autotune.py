@@ -151,11 +151,8 @@ def _from_step(args, out):
         return None
     text = spec_from_fit(fit, args.from_step, ms=args.ms, order=order, dt=args.sample_time,
                          samples=args.robust_samples, iterations=args.iterations or 30)
-    b = fit.best
-    res = {"data": str(args.from_step), **b.as_dict(), "dt": fit.dt, "criterion": fit.criterion,
-           "candidates": {k: m.as_dict() for k, m in fit.candidates.items()},
-           "poor_fit": bool(problems), "problems": problems, "warnings": b.warnings()}
-    write_identify(out.path, t, u, y, fit, res, None, figures=not args.no_figures)
+    write_identify(out.path, t, u, y, fit, identify.fit_result(args.from_step, fit, problems),
+                   None, figures=not args.no_figures)
     path = files.atomic_write_text(out.path / "spec.toml", text)
     print(f"jadrc autotune: wrote {path} (the generated spec; edit and re-run it)",
           file=sys.stderr)

@@ -73,6 +73,15 @@ def report(args, t, fit) -> list:
     return problems
 
 
+def fit_result(data, fit, problems) -> dict:
+    """The JSON-ready ``identify.json`` of a fit: the chosen model, every candidate, the
+    criterion and the fit's problems and warnings."""
+    b = fit.best
+    return {"data": str(data), **b.as_dict(), "dt": fit.dt, "criterion": fit.criterion,
+            "candidates": {k: m.as_dict() for k, m in fit.candidates.items()},
+            "poor_fit": bool(problems), "problems": problems, "warnings": b.warnings()}
+
+
 def run(args) -> int:
     from ..analysis.process_id import suggest_tuning
 
@@ -95,11 +104,9 @@ def run(args) -> int:
     if out is not None:
         from ..analysis.identify import write_identify
 
-        res = {"data": str(args.data), **b.as_dict(), "order": order, "b0": values["b0"],
-               "T": b.tau[0], "L": b.dead_time, "dt": fit.dt, "criterion": fit.criterion,
-               "candidates": {k: m.as_dict() for k, m in fit.candidates.items()},
-               **{k: v for k, v in values.items() if k not in ("order", "b0")},
-               "poor_fit": bool(problems), "problems": problems, "warnings": b.warnings()}
+        res = {**fit_result(args.data, fit, problems), "order": order, "b0": values["b0"],
+               "T": b.tau[0], "L": b.dead_time,
+               **{k: v for k, v in values.items() if k not in ("order", "b0")}}
         write_identify(out.path, t, u, y, fit, res, block, figures=not args.no_figures)
         out.finish()
         print(f"wrote {args.out}/")
