@@ -22,6 +22,7 @@ EXIT_FAILED = 4  # the work ran but its answer is not usable (all runs diverged,
 OUTPUTS = {
     "simulate": ("trajectories.npz", "metrics.json", "response.png", "estimation_errors.png"),
     "autotune": ("result.json", "report.md", "loss.png", "tradeoff.png", "responses.png",
+                 "responses.*.png",
                  "robustness.png", "rate.png", "*.interrupted.*", "spec.toml", "identify.json",
                  "fit.png"),
     "sweep": ("variations.csv", "summary.json", "heatmap_*.png", "histograms.png",

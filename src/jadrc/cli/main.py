@@ -58,6 +58,8 @@ def build_parser():
     s.add_argument("spec", nargs="?", default=None, help="TOML spec (default: embedded)")
     s.add_argument("--out", default="out", help="output directory (default: ./out)")
     s.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    s.add_argument("--scenario", default=None, metavar="NAME",
+                   help="which scenario of a [[scenario]] list to run (default: the first)")
     s.set_defaults(func=simulate.run)
 
     tune_help = "\n".join([

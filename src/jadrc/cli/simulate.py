@@ -8,12 +8,33 @@ import time
 from ._common import EXIT_DIVERGED, OutDir
 
 
+def pick_scenario(spec, name):
+    """``spec`` running the scenario ``name`` of its ``[[scenario]]`` list (``None``: the
+    first; the others are named on stderr)."""
+    import dataclasses
+
+    from ..config.spec import SpecError
+
+    names = [sc.name for sc in spec.scenarios]
+    if name is None:
+        if len(names) > 1:
+            print(f"jadrc simulate: the spec has {len(names)} scenarios ({', '.join(names)}); "
+                  f"running {names[0]!r} (--scenario NAME for another)", file=sys.stderr)
+        return spec
+    if name not in names:
+        raise SpecError(f"--scenario: {name!r} is not a scenario of {spec.source}; its "
+                        f"scenarios: {', '.join(map(repr, names))}")
+    sc = spec.scenarios[names.index(name)]
+    return dataclasses.replace(spec, sim_kwargs=sc.sim_kwargs, scenarios=(sc,))
+
+
 def run(args) -> int:
     from ..config.spec import load_spec
     from ..sim.closed_loop import simulate
     from ..sim.outputs import write_simulation
 
     spec = load_spec(args.spec, tables=())  # [tune] and [sweep] are ignored here
+    spec = pick_scenario(spec, getattr(args, "scenario", None))
     out = OutDir(args.out, "simulate")
     from .._resources import human_bytes
     from ..sim.closed_loop import check_steps, trajectory_bytes

@@ -1,15 +1,18 @@
-"""``[scenario]``: horizon, initial state, settling band, window, and the reference,
-disturbance and noise signals."""
+"""``[scenario]`` (or a weighted list ``[[scenario]]``): horizon, initial state, settling
+band, window, and the reference, disturbance and noise signals."""
 
 from __future__ import annotations
 
 import math
+import re
+from dataclasses import dataclass
 
 from .. import signals as _signals
-from .._schema import BOOL, INT1, NUM, NUMLIST, NUMS, POS, SpecError, check_table
+from .._schema import BOOL, INT1, NONNEG, NUM, NUMLIST, NUMS, POS, Choice, SpecError, check_table
 from ._build import construct
 
-__all__ = ["SCENARIO_KEYS", "SIGNAL_KEYS", "NOISE_KEYS", "parse_signal"]
+__all__ = ["SCENARIO_KEYS", "SIGNAL_KEYS", "NOISE_KEYS", "Scenario", "parse_signal",
+           "scenario_items"]
 
 SCENARIO_KEYS = {
     "t_final": (POS, 8.0, "horizon, s"),
@@ -19,7 +22,51 @@ SCENARIO_KEYS = {
     "x0": (NUMLIST, None, "initial plant state (default: at rest)"),
     "settle_band": (POS, 0.02, "settling band, fraction of the step"),
     "window": (NUMLIST, None, "[t_start, t_end] of the integral metrics"),
+    "weight": (NONNEG, 1.0, "weight of this scenario in the tuning cost (a [[scenario]] list)"),
+    "tracking": (Choice("ise", "iae", "itae"), None,
+                 "tracking measure of this scenario (default: tune.cost.tracking)"),
 }
+#: ``name`` (a string) is checked apart: it names the scenario in reports and file names
+NAME_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One scenario of a spec: its name, its weight and tracking measure in the tuning cost
+    (``tracking=None``: ``tune.cost.tracking``), and the keyword arguments of
+    :func:`jadrc.simulate` that run it."""
+
+    name: str
+    weight: float
+    tracking: str | None
+    sim_kwargs: dict
+
+
+def scenario_items(raw):
+    """``[(path, table, default name)]`` of ``[scenario]`` (one table) or ``[[scenario]]``
+    (a list of tables); names are checked (a string of letters, digits, ``_ . -``; unique)."""
+    if isinstance(raw, list):
+        if not raw:
+            raise SpecError("scenario: an empty list; give at least one [[scenario]] table")
+        items = [(f"scenario[{i}]", d, f"scenario{i + 1}") for i, d in enumerate(raw)]
+    else:
+        items = [("scenario", raw, "scenario")]
+    seen = {}
+    out = []
+    for path, d, default in items:
+        if not isinstance(d, dict):
+            raise SpecError(f"{path}: must be a table, got {type(d).__name__}")
+        name = d.get("name", default)
+        if not isinstance(name, str) or not NAME_RE.fullmatch(name):
+            raise SpecError(f"{path}.name: must be a string of letters, digits, '_', '.' and "
+                            f"'-' (it names the scenario in reports and file names), got "
+                            f"{name!r}")
+        if name in seen:
+            raise SpecError(f"{path}.name: {name!r} is already the name of {seen[name]}; "
+                            f"scenario names must be unique")
+        seen[name] = path
+        out.append((path, d, name))
+    return out
 
 SIGNAL_KEYS = {
     "constant": {"value": (NUM, 0.0, "")},

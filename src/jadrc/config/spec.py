@@ -5,6 +5,8 @@ A spec has three tables (see ``jadrc show-spec`` for the embedded default)::
     [plant]        type = "nonlinear37" | "motion_stage" | "lti", plus that type's parameters
     [controller]   order, b0, wc, wo, dt, discretization, u_min, u_max, model_info
     [scenario]     t_final, substeps, seed, x0, and sub-tables reference, disturbance, noise
+                   (or a list [[scenario]] of such tables, each with a name and a weight in
+                   the tuning cost: e.g. a setpoint step and a load step measured apart)
 
 Every key, its type, default and allowed range is in :data:`SCHEMA` (also printed by
 ``jadrc simulate --help``).  Unknown keys, wrong types and out-of-range values raise
@@ -32,7 +34,7 @@ from ..tune.config import parse_tune_table
 from ._build import construct
 from .controller import CONTROLLER_KEYS, DDC_KEYS, ddc_controller, siso_controller
 from .plant import INPUT_DELAY_KEY, PLANT_KEYS, parse_plant
-from .scenario import NOISE_KEYS, SCENARIO_KEYS, SIGNAL_KEYS, parse_signal
+from .scenario import NOISE_KEYS, SCENARIO_KEYS, SIGNAL_KEYS, Scenario, parse_signal, scenario_items
 
 __all__ = ["SpecError", "Spec", "load_spec", "parse_spec", "default_spec_text", "SCHEMA",
            "describe_schema"]
@@ -60,6 +62,9 @@ class Spec:
     sweep: Any = None
     #: the TOML text the spec was read from ("" when built from a dict)
     text: str = field(default="", repr=False)
+    #: every scenario (``[scenario]``: one; ``[[scenario]]``: the list); ``sim_kwargs`` is the
+    #: first one's
+    scenarios: tuple = ()
 
 
 def parse_spec(data: dict, source: str = "<spec>", *, tables=("tune", "sweep")) -> Spec:
@@ -99,57 +104,73 @@ def parse_spec(data: dict, source: str = "<spec>", *, tables=("tune", "sweep")) 
             raise SpecError("plant.input_delay: needs a discrete controller (continuous = false)")
         plant = construct("plant.input_delay", InputDelay, plant=plant, delay=delay, dt=dt)
 
-    sc = data.get("scenario", {})
-    s = check_table("scenario", sc, SCENARIO_KEYS, extra=("reference", "disturbance", "noise"))
+    scenarios = tuple(_scenario(path, sc, plant, dt, name)
+                      for path, sc, name in scenario_items(data.get("scenario", {})))
+    if len(scenarios) > 1 and not sum(sc.weight for sc in scenarios):
+        raise SpecError("scenario: every [[scenario]] has weight 0; give at least one a "
+                        "weight > 0")
+    kw = scenarios[0].sim_kwargs
+    tune = None
+    if "tune" in data and "tune" in tables:
+        tune = parse_tune_table(data["tune"], plant=plant, controller=controller,
+                                has_noise=any("noise" in sc.sim_kwargs for sc in scenarios))
+    spec = Spec(plant=plant, controller=controller, sim_kwargs=kw, raw=data, source=source,
+                plant_kind=plant_kind, plant_params=plant_params, tune=tune,
+                scenarios=scenarios)
+    if "sweep" in data and "sweep" in tables:
+        if len(scenarios) > 1:
+            raise SpecError(f"sweep: a sweep runs one scenario; this spec has {len(scenarios)} "
+                            f"[[scenario]] tables ({', '.join(sc.name for sc in scenarios)}); "
+                            f"keep one (a [scenario] table) for the sweep")
+        spec = dataclasses.replace(spec, sweep=parse_sweep_table(
+            data["sweep"], spec, rebuild=lambda raw: parse_spec(raw, source, tables=())))
+    return spec
+
+
+def _scenario(path, sc, plant, dt, name) -> Scenario:
+    """One scenario table -> :class:`Scenario` (its :func:`jadrc.simulate` keywords)."""
+    s = check_table(path, sc, SCENARIO_KEYS, extra=("reference", "disturbance", "noise",
+                                                    "name"))
     kw = dict(t_final=s["t_final"], substeps=s["substeps"], settle_band=s["settle_band"])
     if dt is None:
         kw["dt"] = s["dt"]
     if "x0" in s:
         inner = plant.plant if isinstance(plant, InputDelay) else plant
         if len(s["x0"]) != inner.n_states:
-            raise SpecError(f"scenario.x0: must have {inner.n_states} values (the plant's "
+            raise SpecError(f"{path}.x0: must have {inner.n_states} values (the plant's "
                             f"states), got {len(s['x0'])}")
         kw["x0"] = plant.with_state(s["x0"]) if inner is not plant else s["x0"]
     if "window" in s:
         if len(s["window"]) != 2 or s["window"][0] >= s["window"][1]:
-            raise SpecError(f"scenario.window: must be [t_start, t_end] with t_start < t_end, "
+            raise SpecError(f"{path}.window: must be [t_start, t_end] with t_start < t_end, "
                             f"got {s['window']}")
         if s["window"][0] >= s["t_final"] or s["window"][1] <= 0:
-            raise SpecError(f"scenario.window: {s['window']} does not overlap the run "
+            raise SpecError(f"{path}.window: {s['window']} does not overlap the run "
                             f"[0, {s['t_final']:g}) s: every measure would be 0")
         kw["window"] = tuple(s["window"])
-    kw["reference"] = parse_signal("scenario.reference", sc["reference"]) if "reference" in sc \
+    kw["reference"] = parse_signal(f"{path}.reference", sc["reference"]) if "reference" in sc \
         else _signals.Constant(0.0)
     if "disturbance" in sc:
-        kw["disturbance"] = parse_signal("scenario.disturbance", sc["disturbance"])
+        kw["disturbance"] = parse_signal(f"{path}.disturbance", sc["disturbance"])
     if "noise" in sc:
-        n = check_table("scenario.noise", sc["noise"], NOISE_KEYS)
+        n = check_table(f"{path}.noise", sc["noise"], NOISE_KEYS)
         if len(n) != 1:
-            raise SpecError("scenario.noise: give exactly one of std or psd")
-        (name, val), = n.items()
+            raise SpecError(f"{path}.noise: give exactly one of std or psd")
+        (nk, val), = n.items()
         if min(np.atleast_1d(val)) < 0:
-            raise SpecError(f"scenario.noise.{name}: must be >= 0, got {val}")
+            raise SpecError(f"{path}.noise.{nk}: must be >= 0, got {val}")
         if isinstance(val, list) and len(val) != plant.n_outputs:
-            raise SpecError(f"scenario.noise.{name}: must have {plant.n_outputs} values (one "
+            raise SpecError(f"{path}.noise.{nk}: must have {plant.n_outputs} values (one "
                             f"per output), got {len(val)}")
         kw["noise"] = _signals.WhiteNoise(**n)
     kw["key"] = jax.random.PRNGKey(s["seed"])
     if kw["t_final"] < (dt or kw.get("dt")):
-        raise SpecError(f"scenario.t_final: must be at least one sample ({dt or kw.get('dt')} s)")
+        raise SpecError(f"{path}.t_final: must be at least one sample ({dt or kw.get('dt')} s)")
     try:
         check_steps(kw["t_final"], dt or kw.get("dt"))
     except ValueError as e:
-        raise SpecError(f"scenario.t_final: {e}") from None
-    tune = None
-    if "tune" in data and "tune" in tables:
-        tune = parse_tune_table(data["tune"], plant=plant, controller=controller,
-                                has_noise="noise" in kw)
-    spec = Spec(plant=plant, controller=controller, sim_kwargs=kw, raw=data, source=source,
-                plant_kind=plant_kind, plant_params=plant_params, tune=tune)
-    if "sweep" in data and "sweep" in tables:
-        spec = dataclasses.replace(spec, sweep=parse_sweep_table(
-            data["sweep"], spec, rebuild=lambda raw: parse_spec(raw, source, tables=())))
-    return spec
+        raise SpecError(f"{path}.t_final: {e}") from None
+    return Scenario(name=name, weight=s["weight"], tracking=s.get("tracking"), sim_kwargs=kw)
 
 
 def default_spec_text() -> str:
@@ -188,7 +209,8 @@ def describe_schema() -> str:
     dump("[controller]", CONTROLLER_KEYS)
     dump("[controller] of a MIMO plant (wood_berry, cstr, lti with several outputs): DDC",
          DDC_KEYS)
-    dump("[scenario]", SCENARIO_KEYS)
+    dump("[scenario], or each [[scenario]] of a weighted list (name = \"...\" names it)",
+         SCENARIO_KEYS)
     for kind, keys in SIGNAL_KEYS.items():
         dump(f'[scenario.reference] or [scenario.disturbance] type = "{kind}"', keys)
     dump("[scenario.noise] (exactly one key)", NOISE_KEYS)

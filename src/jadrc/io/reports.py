@@ -16,6 +16,23 @@ def metrics_dict(metrics):
     return out
 
 
+def scenarios_md(rows) -> list:
+    """A table of each scenario's own tracking measure (a ``[[scenario]]`` list only)."""
+    have = [(r[0], r[1]) for r in rows if "scenarios" in r[1]]
+    if not have:
+        return []
+    scs = have[0][1]["scenarios"]
+    lines = ["", "Per scenario (batch mean of each scenario's own measure, unweighted; the "
+             "objective weighs them by the weights in the header):", "",
+             "| method | " + " | ".join(f"{n} ({s['measure'].upper()}, weight {s['weight']:g})"
+                                       for n, s in scs.items()) + " |",
+             "|---" * (len(scs) + 1) + "|"]
+    for name, d in have:
+        lines.append(f"| {name} | " + " | ".join(f"{d['scenarios'][n]['tracking']:.5g}"
+                                                 for n in scs) + " |")
+    return lines
+
+
 def tune_report_md(spec, res, problem) -> str:
     """The ``report.md`` of a tuning run: every method's parameters and costs, the verdict."""
     names = res.names
@@ -64,10 +81,15 @@ def tune_report_md(spec, res, problem) -> str:
                      f"{h['tracking']:.5g}, noise-induced control {res.final['noise']:.4g} vs "
                      f"{h['noise']:.4g}: {verdict}.")
     refs = [(k, v) for k, v in getattr(res, "references", {}).items()]
+    lines += scenarios_md(rows + [(k, v) for k, v in refs])
     lines += robustness_md(rows + [(k, v) for k, v in refs])
     lines += constraints_md(rows + [(k, v) for k, v in refs])
     lines += pid_md(res)
-    lines += ["", "Figures: loss.png, responses.png, tradeoff.png, robustness.png.", ""]
+    scs = getattr(spec, "scenarios", ())
+    more = "".join(f", responses.{sc.name}.png" for sc in scs[1:])
+    first = f" (scenario {scs[0].name!r})" if len(scs) > 1 else ""
+    lines += ["", f"Figures: loss.png, responses.png{first}{more}, tradeoff.png, "
+              "robustness.png.", ""]
     return "\n".join(lines)
 
 

@@ -4,9 +4,11 @@ The objective of a parameter vector ``theta`` (optimized as ``z = log theta``) i
 
     J(theta) = aggregate_i  c(theta; plant_i, key_i)
 
-over a batch of plant variations (vmapped), with per-plant cost
+over a batch of plant variations (vmapped), with per-plant cost the weighted sum over the
+spec's scenarios (one ``[scenario]``, or a ``[[scenario]]`` list: e.g. a setpoint step and a
+load step measured apart, each with its own tracking measure) ``c = sum_s weight_s c_s`` of
 
-    c = w_track * tracking + w_effort * effort + w_noise * noise + w_h2 * sigma^2 Var_h2(u)
+    c_s = w_track * tracking + w_effort * effort + w_noise * noise + w_h2 * sigma^2 Var_h2(u)
         + w_sat * time_saturated + w_over * overshoot
 
 where ``tracking`` is the ISE / IAE / ITAE of the *noise-free* run (optionally in a time
@@ -14,8 +16,9 @@ window), ``noise`` the variance (or total variation) of the noise-induced contro
 ``u_noisy - u_clean`` from a lockstep twin run with fixed PRNG keys (common random numbers), and
 ``Var_h2`` the analytic noise-to-control variance
 (:func:`jadrc.analysis.noise_to_control_variance`).
-A diverged run costs ``diverged_penalty`` (finite, zero gradient).  ``aggregate`` is the mean,
-CVaR_alpha (mean of the worst ``1 - alpha`` fraction) or a smooth max (log-sum-exp).
+A plant on which any scenario diverged costs ``diverged_penalty`` (finite, zero gradient).
+``aggregate`` is the mean, CVaR_alpha (mean of the worst ``1 - alpha`` fraction) or a smooth
+max (log-sum-exp).
 
 Optimization: optax (Adam by default) in log space, projected onto the bounds and the ratio
 constraints (e.g. ``wo >= 3 wc``) after every step; a step that lands on a diverging candidate
@@ -33,6 +36,7 @@ simulations as the gradient run.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -86,17 +90,30 @@ class Problem:
         names = list(vals)
         self.plants = jax.vmap(lambda v: spec.plant.with_params(names, [v[n] for n in names]))(
             vals) if vals else jax.tree.map(lambda a: jnp.asarray(a)[None], spec.plant)
-        kw = dict(spec.sim_kwargs)
-        key = kw.pop("key")
-        self.keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(self.S))
-        self.noise = kw.get("noise")
-        self.twin = self.noise is not None and cfg.cost.noise_weight != 0
-        if self.twin:
-            kw["noise_twin"] = True
-        elif self.noise is not None:
-            kw.pop("noise")  # noise not penalized: tune on the noise-free loop
-        self.sim_kwargs = kw
-        self.sims_per_eval = self.S * (2 * cfg.cost.noise_keys if self.twin else 1)
+        self.keys = jax.vmap(lambda i: jax.random.fold_in(spec.sim_kwargs["key"], i))(
+            jnp.arange(self.S))
+        scenarios = spec.scenarios or (_default_scenario(spec),)
+        self.scenarios = []
+        for j, sc in enumerate(scenarios):
+            kw = dict(sc.sim_kwargs)
+            key = kw.pop("key")
+            noise = kw.get("noise")
+            twin = noise is not None and cfg.cost.noise_weight != 0
+            if twin:
+                kw["noise_twin"] = True
+            elif noise is not None:
+                kw.pop("noise")  # noise not penalized: tune on the noise-free loop
+            # scenario 0 draws with the keys of a one-scenario spec; the others with their own
+            kj = jax.random.fold_in(key, 7919 + j)
+            keys = self.keys if j == 0 else jax.vmap(
+                lambda i, kj=kj: jax.random.fold_in(kj, i))(jnp.arange(self.S))
+            self.scenarios.append(_TuneScenario(sc.name, sc.weight,
+                                                sc.tracking or cfg.cost.tracking, kw, twin,
+                                                noise, keys))
+        first = self.scenarios[0]
+        self.noise, self.twin, self.sim_kwargs = first.noise, first.twin, first.kw
+        self.sims_per_eval = self.S * sum(2 * cfg.cost.noise_keys if sc.twin else 1
+                                          for sc in self.scenarios)
         self.robustness = None
         if cfg.robustness.active:
             from .robustness import RobustnessConstraints
@@ -114,20 +131,40 @@ class Problem:
         c = self.spec.controller
         return set_params(c, self.names, [theta[i] for i in range(len(self.names))])
 
-    def per_plant(self, theta, plant, key):
-        cfg = self.cfg.cost
+    def per_plant(self, theta, plant, keys):
+        """The cost of ``theta`` on one plant: the weighted sum over the scenarios (``keys``:
+        one PRNG key per scenario); the penalty when any scenario diverged."""
         ctrl = self.controller(theta)
-        K = cfg.noise_keys if self.twin else 1
+        total, diverged, per = 0.0, False, []
+        for sc, key in zip(self.scenarios, keys):
+            c, d, aux = self._scenario_cost(sc, ctrl, plant, key)
+            total = total + sc.weight * c
+            diverged = diverged | d
+            per.append(aux)
+        pen = self.cfg.cost.diverged_penalty
+        total = jnp.where(diverged | ~jnp.isfinite(total), pen, total)
+        w = [sc.weight for sc in self.scenarios]
+        aux = {k: sum(wi * a[k] for wi, a in zip(w, per)) if len(per) > 1 else per[0][k]
+               for k in ("tracking", "noise", "effort")}
+        aux["diverged"] = diverged
+        if len(per) > 1:  # each scenario's own measures (unweighted), for the report
+            aux["scenario_tracking"] = jnp.stack([a["tracking"] for a in per])
+            aux["scenario_noise"] = jnp.stack([a["noise"] for a in per])
+        return total, aux
+
+    def _scenario_cost(self, sc, ctrl, plant, key):
+        cfg = self.cfg.cost
+        K = cfg.noise_keys if sc.twin else 1
         if K == 1:
-            m = simulate(plant, ctrl, key=key, save="metrics", **self.sim_kwargs).metrics
+            m = simulate(plant, ctrl, key=key, save="metrics", **sc.kw).metrics
             noise_var, noise_tv = m.u_noise_var, m.u_noise_tv
         else:  # K noise realizations (fixed keys): the clean run is the same in each
             ms = jax.vmap(lambda k: simulate(plant, ctrl, key=k, save="metrics",
-                                             **self.sim_kwargs).metrics)(jax.random.split(key, K))
+                                             **sc.kw).metrics)(jax.random.split(key, K))
             m = jax.tree.map(lambda a: a[0], ms)
             m = eqx.tree_at(lambda o: o.diverged, m, jnp.any(ms.diverged))
             noise_var, noise_tv = jnp.mean(ms.u_noise_var, 0), jnp.mean(ms.u_noise_tv, 0)
-        per_loop = getattr(m, cfg.tracking)
+        per_loop = getattr(m, sc.tracking)
         if cfg.loop_weights is not None:
             per_loop = per_loop * jnp.asarray(cfg.loop_weights, per_loop.dtype)
         tracking = jnp.sum(per_loop)
@@ -135,15 +172,13 @@ class Problem:
         c = cfg.tracking_weight * tracking
         if cfg.effort_weight:
             c = c + cfg.effort_weight * jnp.sum(m.effort)
-        if self.twin:
+        if sc.twin:
             c = c + cfg.noise_weight * noise
         if cfg.saturation_weight:
             c = c + cfg.saturation_weight * jnp.sum(m.time_saturated)
         if cfg.overshoot_weight:
             c = c + cfg.overshoot_weight * jnp.sum(m.overshoot)
-        c = jnp.where(m.diverged | ~jnp.isfinite(c), cfg.diverged_penalty, c)
-        return c, dict(tracking=tracking, noise=noise, diverged=m.diverged,
-                       effort=jnp.sum(m.effort))
+        return c, m.diverged, dict(tracking=tracking, noise=noise, effort=jnp.sum(m.effort))
 
     def aggregate(self, c):
         r = self.cfg.robust
@@ -157,8 +192,8 @@ class Problem:
 
     def _objective(self, z):
         theta = jnp.exp(z)
-        costs, aux = jax.vmap(self.per_plant, in_axes=(None, 0, 0))(theta, self.plants,
-                                                                     self.keys)
+        keys = [sc.keys for sc in self.scenarios]
+        costs, aux = jax.vmap(self.per_plant, in_axes=(None, 0, 0))(theta, self.plants, keys)
         J = self.aggregate(costs)
         if self.cfg.cost.h2_weight:
             sigma2 = self.noise.sample_std(self.spec.controller.dt) ** 2 if self.noise else 1.0
@@ -230,9 +265,30 @@ class Problem:
         return np.log([params.get(n, self.cfg.init[n]) for n in self.names])
 
 
+class _TuneScenario(NamedTuple):
+    name: str
+    weight: float
+    tracking: str
+    kw: dict  # simulate keywords (no key)
+    twin: bool
+    noise: object
+    keys: jax.Array  # (S,) PRNG keys, one per plant of the batch
+
+
+def _default_scenario(spec):
+    """The one scenario of a spec built without a scenario list (``spec.sim_kwargs``)."""
+    from types import SimpleNamespace
+
+    return SimpleNamespace(name="scenario", weight=1.0, tracking=None,
+                           sim_kwargs=spec.sim_kwargs)
+
+
 def summarize_aux(aux):
     out = {"tracking": float(np.mean(aux["tracking"])), "noise": float(np.mean(aux["noise"])),
            "diverged": int(np.sum(aux["diverged"])), "effort": float(np.mean(aux["effort"]))}
+    if "scenario_tracking" in aux:  # (S, n_scenarios): the batch mean of each scenario
+        out["scenario_tracking"] = np.mean(np.asarray(aux["scenario_tracking"]), 0).tolist()
+        out["scenario_noise"] = np.mean(np.asarray(aux["scenario_noise"]), 0).tolist()
     if "h2" in aux:
         out["h2"] = float(aux["h2"])
     if "robust_g" in aux:  # the worst relative violation of [tune.robustness] (0: all met)

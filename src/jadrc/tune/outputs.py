@@ -16,7 +16,8 @@ __all__ = ["write_tuning"]
 def write_tuning(out, spec, res, problem, *, figures: bool = True, tag: str = ""):
     """Write the result of :func:`jadrc.tune.autotune` on ``problem`` (its
     :class:`~jadrc.tune.Problem`) to ``out``: ``result.json``, ``report.md`` and (``figures``)
-    ``loss.png``, ``tradeoff.png`` and ``responses.png`` (the nominal plant, noise on).  With
+    ``loss.png``, ``tradeoff.png`` and ``responses.png`` (the nominal plant, noise on; with a
+    ``[[scenario]]`` list, the first scenario, and ``responses.<name>.png`` each other one).  With
     ``tag`` (e.g. ``"interrupted"``) the names carry it: ``result.interrupted.json``.
     """
     out = Path(out)
@@ -38,18 +39,26 @@ def write_tuning(out, spec, res, problem, *, figures: bool = True, tag: str = ""
             if k != "initial" and v["diverged_runs"] == 0 and (
                     k == "hand_tuned" or k.startswith("rule") or k == "nelder_mead"):
                 runs[k] = v["params"]
-        sims = {}
-        for name, params in runs.items():
-            ctrl = problem.controller(np.exp(np.asarray(problem.z_of(params))))
-            sims[name] = simulate(spec.plant, ctrl, **spec.sim_kwargs)
-        pp = res.reference_problem
-        for name, e in res.references.items():  # the PID references, before the final run
-            if e["diverged_runs"] == 0 and pp is not None:
-                ctrl = pp.controller(np.exp(np.asarray(pp.z_of(e["params"]))))
-                sims[name] = simulate(spec.plant, ctrl, **spec.sim_kwargs)
-        sims["final"] = sims.pop("final")  # drawn last: on top
-        fig = plotting.plot_response(sims, title="nominal plant, scenario noise on")
-        files.atomic_savefig(fig, out / named("responses.png"), dpi=110)
+        scenarios = spec.scenarios or (None,)
+        for j, sc in enumerate(scenarios):  # one figure per scenario
+            kw = spec.sim_kwargs if sc is None else sc.sim_kwargs
+            sims = {}
+            for name, params in runs.items():
+                ctrl = problem.controller(np.exp(np.asarray(problem.z_of(params))))
+                sims[name] = simulate(spec.plant, ctrl, **kw)
+            pp = res.reference_problem
+            for name, e in res.references.items():  # the PID references, before the final
+                if e["diverged_runs"] == 0 and pp is not None:
+                    ctrl = pp.controller(np.exp(np.asarray(pp.z_of(e["params"]))))
+                    sims[name] = simulate(spec.plant, ctrl, **kw)
+            sims["final"] = sims.pop("final")  # drawn last: on top
+            title = "nominal plant, scenario noise on"
+            fname = "responses.png"
+            if len(scenarios) > 1:
+                title = f"scenario {sc.name!r}: {title}"
+                fname = "responses.png" if j == 0 else f"responses.{sc.name}.png"
+            fig = plotting.plot_response(sims, title=title)
+            files.atomic_savefig(fig, out / named(fname), dpi=110)
         loops = _loops(spec, res, problem)
         if loops:
             fig = plotting.plot_robustness(loops, title="robustness (nominal plant"

@@ -42,6 +42,11 @@ def entry(problem, z, J, summ, sims=None):
     """A JSON-ready summary of the point ``z`` with cost ``J`` and summary ``summ``."""
     d = {"params": problem.params(z), "cost": J, "tracking": summ["tracking"],
          "noise": summ["noise"], "diverged_runs": summ["diverged"]}
+    if "scenario_tracking" in summ:  # a [[scenario]] list: each scenario's own measures
+        d["scenarios"] = {sc.name: {"weight": sc.weight, "measure": sc.tracking,
+                                    "tracking": t, "noise": n}
+                          for sc, t, n in zip(problem.scenarios, summ["scenario_tracking"],
+                                              summ["scenario_noise"])}
     if sims is not None:
         d["simulations"] = sims
     return d
@@ -49,11 +54,13 @@ def entry(problem, z, J, summ, sims=None):
 
 
 
-def operating_reference(spec) -> float:
-    """The scenario's final reference value (the operating point of the robustness analysis)."""
+def operating_reference(spec, kw=None) -> float:
+    """The scenario's final reference value (the operating point of the robustness analysis;
+    the first scenario's, with a ``[[scenario]]`` list, unless ``kw`` gives a scenario's
+    simulate keywords)."""
     import numpy as np
 
-    kw = spec.sim_kwargs
+    kw = spec.sim_kwargs if kw is None else kw
     r = kw.get("reference")
     if r is None:
         return 0.0

@@ -2,8 +2,8 @@
 
 Each constraint becomes a relative violation ``g`` (``g <= 0``: met): ``Ms / ms - 1`` for an
 upper bound, ``1 - GM / gain_margin`` for a lower one, worst case over the plant batch (each
-plant linearized at the equilibrium of the scenario's final reference; LTI plants exactly, a
-dead time as ``z^-d``).  An unstable loop violates every constraint by ``1 + (spectral radius of
+plant linearized at the equilibrium of the scenario's final reference, of every scenario of a
+``[[scenario]]`` list; LTI plants exactly, a dead time as ``z^-d``).  An unstable loop violates every constraint by ``1 + (spectral radius of
 its closed-loop poles - 1)``, which still points the way back to stability.
 
 The values come from the exact float64 analysis on the host
@@ -53,17 +53,24 @@ class RobustnessConstraints:
             problem.cfg.cost.diverged_penalty
         self.problem = problem
         self.dt = problem.spec.controller.dt
-        r_op = operating_reference(problem.spec)
+        spec = problem.spec
+        # every scenario's operating point (a nonlinear plant linearizes differently at each)
+        r_ops = sorted({operating_reference(spec, sc.sim_kwargs) for sc in spec.scenarios}
+                       or {operating_reference(spec)})
         self.plants = []
         for i in range(problem.S):
             plant = jax.tree.map(lambda a, i=i: a[i] if isinstance(a, jax.Array) and a.ndim
                                  else a, problem.plants)
-            try:
-                lti, _, _ = linearize(plant, r_op)
-                self.plants.append(plant_polynomials(lti, self.dt))
-            except (ValueError, AttributeError, TypeError) as e:
-                raise ValueError(f"tune.robustness: the loop of plant {i} of the batch cannot "
-                                 f"be analysed ({e})") from None
+            for r_op in r_ops:
+                try:
+                    lti, _, _ = linearize(plant, r_op)
+                    polys = plant_polynomials(lti, self.dt)
+                except (ValueError, AttributeError, TypeError) as e:
+                    raise ValueError(f"tune.robustness: the loop of plant {i} of the batch "
+                                     f"cannot be analysed ({e})") from None
+                if not any(all(np.array_equal(a, b) for a, b in zip(polys, q))
+                           for q in self.plants):  # an LTI plant: the same at every r
+                    self.plants.append(polys)
         self.h = 1e-5  # central-difference step in the tuner's log coordinates
         k, p = len(self.names), len(problem.names)
 
