@@ -275,3 +275,41 @@ def test_noise_measure_is_the_mean_over_fixed_noise_keys():
         bad = _short_default()
         bad["tune"]["cost"]["noise_keys"] = 0
         parse_spec(bad)
+
+
+def test_batches_of_any_size_run_through_one_compiled_program():
+    """value_batch evaluates in blocks of ``block`` rows (the last padded): each row equals its
+    single evaluation, and batches of 5, 12 and 30 rows compile the batched objective once."""
+    data = _short_default()
+    data["scenario"]["t_final"] = 0.5
+    data["tune"]["baselines"]["rule_grid"] = 4
+    p = Problem(parse_spec(data))
+    assert p.block == 4
+    rng = np.random.default_rng(1)
+    Z = np.stack([p.project(rng.uniform(p.lo, p.hi)) for _ in range(30)])
+    J30, aux30 = p.value_batch(Z)
+    assert J30.shape == (30,) and np.asarray(aux30["tracking"]).shape[0] == 30
+    before = p._value_batch._cache_size()
+    J5, _ = p.value_batch(Z[:5])
+    J12, _ = p.value_batch(Z[:12])
+    assert p._value_batch._cache_size() == before == 1
+    np.testing.assert_allclose(J5, J30[:5], rtol=1e-12)
+    np.testing.assert_allclose(J12, J30[:12], rtol=1e-12)
+    for i in (0, 4, 29):
+        assert p.value(Z[i])[0] == pytest.approx(J30[i], rel=1e-10)
+
+
+def test_lbfgs_step_compiles_once():
+    """optax's initial L-BFGS state has weak-typed scalars and the returned state none: the
+    problem strips them, so every iteration reuses the first compilation."""
+    data = _short_default()
+    data["scenario"]["t_final"] = 0.05
+    data["tune"]["cost"]["noise_keys"] = 1
+    del data["tune"]["robustness"]
+    p = Problem(parse_spec(data))
+    z, state = p.project(p.z0), None
+    for _ in range(3):
+        J, _, _, z, state, _ = p.lbfgs_step(z, state)
+        z = p.project(z)
+        assert np.isfinite(J)
+    assert p._lbfgs[1]._cache_size() == 1

@@ -120,6 +120,8 @@ class Problem:
 
             self.robustness = RobustnessConstraints(self)
         self._value_batch = jax.jit(jax.vmap(self._objective))
+        #: rows per batched evaluation (one compiled program for every batch size)
+        self.block = max(1, cfg.baselines.rule_grid)
         if cfg.mode == "forward":
             self._grad_fn = self._value_and_grad_fwd
         else:
@@ -231,7 +233,9 @@ class Problem:
             self._lbfgs = (opt, jax.jit(step))
         opt, step = self._lbfgs
         if state is None:
-            state = opt.init(jnp.asarray(z))
+            # optax's initial state has weak-typed scalars, the state the step returns has
+            # none: strong types from the start, or the step would compile a second time
+            state = jax.tree.map(lambda a: jnp.asarray(np.asarray(a)), opt.init(jnp.asarray(z)))
         J, aux, g, z_new, state, n_ls = step(jnp.asarray(z), state)
         return float(J), summarize_aux(aux), np.asarray(g), np.asarray(z_new), state, int(n_ls)
 
@@ -251,8 +255,22 @@ class Problem:
         return float(J[0]), summarize_aux(jax.tree.map(lambda a: a[0], aux))
 
     def value_batch(self, Z):
-        J, aux = self._value_batch(jnp.asarray(Z))
-        return np.asarray(J), aux
+        """Objective values of the rows of ``Z`` and their aux (numpy).  Evaluated in blocks of
+        :attr:`block` rows (the last padded with copies of its final row), so that every batch
+        (the rules' grids, random search, a rescue) runs through one compiled program."""
+        Z = np.asarray(Z, dtype=float)
+        n, B = Z.shape[0], self.block
+        Js, auxs = [], []
+        for i in range(0, n, B):
+            blk = Z[i:i + B]
+            m = blk.shape[0]
+            if m < B:
+                blk = np.concatenate([blk, np.repeat(blk[-1:], B - m, axis=0)])
+            J, aux = self._value_batch(jnp.asarray(blk))
+            Js.append(np.asarray(J)[:m])
+            auxs.append(jax.tree.map(lambda a, m=m: np.asarray(a)[:m], aux))
+        aux = jax.tree.map(lambda *a: np.concatenate(a), *auxs)
+        return np.concatenate(Js), aux
 
     def value_and_grad(self, z):
         (J, aux), g = self._grad(jnp.asarray(z))

@@ -3,8 +3,9 @@
 Each constraint becomes a relative violation ``g`` (``g <= 0``: met): ``Ms / ms - 1`` for an
 upper bound, ``1 - GM / gain_margin`` for a lower one, worst case over the plant batch (each
 plant linearized at the equilibrium of the scenario's final reference, of every scenario of a
-``[[scenario]]`` list; LTI plants exactly, a dead time as ``z^-d``).  An unstable loop violates every constraint by ``1 + (spectral radius of
-its closed-loop poles - 1)``, which still points the way back to stability.
+``[[scenario]]`` list; LTI plants exactly, a dead time as ``z^-d``).  An unstable loop
+violates every constraint by ``1 + (spectral radius of its closed-loop poles - 1)``, which still
+points the way back to stability.
 
 The values come from the exact float64 analysis on the host
 (:func:`jadrc.analysis.loop_from_polynomials`, ``jax.pure_callback``) whatever the JAX default;
