@@ -5,14 +5,34 @@
 Prints (no assertions): the objective's compile time and run time, forward-mode (jacfwd) and
 reverse-mode (grad) value-and-gradient times as multiples of one forward evaluation, for the
 embedded default spec (eq. 3.7, noise twin, 8 s at 1 kHz) and for the robust motion-stage spec
-(16 plants), and the wall time of `jadrc autotune` on the default spec.
+(16 plants), and the wall time of the default `jadrc autotune` (the main job) in fresh
+processes, cold (an empty persistent compilation cache) and warm (the cache the cold run left),
+split into import / gradient run (problem, compilation and iterations) / baselines / robustness
+analysis / outputs (result.json, report.md and the figures), with the XLA compile time summed
+from JAX's monitoring events.
+
+    python benchmarks/bench_autotune.py --main-job-only     (only the cold / warm main job)
 """
 
 import argparse
+import json
+import os
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
+
+if __name__ == "__main__" and "--child" in sys.argv:  # the main job, timed in a fresh process
+    T0 = time.perf_counter()
+    import jax  # noqa: E402
+
+    from jadrc.cli.main import compilation_cache  # noqa: E402
+
+    COMPILE = [0.0]
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda ev, d, **kw: COMPILE.__setitem__(0, COMPILE[0] + d)
+        if ev == "/jax/core/compile/backend_compile_duration" else None)
 
 import jax
 import jax.numpy as jnp
@@ -59,20 +79,61 @@ def measure(label, spec):
           f"(compile {cgr:.2f} s)")
 
 
+def child(out):
+    """The default main job (`jadrc autotune`'s steps) in this process; prints a JSON line."""
+    compilation_cache()  # as the command line does ($JADRC_CACHE_DIR set by the parent)
+    from jadrc.tune import autotune
+    from jadrc.tune.outputs import write_tuning
+
+    t_import = time.perf_counter() - T0
+    spec = load_spec()
+    res = autotune(spec)
+    t1 = time.perf_counter()
+    write_tuning(out, spec, res, Problem(spec))  # as `jadrc autotune` does
+    t_out = time.perf_counter() - t1
+    print(json.dumps({"import_s": t_import, **getattr(res, "timings", {}), "outputs_s": t_out,
+                      "compile_s": COMPILE[0], "wall_s": time.perf_counter() - T0,
+                      "objective": res.final["cost"], "params": res.final["params"]}))
+
+
+def main_job():
+    """Cold and warm runs of the main job in fresh processes sharing one new cache dir."""
+    with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as out:
+        env = dict(os.environ, JADRC_CACHE_DIR=cache)
+        env.pop("JADRC_NO_CACHE", None)
+        rows = {}
+        for label in ("cold", "warm"):
+            t0 = time.perf_counter()
+            r = subprocess.run([sys.executable, __file__, "--child", out], env=env,
+                               capture_output=True, text=True, check=True)
+            d = json.loads(r.stdout.strip().splitlines()[-1])
+            d["process_s"] = time.perf_counter() - t0
+            rows[label] = d
+        keys = ["process_s", "import_s", "gradient_s", "baselines_s", "pid_references_s",
+                "robustness_s", "outputs_s", "compile_s"]
+        print("default autotune (main job) in a fresh process, s:")
+        print("       " + " ".join(f"{k[:-2]:>13s}" for k in keys))
+        for label, d in rows.items():
+            print(f"{label:6s} " + " ".join(f"{d.get(k, float('nan')):13.2f}" for k in keys))
+        c, w = rows["cold"], rows["warm"]
+        print(f"objective cold {c['objective']:.7g}, warm {w['objective']:.7g}; final "
+              f"{c['params']}; warm / cold process time {w['process_s'] / c['process_s']:.2f}")
+
+
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--skip-cli", action="store_true")
+    ap.add_argument("--skip-cli", action="store_true", help="skip the cold / warm main job")
+    ap.add_argument("--main-job-only", action="store_true")
+    ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.child:
+        return child(args.child)
     print(f"jax {jax.__version__}, {jax.devices()}")
-    measure("default spec (eq. 3.7)", load_spec())
-    measure("motion stage robust", load_spec(ROOT / "tuning" / "motion_stage_robust.toml"))
+    if not args.main_job_only:
+        measure("default spec (eq. 3.7)", load_spec())
+        measure("motion stage robust", load_spec(ROOT / "tuning" / "motion_stage_robust.toml"))
     if not args.skip_cli:
-        t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "jadrc.cli", "autotune", "--out",
-                        "/tmp/jadrc-bench-autotune", "--quiet"], check=True,
-                       capture_output=True)
-        print(f"jadrc autotune on the default spec (process wall, baselines and figures "
-              f"included): {time.perf_counter() - t0:.1f} s")
+        main_job()
 
 
 if __name__ == "__main__":

@@ -26,3 +26,17 @@ def test_notebook_executes(path, tmp_path, monkeypatch):
     assert not errors
     # the notebook ran every code cell
     assert all(c.get("execution_count") for c in nb.cells if c.cell_type == "code")
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_committed_notebook_carries_its_outputs_and_figures(path):
+    """The committed file was executed (docs/execute_notebooks.py): a reader browsing it sees
+    every cell's output and at least one figure, and it stays small (under about 1 MB)."""
+    nbformat = pytest.importorskip("nbformat")
+    nb = nbformat.read(path, as_version=4)
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    assert all(c.get("execution_count") for c in code), "not executed: docs/execute_notebooks.py"
+    assert not [o for c in code for o in c.get("outputs", []) if o.get("output_type") == "error"]
+    pngs = [o for c in code for o in c.get("outputs", []) if "image/png" in o.get("data", {})]
+    assert pngs, "no figure in the committed outputs"
+    assert path.stat().st_size < 1.2e6

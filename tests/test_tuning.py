@@ -148,6 +148,10 @@ def test_cli_autotune_end_to_end(tmp_path):
     r = json.loads((out / "result.json").read_text())
     for k in ("initial", "final", "baselines", "history", "simulations", "wall_s"):
         assert k in r
+    t = r["timings"]  # every phase timed, within the run's wall time
+    assert set(t) == {"gradient_s", "baselines_s", "pid_references_s", "robustness_s"}
+    assert all(v >= 0 for v in t.values()) and sum(t.values()) <= r["wall_s"] + 1e-6
+    assert t["baselines_s"] > 0
     assert set(r["final"]["params"]) == {"wc", "wo"} and np.isfinite(r["final"]["cost"])
     assert {"initial", "hand_tuned", "random_search"} <= set(r["baselines"])
     assert any(k.startswith("rule_wo_") for k in r["baselines"])

@@ -69,6 +69,8 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
     tr.bar.close(f"stopped after {tr.iteration} iterations: cost {last:.5g} best {tr.best[0]:.5g}")
     J, z, summ = tr.best
     final = entry(problem, z, J, summ)
+    timings = {"gradient_s": time.perf_counter() - t_start}  # the problem and its compilation too
+    t_phase = time.perf_counter()
     base = {}
     if baselines and not interrupted:
         try:
@@ -76,6 +78,8 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
                               evaluated=tr.evaluated)
         except KeyboardInterrupt:
             interrupted = True
+    timings["baselines_s"] = time.perf_counter() - t_phase
+    t_phase = time.perf_counter()
     refs, skipped, pid_problem = {}, {}, None
     bl = cfg.baselines
     if baselines and not interrupted and (bl.simc_pid or bl.tuned_pid) and \
@@ -86,15 +90,18 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
                 refs.pop("simc_pid", None)
         except KeyboardInterrupt:
             interrupted = True
+    timings["pid_references_s"] = time.perf_counter() - t_phase
+    t_phase = time.perf_counter()
     add_robustness(problem, [initial, final, *base.values()])
     if problem.robustness is not None:  # the constraints, exactly, at every reported point
         for e in [initial, final, *base.values()]:
             e["constraints"] = problem.robustness.report(problem.z_of(e["params"]))
+    timings["robustness_s"] = time.perf_counter() - t_phase
     return TuneResult(names=problem.names, initial=initial, final=final, baselines=base,
                       history=tr.history, simulations=tr.sims,
                       wall_s=time.perf_counter() - t_start, interrupted=interrupted,
                       starts=start_info, evaluated=tr.evaluated, mode=cfg.mode,
                       references=refs, references_skipped=skipped,
-                      reference_problem=pid_problem)
+                      reference_problem=pid_problem, timings=timings)
 
 

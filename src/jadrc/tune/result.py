@@ -28,6 +28,9 @@ class TuneResult:
     references: dict = field(default_factory=dict)
     references_skipped: dict = field(default_factory=dict)
     reference_problem: object = field(default=None, repr=False)
+    #: wall time of each phase, s: gradient_s (problem, compilation and the gradient run),
+    #: baselines_s, pid_references_s, robustness_s (the exact analysis of every point)
+    timings: dict = field(default_factory=dict)
 
     def as_json(self):
         return {"initial": self.initial, "final": self.final, "baselines": self.baselines,
@@ -35,7 +38,7 @@ class TuneResult:
                 "interrupted": self.interrupted, "parameters": self.names,
                 "gradient_mode": self.mode, "starts": self.starts,
                 "pid_references": self.references,
-                "pid_references_skipped": self.references_skipped}
+                "pid_references_skipped": self.references_skipped, "timings": self.timings}
 
 
 def entry(problem, z, J, summ, sims=None):
