@@ -39,19 +39,17 @@ def write_tuning(out, spec, res, problem, *, figures: bool = True, tag: str = ""
             if k != "initial" and v["diverged_runs"] == 0 and (
                     k == "hand_tuned" or k.startswith("rule") or k == "nelder_mead"):
                 runs[k] = v["params"]
+        ctrls = {name: problem.controller(np.exp(np.asarray(problem.z_of(params))))
+                 for name, params in runs.items()}
+        pp = res.reference_problem
+        for name, e in res.references.items():  # the PID references, before the final run
+            if e["diverged_runs"] == 0 and pp is not None:
+                ctrls[name] = pp.controller(np.exp(np.asarray(pp.z_of(e["params"]))))
+        ctrls["final"] = ctrls.pop("final")  # drawn last: on top
         scenarios = spec.scenarios or (None,)
         for j, sc in enumerate(scenarios):  # one figure per scenario
             kw = spec.sim_kwargs if sc is None else sc.sim_kwargs
-            sims = {}
-            for name, params in runs.items():
-                ctrl = problem.controller(np.exp(np.asarray(problem.z_of(params))))
-                sims[name] = simulate(spec.plant, ctrl, **kw)
-            pp = res.reference_problem
-            for name, e in res.references.items():  # the PID references, before the final
-                if e["diverged_runs"] == 0 and pp is not None:
-                    ctrl = pp.controller(np.exp(np.asarray(pp.z_of(e["params"]))))
-                    sims[name] = simulate(spec.plant, ctrl, **kw)
-            sims["final"] = sims.pop("final")  # drawn last: on top
+            sims = {name: simulate(spec.plant, ctrl, **kw) for name, ctrl in ctrls.items()}
             title = "nominal plant, scenario noise on"
             fname = "responses.png"
             if len(scenarios) > 1:
