@@ -40,6 +40,16 @@ class Choice(tuple):
         return " | ".join(repr(o) for o in self)
 
 
+class ChoiceList(tuple):
+    """A kind: a non-empty list of distinct strings, each one of the given options."""
+
+    def __new__(cls, *options):
+        return super().__new__(cls, options)
+
+    def __str__(self):
+        return "list of " + " | ".join(repr(o) for o in self)
+
+
 def key(kind, default=None, help: str = ""):
     """A spec key as a dataclass field: ``kind``, ``default`` (None: optional / required) and
     ``help`` in the metadata.  List defaults are copied per instance."""
@@ -113,6 +123,11 @@ def check_value(path, kind, value):
                 for r in value):
             bad("a list of lists of numbers")
         return [[float(v) for v in r] for r in value]
+    if isinstance(kind, ChoiceList):
+        if not (isinstance(value, list) and value and all(v in kind for v in value)
+                and len(set(value)) == len(value)):
+            bad("a non-empty list of distinct names from " + ", ".join(repr(a) for a in kind))
+        return list(value)
     if isinstance(kind, Choice):
         if value not in kind:
             bad("one of " + ", ".join(repr(a) for a in kind))

@@ -15,6 +15,7 @@ from .._schema import (
     NUMLIST,
     POS,
     Choice,
+    ChoiceList,
     SpecError,
     check_distribution,
     check_table,
@@ -60,6 +61,14 @@ class SweepConfig:
     rank_by: str = key(Choice(*METRICS), "iae", "metric ranking best / worst and shown in heat "
                                                 "maps")
     cvar_alpha: float = key(NUM, 0.9, "CVaR level: mean of the worst (1 - alpha) fraction")
+    metrics: list = key(ChoiceList(*METRICS), None,
+                        "the metrics to compute (default: all); final_error, settling_time (the "
+                        "unstable and settled flags) and rank_by are always computed, the others "
+                        "cost nothing when left out")
+    engine: str = key(Choice("fast", "general"), "fast",
+                      "the loop: 'fast' (each array element its own batch of scalars, the "
+                      "per-variation constants computed once per chunk, shared signals once per "
+                      "step) or 'general' (one run's loop, vmapped); the same results")
     heatmaps: list = key("list of [axis, axis] pairs", None,
                          "grid axis pairs to map (default: the first two grid axes)")
 

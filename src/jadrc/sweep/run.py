@@ -35,9 +35,11 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from .._resources import check_fits
 from ..sim.closed_loop import check_steps, simulate
 from .config import METRICS, SweepConfig
+from .fast import REQUIRED_METRICS, fast_batch_fn
 from .variations import apply_variation, random_draws, variation_rows
 
-__all__ = ["SweepResult", "run_sweep", "trajectories", "chunk_memory", "estimate", "result_bytes"]
+__all__ = ["SweepResult", "run_sweep", "trajectories", "chunk_memory", "estimate", "result_bytes",
+           "metric_names", "ENGINES"]
 
 
 @dataclass
@@ -58,6 +60,7 @@ class SweepResult:
     processes: int
     chunk: int
     config: SweepConfig
+    engine: str = "general"
 
     @property
     def size(self):
@@ -82,11 +85,23 @@ def _run_one(spec, cfg, parts, key, save="metrics"):
                     noise_twin=twin, **kw)
 
 
-def _batch_fn(spec, cfg, names):
+def metric_names(spec, cfg) -> tuple:
+    """The metrics a sweep computes: ``cfg.metrics`` (default all), the flags' ``final_error``
+    and ``settling_time`` and ``rank_by`` always, ``u_noise_var`` only with the noise twin; in
+    the order of :data:`METRICS`."""
+    _, twin = _sim_options(spec, cfg)
+    want = set(cfg.metrics or METRICS) | set(REQUIRED_METRICS) | {cfg.rank_by}
+    return tuple(m for m in METRICS if m in want and (twin or m != "u_noise_var"))
+
+
+def _batch_fn(spec, cfg, names, metrics=None):
+    """The general path: one run's loop, vmapped.  Returns ``fn(rows, keys) -> (metrics dict,
+    unstable, settled, diverged, t_diverged)`` like :func:`jadrc.sweep.fast.fast_batch_fn`."""
     kw, _ = _sim_options(spec, cfg)
     t_final = kw["t_final"]
     dt = spec.controller.dt or kw["dt"]
     t_end = (check_steps(t_final, dt) - 1) * dt
+    metrics = metric_names(spec, cfg) if metrics is None else metrics
 
     def one(row, key):
         parts = apply_variation(spec, names, row)
@@ -98,7 +113,8 @@ def _batch_fn(spec, cfg, names):
         scale = jnp.where(span > 0, span, 1.0)
         unstable = m.diverged | jnp.any(m.final_error > cfg.unstable_error * scale)
         settled = ~unstable & jnp.all(m.settling_time <= cfg.settle_by * t_final)
-        return m, unstable, settled
+        return ({n: getattr(m, n) for n in metrics}, unstable, settled, m.diverged,
+                m.t_diverged)
 
     return jax.vmap(one)
 
@@ -110,23 +126,36 @@ def _keys(spec, cfg, index):
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(index)
 
 
+#: the automatic chunk per device is a multiple of this: XLA's CPU loops over a batch vectorize
+#: only then (measured: 1681 variations per step 3.6x slower than 1688 on the fast path)
+LANES = 16
+
+
 def _auto_chunk(n_dev, n):
     # ~16k variations per device: the carry of a chunk (~100 floats each) stays in L2 / L3 and
     # the per-step loop overhead is amortized; measured flat from 4k to 100k per device
-    per = 16384
-    return max(n_dev, min(per * n_dev, -(-n // n_dev) * n_dev))
+    per = min(16384, -(-n // n_dev))
+    per = -(-per // LANES) * LANES
+    return per * n_dev
 
 
-def _chunk_fn(spec, cfg, n_dev):
+ENGINES = ("fast", "general")
+
+
+def _chunk_fn(spec, cfg, n_dev, engine=None):
     mesh = Mesh(np.asarray(jax.local_devices()[:n_dev]), ("v",))
     shard = NamedSharding(mesh, PartitionSpec("v"))
-    return jax.jit(_batch_fn(spec, cfg, cfg.names)), shard
+    engine = cfg.engine if engine is None else engine
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+    make = fast_batch_fn if engine == "fast" else _batch_fn
+    return jax.jit(make(spec, cfg, cfg.names, metric_names(spec, cfg))), shard
 
 
-def chunk_memory(spec, cfg: SweepConfig, chunk: int):
+def chunk_memory(spec, cfg: SweepConfig, chunk: int, engine=None):
     """XLA's memory statistics (``CompiledMemoryStats``) of one chunk of ``chunk`` variations
     on one device: arguments, outputs and temporaries in bytes."""
-    fn, _ = _chunk_fn(spec, cfg, 1)
+    fn, _ = _chunk_fn(spec, cfg, 1, engine)
     dtype = jnp.result_type(float)
     key = jax.random.PRNGKey(0)
     return fn.lower(jax.ShapeDtypeStruct((chunk, len(cfg.names)), dtype),
@@ -152,12 +181,15 @@ def estimate(spec, cfg: SweepConfig) -> dict:
 
 
 def run_sweep(spec, cfg: SweepConfig | None = None, *, chunk: int | None = None,
-              devices: int | None = None, progress=None) -> SweepResult:
+              devices: int | None = None, progress=None, engine: str | None = None
+              ) -> SweepResult:
     """Run every variation of ``cfg`` (default: the spec's ``[sweep]`` table).
 
     ``chunk``: variations per chunk (rounded up to a multiple of the device count; default
     ``cfg.chunk`` or automatic); ``devices``: number of local devices to shard over (default
-    all); ``progress(done, total, elapsed_s)`` is called after every chunk.
+    all); ``progress(done, total, elapsed_s)`` is called after every chunk; ``engine``:
+    ``"fast"`` or ``"general"`` (default ``cfg.engine``; the same results, see
+    :mod:`jadrc.sweep.fast`).
     """
     cfg = cfg if cfg is not None else getattr(spec, "sweep", None)
     if cfg is None:
@@ -185,7 +217,8 @@ def run_sweep(spec, cfg: SweepConfig | None = None, *, chunk: int | None = None,
     mine = list(range(pid, n_chunks, P_))
     per_proc = -(-n_chunks // P_)
 
-    fn, shard = _chunk_fn(spec, cfg, n_dev)
+    engine = cfg.engine if engine is None else engine
+    fn, shard = _chunk_fn(spec, cfg, n_dev, engine)
 
     def inputs(c):
         lo = c * chunk
@@ -236,22 +269,21 @@ def run_sweep(spec, cfg: SweepConfig | None = None, *, chunk: int | None = None,
             leaves.append(np.concatenate([g[c % P_, c // P_] for c in range(n_chunks)]))
         wall = float(np.max(multihost_utils.process_allgather(np.asarray(wall))))
     leaves = [a[:N] for a in leaves]
-    metrics_obj, unstable, settled = jax.tree.unflatten(treedef, leaves)
+    mets, unstable, settled, diverged, t_diverged = jax.tree.unflatten(treedef, leaves)
     kw, twin = _sim_options(spec, cfg)
     steps = check_steps(kw["t_final"], spec.controller.dt or kw["dt"])
     metrics = {}
-    for name in METRICS:
-        if name == "u_noise_var" and not twin:
-            continue
-        v = np.asarray(getattr(metrics_obj, name))
+    for name in metric_names(spec, cfg):
+        v = np.asarray(mets[name])
         metrics[name] = v[:, 0] if v.ndim == 2 and v.shape[1] == 1 else v
     rows = variation_rows(cfg, np.arange(N), draws)
     return SweepResult(params={n: rows[:, i] for i, n in enumerate(names)}, metrics=metrics,
-                       diverged=np.asarray(metrics_obj.diverged),
+                       diverged=np.asarray(diverged),
                        unstable=np.asarray(unstable), settled=np.asarray(settled),
-                       t_diverged=np.asarray(metrics_obj.t_diverged), steps=steps,
+                       t_diverged=np.asarray(t_diverged), steps=steps,
                        sims_per_run=2 if twin else 1, wall_s=wall, compile_s=compile_s,
-                       devices=n_dev * P_, processes=P_, chunk=chunk, config=cfg)
+                       devices=n_dev * P_, processes=P_, chunk=chunk, config=cfg,
+                       engine=engine)
 
 
 def trajectories(spec, res: SweepResult, index):

@@ -51,7 +51,7 @@ def summarize(res: SweepResult) -> dict:
         "throughput": {"plant_steps_per_s": res.plant_steps_per_s, "wall_s": res.wall_s,
                        "compile_s": res.compile_s, "steps_per_run": res.steps,
                        "simulations_per_variation": res.sims_per_run, "devices": res.devices,
-                       "processes": res.processes, "chunk": res.chunk,
+                       "processes": res.processes, "chunk": res.chunk, "engine": res.engine,
                        "backend": jax.default_backend(), "jax": jax.__version__},
     }
     for name, v in res.metrics.items():
