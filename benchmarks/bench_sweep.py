@@ -1,7 +1,7 @@
 """Throughput of `jadrc sweep` against the ways ADRC loops are run elsewhere (printed, never
 asserted).
 
-    python benchmarks/bench_sweep.py [--sizes 1000 10000 100000 1000000] [--steps 1000]
+    python benchmarks/bench_sweep.py [--sizes 1681 16384 1000000] [--steps 1000]
 
 Workload: 2nd-order LADRC (ZOH current observer, wc = 4.5, wo = 20, 1 kHz) on eq. 3.7, a unit
 step at 0.1 s and a +-5 pulse disturbance (5 % of a 0.4 s period from 0.5 s), N values of b0 in
@@ -15,7 +15,11 @@ instability / settling flags.  Beside it, in the same process:
 * a hand-vectorized C loop (``c/ladrc_loop.c``, ``-O3 -march=native``, one core) of the same
   ESO + control + RK4 arithmetic with the ISE only (no other metrics, no divergence checks).
 
-Every JAX number is the best of 3 runs after compilation; "per core" divides by the devices.
+Both sweep engines run: ``fast`` (the default: the loop in structure-of-arrays form,
+:mod:`jadrc.sim.soa`) and ``general`` (one run's loop, vmapped), each with its loop fusions per
+step (``fusion`` instructions in the compiled time loop's body).  Every JAX number is the best
+of 3 runs after compilation; "per core" divides by the cores (XLA's CPU backend spreads one
+device's large loops over the idle cores too, so one device is not one core).
 Peak memory: the process's peak RSS before and after the largest N, and XLA's buffer sizes for
 one chunk.
 """
@@ -85,10 +89,28 @@ def rss_mb():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def best_sweep(spec, devices, reps=3):
+def loop_fusions(spec, engine):
+    """The ``fusion`` instructions in the body of the compiled time loop of one chunk."""
+    import re
+
+    import jax.numpy as jnp
+
+    from jadrc.sweep.run import _chunk_fn
+
+    fn, _ = _chunk_fn(spec, spec.sweep, 1, engine)
+    n = spec.sweep.size
+    key = jax.random.PRNGKey(0)
+    txt = fn.lower(jax.ShapeDtypeStruct((n, len(spec.sweep.names)), jnp.float32),
+                   jax.ShapeDtypeStruct((n,) + key.shape, key.dtype)).compile().as_text()
+    comps = {m.group(1): m.group(0) for m in re.finditer(r"\n(%[\w.\-]+) \(.*?\n\}", txt, re.S)}
+    bodies = [comps[b] for b in set(re.findall(r"body=(%[\w.\-]+)", txt)) if b in comps]
+    return max((b.count(" fusion(") for b in bodies), default=0)
+
+
+def best_sweep(spec, devices, engine, reps=3):
     best = None
     for _ in range(reps):
-        r = sw.run_sweep(spec, devices=devices)
+        r = sw.run_sweep(spec, devices=devices, engine=engine)
         if best is None or r.wall_s < best.wall_s:
             best = r
     return best
@@ -96,7 +118,7 @@ def best_sweep(spec, devices, reps=3):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000, 1000000])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1681, 16384, 1000000])
     ap.add_argument("--steps", type=int, default=1000)
     args = ap.parse_args()
     steps = args.steps
@@ -120,32 +142,38 @@ def main():
         ise_c8, _ = c_loop(lib, ref.params["controller.b0"].astype(np.float32), steps)
         err = np.max(np.abs(ise_c8 - ref.metrics["ise"]) / np.abs(ref.metrics["ise"]))
         print(f"  same arithmetic check: ISE of C vs jadrc, max relative difference {err:.1e}")
-    print(f"{'N':>8} {'devices':>7} {'wall s':>8} {'compile s':>9} {'plant-steps/s':>14} "
-          f"{'per core':>9} {'x Python':>9} {'x numpy-batch':>13} {'% of C/core':>11}")
+    cores = os.cpu_count() or 1
+    print(f"{'N':>8} {'engine':>7} {'devices':>7} {'wall s':>8} {'compile s':>9} "
+          f"{'plant-steps/s':>14} {'per core':>9} {'x Python':>9} {'x numpy-batch':>13} "
+          f"{'x C (1 core)':>12}")
     rows = {}
     for n in args.sizes:
         spec = spec_for(n, steps)
-        for d in sorted({1, ndev}):
-            before = rss_mb()
-            r = best_sweep(spec, d, reps=1 if n >= 10**6 else 3)
-            rate = r.plant_steps_per_s
-            rows[(n, d)] = rate
-            pc = rate / d
-            cpct = f"{100 * pc / c_rate:10.0f}%" if c_rate else "          -"
-            print(f"{n:>8} {d:>7} {r.wall_s:8.3f} {r.compile_s:9.2f} {rate:14.3g} {pc:9.3g} "
-                  f"{rate / py:9.0f} {rate / npb:13.1f} {cpct}")
-            if n >= 10**6 and d == ndev:
-                mem = sw.chunk_memory(spec, spec.sweep, r.chunk // ndev)
-                print(f"  N={n}: peak RSS {before:.0f} MB before, {rss_mb():.0f} MB after; XLA "
-                      f"per chunk of {r.chunk // ndev} on one device: arguments "
-                      f"{mem.argument_size_in_bytes / 1e6:.2f} MB, outputs "
-                      f"{mem.output_size_in_bytes / 1e6:.2f} MB, temporaries "
-                      f"{mem.temp_size_in_bytes / 1e6:.2f} MB; results on the host "
-                      f"{(len(r.metrics) + 4) * n * 4 / 1e6:.0f} MB")
-    if ndev > 1:
-        for n in args.sizes:
-            print(f"sharding speedup at N={n}: {rows[(n, ndev)] / rows[(n, 1)]:.2f}x on {ndev} "
-                  f"devices")
+        for engine in ("general", "fast"):
+            for d in sorted({1, ndev}):
+                before = rss_mb()
+                r = best_sweep(spec, d, engine, reps=1 if n >= 10**6 else 3)
+                rate = r.plant_steps_per_s
+                rows[(n, engine, d)] = rate
+                cx = f"{rate / c_rate:12.2f}" if c_rate else "           -"
+                print(f"{n:>8} {engine:>7} {d:>7} {r.wall_s:8.3f} {r.compile_s:9.2f} "
+                      f"{rate:14.3g} {rate / cores:9.3g} {rate / py:9.0f} {rate / npb:13.1f} "
+                      f"{cx}")
+                if n >= 10**6 and d == ndev:
+                    mem = sw.chunk_memory(spec, spec.sweep, r.chunk // ndev, engine)
+                    print(f"  N={n} {engine}: peak RSS {before:.0f} MB before, {rss_mb():.0f} MB "
+                          f"after; XLA per chunk of {r.chunk // ndev} on one device: arguments "
+                          f"{mem.argument_size_in_bytes / 1e6:.2f} MB, outputs "
+                          f"{mem.output_size_in_bytes / 1e6:.2f} MB, temporaries "
+                          f"{mem.temp_size_in_bytes / 1e6:.2f} MB")
+    for n in args.sizes:
+        g, f = rows[(n, "general", ndev)], rows[(n, "fast", ndev)]
+        print(f"N={n}: fast / general {f / g:.2f}x on {ndev} device(s)"
+              + (f"; sharding speedup (fast) {f / rows[(n, 'fast', 1)]:.2f}x" if ndev > 1 else ""))
+    spec = spec_for(16384, steps)
+    for engine in ("general", "fast"):
+        print(f"loop fusions per step ({engine}, one device, N=16384): "
+              f"{loop_fusions(spec, engine)}")
     t0 = time.perf_counter()
     r = sw.run_sweep(spec_for(10000, steps))
     print(f"end to end (compile + run) N=1e4: {time.perf_counter() - t0:.2f} s")

@@ -126,6 +126,10 @@ def _keys(spec, cfg, index):
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(index)
 
 
+#: the fewest variations per device when the device count is automatic (measured on the fast
+#: path: 1681 variations run 12 % faster on one device than split over two)
+MIN_PER_DEVICE = 2048
+
 #: the automatic chunk per device is a multiple of this: XLA's CPU loops over a batch vectorize
 #: only then (measured: 1681 variations per step 3.6x slower than 1688 on the fast path)
 LANES = 16
@@ -187,9 +191,9 @@ def run_sweep(spec, cfg: SweepConfig | None = None, *, chunk: int | None = None,
 
     ``chunk``: variations per chunk (rounded up to a multiple of the device count; default
     ``cfg.chunk`` or automatic); ``devices``: number of local devices to shard over (default
-    all); ``progress(done, total, elapsed_s)`` is called after every chunk; ``engine``:
-    ``"fast"`` or ``"general"`` (default ``cfg.engine``; the same results, see
-    :mod:`jadrc.sweep.fast`).
+    all, with at least :data:`MIN_PER_DEVICE` variations each); ``progress(done, total,
+    elapsed_s)`` is called after every chunk; ``engine``: ``"fast"`` or ``"general"`` (default
+    ``cfg.engine``; the same results, see :mod:`jadrc.sweep.fast`).
     """
     cfg = cfg if cfg is not None else getattr(spec, "sweep", None)
     if cfg is None:
@@ -200,7 +204,9 @@ def run_sweep(spec, cfg: SweepConfig | None = None, *, chunk: int | None = None,
                "sweep fewer variations (grid points, samples) or in several runs")
     draws = random_draws(cfg)
     local = jax.local_devices()
-    n_dev = len(local) if devices is None else int(devices)
+    # by default every local device, but not below MIN_PER_DEVICE variations each (smaller
+    # shards lose more to the per-step overhead than a second core gains)
+    n_dev = max(1, min(len(local), N // MIN_PER_DEVICE)) if devices is None else int(devices)
     if not 1 <= n_dev <= len(local):
         raise ValueError(f"devices must be in [1, {len(local)}] (the local devices), got "
                          f"{devices!r}")
