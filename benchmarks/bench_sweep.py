@@ -2,6 +2,7 @@
 asserted).
 
     python benchmarks/bench_sweep.py [--sizes 1681 16384 1000000] [--steps 1000]
+    python benchmarks/bench_sweep.py --summary-only 10000000 [--steps 100]
 
 Workload: 2nd-order LADRC (ZOH current observer, wc = 4.5, wo = 20, 1 kHz) on eq. 3.7, a unit
 step at 0.1 s and a +-5 pulse disturbance (5 % of a 0.4 s period from 0.5 s), N values of b0 in
@@ -21,7 +22,8 @@ step (``fusion`` instructions in the compiled time loop's body).  Every JAX numb
 of 3 runs after compilation; "per core" divides by the cores (XLA's CPU backend spreads one
 device's large loops over the idle cores too, so one device is not one core).
 Peak memory: the process's peak RSS before and after the largest N, and XLA's buffer sizes for
-one chunk.
+one chunk.  ``--summary-only N`` runs just one sweep of N variations with ``store = "summary"``
+(in a fresh process, so that its peak RSS is its own) and prints its rate and peak RSS.
 """
 
 import argparse
@@ -120,8 +122,29 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", type=int, nargs="+", default=[1681, 16384, 1000000])
     ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--summary-only", type=int, default=None)
     args = ap.parse_args()
     steps = args.steps
+    if args.summary_only:
+        import dataclasses
+
+        # 10^4 values of b0 crossed with N / 10^4 Monte Carlo draws of the plant's a3: a sweep
+        # whose axes are small (a 10^8-point single grid axis alone would hold 0.8 GB)
+        n_grid = min(10**4, args.summary_only)
+        spec = parse_spec(tomllib.loads(SPEC.format(
+            t_final=steps * 1e-3, n=n_grid, t_step=T_STEP, amplitude=AMPLITUDE, period=PERIOD,
+            width=WIDTH, delay=DELAY) + '[sweep.random]\n"plant.a3" = { dist = "uniform", '
+            'low = 0.9, high = 1.1 }\n'))
+        cfg = dataclasses.replace(spec.sweep, store="summary",
+                                  samples=max(1, args.summary_only // n_grid))
+        all_gb = sw.result_bytes(spec, dataclasses.replace(cfg, store="all")) / 1e9
+        before = rss_mb()
+        r = sw.run_sweep(spec, cfg)
+        print(f"store='summary': N={r.size:,}, {steps} steps, {r.devices} device(s): "
+              f"{r.wall_s:.1f} s + {r.compile_s:.1f} s compile, {r.plant_steps_per_s:.3g} "
+              f"plant-steps/s; peak RSS {before:.0f} MB before, {rss_mb():.0f} MB after "
+              f"(store='all' would keep ~{all_gb:.1f} GB)")
+        return
     ndev = jax.local_device_count()
     print(f"jax {jax.__version__}, {ndev} {jax.default_backend()} device(s), {os.cpu_count()} "
           f"cores, {steps} steps per run, float32")

@@ -180,10 +180,11 @@ def _edges(v, scale):
     return np.exp(e) if scale == "log" else e
 
 
-def plot_heatmap(va, vb, rate, med, a, b, metric, scales=("linear", "linear"), title=""):
+def plot_heatmap(va, vb, rate, med, a, b, metric, scales=("linear", "linear"), title="",
+                 stat="median"):
     """Two panels over the grid plane ``(a, b)``: the share of settled runs (stable and inside
-    the settling band by the end) per cell and their median ``metric`` (log colour scale; white
-    where none settled)."""
+    the settling band by the end) per cell and their ``stat`` (median, or mean) of ``metric``
+    (log colour scale; white where none settled)."""
     from matplotlib.colors import LogNorm
 
     fig, axes = _subplots(1, 2, figsize=(11, 4.5))
@@ -196,7 +197,7 @@ def plot_heatmap(va, vb, rate, med, a, b, metric, scales=("linear", "linear"), t
         finite.max() > finite.min() else None
     im = axes[1].pcolormesh(ea, eb, np.ma.masked_invalid(med).T, cmap="viridis", norm=norm,
                             shading="flat")
-    fig.colorbar(im, ax=axes[1], label=f"median {metric} (settled runs)")
+    fig.colorbar(im, ax=axes[1], label=f"{stat} {metric} (settled runs)")
     axes[1].set_title(metric)
     for ax in axes:
         ax.set_xlabel(a)

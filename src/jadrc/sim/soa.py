@@ -31,6 +31,8 @@ reduction unrolls (float64 agreement ~1e-15 relative).
 
 from __future__ import annotations
 
+import contextlib
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -48,8 +50,7 @@ _ELEMENTWISE = {
     "ne", "lt", "le", "gt", "ge", "select_n", "clamp", "convert_element_type", "nextafter",
     "erf", "erfc", "erf_inv", "lgamma", "digamma", "copy", "copy_p", "reduce_precision",
     "real", "imag", "conj", "shift_left", "shift_right_logical", "shift_right_arithmetic",
-    "population_count", "bitcast_convert_type", "stop_gradient", "jadrc_grad_guard",
-    "jadrc_finite_tangent",
+    "population_count", "jadrc_grad_guard", "jadrc_finite_tangent",
 }
 # data movement: which operands are data (the others must be static: indices, ...)
 _MOVEMENT = {
@@ -86,7 +87,7 @@ class Elements:
         self.aval, self.e, self.whole, self.batched = aval, e, whole, batched
 
 
-def to_elements(x, batched: bool, n: int | None = None) -> Elements:
+def to_elements(x, batched: bool) -> Elements:
     """The elements of ``x``: batched (``x`` is ``(N,) + shape``) or shared (``x`` is ``shape``)."""
     x = jnp.asarray(x) if not jax.dtypes.issubdtype(getattr(x, "dtype", np.float32),
                                                     jax.dtypes.prng_key) else x
@@ -159,15 +160,10 @@ def _typed(v, dtype):
     return v
 
 
-class _Stats:
-    def __init__(self):
-        self.opaque = {}
-
-
 def eval_jaxpr(jaxpr, consts, args, stats=None):
     """Evaluate ``jaxpr`` (a ``jax.extend.core.Jaxpr``) on :class:`Elements`."""
     env = {}
-    stats = stats if stats is not None else _Stats()
+    stats = stats if stats is not None else {}
 
     def read(v):
         if isinstance(v, jcore.Literal):
@@ -217,7 +213,7 @@ def _eqn(eqn, ins, stats):
             return eval_jaxpr(sub.jaxpr, sub.consts, ins, stats)
         if isinstance(sub, jcore.Jaxpr):
             return eval_jaxpr(sub, [], ins, stats)
-    stats.opaque[name] = stats.opaque.get(name, 0) + 1
+    stats[name] = stats.get(name, 0) + 1
     return _opaque(eqn, ins)
 
 
@@ -369,7 +365,7 @@ def _opaque(eqn, ins):
     if n is None:
         arrays = [from_elements(el, None) for el in ins]
         with jax.ensure_compile_time_eval() if all(_is_concrete(a) for a in arrays) \
-                else _nullcontext():
+                else contextlib.nullcontext():
             res = prim.bind(*arrays, **params)
         res = res if prim.multiple_results else [res]
         return [to_elements(r, False) for r in res]
@@ -386,26 +382,18 @@ def _batched(el):
     return any(jnp.ndim(v) == 1 for v in el.e.flat)
 
 
-class _nullcontext:
-    def __enter__(self):
-        return None
-
-    def __exit__(self, *a):
-        return False
-
-
 def opaque_primitives(fn, *example_args) -> dict:
     """The primitives of ``fn(*example_args)`` (per-variation arguments) that this module would
     vmap opaquely instead of unrolling, with their counts (for the benchmark and the tests)."""
     closed = jax.make_jaxpr(fn)(*example_args)
-    stats = _Stats()
+    stats = {}
     flat = jax.tree.leaves(example_args)
     args = [to_elements(jnp.broadcast_to(jnp.asarray(a), (2,) + jnp.shape(a))
                         if not jax.dtypes.issubdtype(jnp.asarray(a).dtype,
                                                      jax.dtypes.prng_key) else a, True)
             for a in flat]
     jax.eval_shape(lambda: eval_jaxpr(closed.jaxpr, closed.consts, args, stats) and None)
-    return dict(stats.opaque)
+    return stats
 
 
 def hoisted_step(step, invariant, carry, k):

@@ -13,6 +13,7 @@ from .config import parse_sweep_table as parse_sweep_table
 from .run import SweepResult as SweepResult
 from .run import chunk_memory as chunk_memory
 from .run import estimate as estimate
+from .run import result_bytes as result_bytes
 from .run import run_sweep as run_sweep
 from .run import trajectories as trajectories
 from .summary import QUANTILES as QUANTILES
@@ -28,4 +29,4 @@ from .variations import variation_table as variation_table
 __all__ = ["run_sweep", "SweepConfig", "SweepResult", "parse_sweep_table", "summarize",
            "csv_text", "grid_map", "rank", "trajectories", "variation_table", "chunk_memory",
            "targets", "apply_variation", "SWEEP_KEYS", "GRID_KEYS", "RANDOM_KEYS", "METRICS",
-           "QUANTILES", "estimate", "variation_rows"]
+           "QUANTILES", "estimate", "variation_rows", "result_bytes"]

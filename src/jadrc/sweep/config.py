@@ -65,6 +65,10 @@ class SweepConfig:
                         "the metrics to compute (default: all); final_error, settling_time (the "
                         "unstable and settled flags) and rank_by are always computed, the others "
                         "cost nothing when left out")
+    store: str = key(Choice("all", "summary"), "all",
+                     "'all': every variation's parameters, metrics and flags (variations.csv; "
+                     "O(N) memory); 'summary': only the online summary (statistics with "
+                     "histogram quantiles, the extreme runs, heat-map cells; O(chunk) memory)")
     engine: str = key(Choice("fast", "general"), "fast",
                       "the loop: 'fast' (each array element its own batch of scalars, the "
                       "per-variation constants computed once per chunk, shared signals once per "

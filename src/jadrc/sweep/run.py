@@ -36,6 +36,7 @@ from .._resources import check_fits
 from ..sim.closed_loop import check_steps, simulate
 from .config import METRICS, SweepConfig
 from .fast import REQUIRED_METRICS, fast_batch_fn
+from .stream import SweepStream
 from .variations import apply_variation, random_draws, variation_rows
 
 __all__ = ["SweepResult", "run_sweep", "trajectories", "chunk_memory", "estimate", "result_bytes",
@@ -61,10 +62,12 @@ class SweepResult:
     chunk: int
     config: SweepConfig
     engine: str = "general"
+    #: with ``store = "summary"``: the online summary (params, metrics and flags are then None)
+    stream: object = None
 
     @property
     def size(self):
-        return int(self.diverged.shape[0])
+        return self.stream.N if self.stream is not None else int(self.diverged.shape[0])
 
     @property
     def plant_steps_per_s(self):
@@ -169,10 +172,20 @@ def chunk_memory(spec, cfg: SweepConfig, chunk: int, engine=None):
 
 def result_bytes(spec, cfg: SweepConfig) -> int:
     """About the host memory of a sweep's result: per variation its parameters, every metric
-    (per output / input), the flags, and the CSV row (written from memory), in bytes."""
+    (per output / input), the flags, and the CSV row (written from memory), in bytes; with
+    ``store = "summary"`` one chunk's results and the online summary (histograms, heat-map
+    cells) instead."""
     m, p = spec.plant.n_outputs, spec.plant.n_inputs
     widths = len(cfg.names) + 14 * max(m, p) + 4
-    return int(cfg.size * widths * (8 + 14))  # float64 values + ~14 characters of CSV each
+    draws = 8 * cfg.samples * len(cfg.random)  # the Monte Carlo draws: O(samples)
+    if cfg.store == "summary":
+        from .stream import _NB
+
+        cells = sum(len(cfg.grid[a]) * len(cfg.grid[b]) for a, b in cfg.heatmaps)
+        per_chunk = min(cfg.size, cfg.chunk or 16384 * len(jax.local_devices()))
+        return int(per_chunk * widths * 8 + 14 * max(m, p) * _NB * 16 + cells * 24 + draws)
+    # float64 values + ~14 characters of CSV each
+    return int(cfg.size * widths * (8 + 14)) + draws
 
 
 def estimate(spec, cfg: SweepConfig) -> dict:
@@ -200,8 +213,10 @@ def run_sweep(spec, cfg: SweepConfig | None = None, *, chunk: int | None = None,
         raise ValueError("the spec has no [sweep] table; pass a SweepConfig")
     names = cfg.names
     N = cfg.size
+    summary_only = cfg.store == "summary"
     check_fits(f"a sweep of {N:,} variations", result_bytes(spec, cfg),
-               "sweep fewer variations (grid points, samples) or in several runs")
+               "keep only the summary ([sweep] store = \"summary\": O(chunk) memory), or sweep "
+               "fewer variations (grid points, samples) or in several runs")
     draws = random_draws(cfg)
     local = jax.local_devices()
     # by default every local device, but not below MIN_PER_DEVICE variations each (smaller
@@ -220,6 +235,10 @@ def run_sweep(spec, cfg: SweepConfig | None = None, *, chunk: int | None = None,
     dtype = jnp.result_type(float)
     n_chunks = -(-N // chunk)
     P_, pid = jax.process_count(), jax.process_index()
+    if summary_only and P_ > 1:
+        raise ValueError("[sweep] store = \"summary\" runs in one process (the online summaries "
+                         "of several processes are not merged); use store = \"all\" with "
+                         "--num-processes")
     mine = list(range(pid, n_chunks, P_))
     per_proc = -(-n_chunks // P_)
 
@@ -237,20 +256,40 @@ def run_sweep(spec, cfg: SweepConfig | None = None, *, chunk: int | None = None,
     compiled = fn.lower(*inputs(mine[0] if mine else 0)).compile()
     compile_s = time.perf_counter() - t0
     host = []
+    stream = SweepStream(cfg, metric_names(spec, cfg), cfg.trajectories) if summary_only \
+        else None
+
+    def collect(c, out):
+        h = jax.device_get(out)
+        if stream is None:
+            host.append(h)
+            return
+        n = min(chunk, N - c * chunk)  # drop the padding
+        mets, unstable, settled, diverged, _ = jax.tree.map(lambda a: np.asarray(a)[:n], h)
+        stream.add(np.arange(c * chunk, c * chunk + n), mets, unstable, settled, diverged)
+
     t0 = time.perf_counter()
     pending = None
     for j, c in enumerate(mine):
         out = compiled(*inputs(c))  # dispatched asynchronously
         if pending is not None:
-            host.append(jax.device_get(pending))
-        pending = out
+            collect(*pending)
+        pending = (c, out)
         if progress is not None and j > 0:
             progress(j, len(mine), time.perf_counter() - t0)
     if pending is not None:
-        host.append(jax.device_get(pending))
+        collect(*pending)
         if progress is not None:
             progress(len(mine), len(mine), time.perf_counter() - t0)
     wall = time.perf_counter() - t0
+    kw, twin = _sim_options(spec, cfg)
+    steps = check_steps(kw["t_final"], spec.controller.dt or kw["dt"])
+    if stream is not None:
+        return SweepResult(params=None, metrics=None, diverged=None, unstable=None,
+                           settled=None, t_diverged=None, steps=steps,
+                           sims_per_run=2 if twin else 1, wall_s=wall, compile_s=compile_s,
+                           devices=n_dev, processes=1, chunk=chunk, config=cfg,
+                           engine=engine, stream=stream)
 
     leaves = [np.concatenate(parts) for parts in zip(*(jax.tree.leaves(h) for h in host))] \
         if host else None
@@ -276,8 +315,6 @@ def run_sweep(spec, cfg: SweepConfig | None = None, *, chunk: int | None = None,
         wall = float(np.max(multihost_utils.process_allgather(np.asarray(wall))))
     leaves = [a[:N] for a in leaves]
     mets, unstable, settled, diverged, t_diverged = jax.tree.unflatten(treedef, leaves)
-    kw, twin = _sim_options(spec, cfg)
-    steps = check_steps(kw["t_final"], spec.controller.dt or kw["dt"])
     metrics = {}
     for name in metric_names(spec, cfg):
         v = np.asarray(mets[name])
@@ -294,10 +331,10 @@ def run_sweep(spec, cfg: SweepConfig | None = None, *, chunk: int | None = None,
 
 def trajectories(spec, res: SweepResult, index):
     """Full trajectories (``save="full"``) of the variations ``index`` (vmapped, recomputed)."""
-    names = list(res.params)
+    names = res.config.names
     dtype = jnp.result_type(float)
     index = np.asarray(index, int)
-    rows = jnp.asarray(np.stack([res.params[n][index] for n in names], axis=1), dtype)
+    rows = jnp.asarray(variation_rows(res.config, index), dtype)
     keys = _keys(spec, res.config, jnp.asarray(index))
     fn = jax.jit(jax.vmap(lambda r, k: _run_one(spec, res.config,
                                                 apply_variation(spec, names, r), k,

@@ -10,6 +10,7 @@ import jax
 import numpy as np
 
 from .run import SweepResult
+from .stream import BINS_PER_DECADE
 
 __all__ = ["summarize", "csv_text", "grid_map", "rank", "QUANTILES"]
 
@@ -34,19 +35,24 @@ def _stats(v, alpha):
 def summarize(res: SweepResult) -> dict:
     """Success rate and per-metric statistics over the stable variations."""
     cfg = res.config
-    stable = ~res.unstable
+    if res.stream is not None:
+        c = res.stream.counts
+        counts = {"stable": c["stable"], "success_rate": c["stable"] / max(res.size, 1),
+                  "diverged": c["diverged"], "unstable_not_diverged": c["unstable_not_diverged"],
+                  "settled": c["settled"], "settled_rate": c["settled"] / max(res.size, 1)}
+    else:
+        stable = ~res.unstable
+        counts = {"stable": int(stable.sum()), "success_rate": float(stable.mean()),
+                  "diverged": int(res.diverged.sum()),
+                  "unstable_not_diverged": int((res.unstable & ~res.diverged).sum()),
+                  "settled": int(res.settled.sum()), "settled_rate": float(res.settled.mean())}
     out = {
         "variations": res.size,
-        "stable": int(stable.sum()),
-        "success_rate": float(stable.mean()),
-        "diverged": int(res.diverged.sum()),
-        "unstable_not_diverged": int((res.unstable & ~res.diverged).sum()),
-        "settled": int(res.settled.sum()),
-        "settled_rate": float(res.settled.mean()),
+        **counts,
         "axes": {n: ({"grid": cfg.grid_scale[n], "min": float(cfg.grid[n].min()),
                       "max": float(cfg.grid[n].max()), "num": int(len(cfg.grid[n]))}
                      if n in cfg.grid else dict(cfg.random[n], samples=cfg.samples))
-                 for n in res.params},
+                 for n in cfg.names},
         "metrics_over_stable_runs": {},
         "throughput": {"plant_steps_per_s": res.plant_steps_per_s, "wall_s": res.wall_s,
                        "compile_s": res.compile_s, "steps_per_run": res.steps,
@@ -54,6 +60,12 @@ def summarize(res: SweepResult) -> dict:
                        "processes": res.processes, "chunk": res.chunk, "engine": res.engine,
                        "backend": jax.default_backend(), "jax": jax.__version__},
     }
+    if res.stream is not None:
+        out["store"] = "summary"
+        out["quantiles_note"] = (f"quantiles from a histogram of {BINS_PER_DECADE} log bins per "
+                                 f"decade: within {10 ** (1 / BINS_PER_DECADE) - 1:.1%}")
+        out["metrics_over_stable_runs"] = res.stream.metric_stats(cfg.cvar_alpha, QUANTILES)
+        return out
     for name, v in res.metrics.items():
         vv = v[stable]
         if vv.ndim == 2:
@@ -66,6 +78,8 @@ def summarize(res: SweepResult) -> dict:
 
 def csv_text(res: SweepResult) -> str:
     """One row per variation: index, parameters, metrics, diverged, unstable, t_diverged."""
+    if res.stream is not None:
+        raise ValueError("store = 'summary' keeps no rows: there is no variations table")
     cols = {"index": np.arange(res.size)}
     cols.update(res.params)
     for n, v in res.metrics.items():
@@ -91,6 +105,11 @@ def grid_map(res: SweepResult, a: str, b: str, metric: str):
     settling band by ``settle_by`` of the horizon) and the median of ``metric`` over them (NaN
     where none), aggregated over every other axis and the samples."""
     cfg = res.config
+    if res.stream is not None:
+        if metric != cfg.rank_by or (a, b) not in res.stream.maps:
+            raise ValueError(f"store = 'summary' keeps the heat maps of {cfg.heatmaps} in "
+                             f"{cfg.rank_by} only")
+        return res.stream.grid_map(a, b)
     va, vb = cfg.grid[a], cfg.grid[b]
     ia = np.searchsorted(va, res.params[a]) if np.all(np.diff(va) > 0) else \
         np.array([int(np.argmin(np.abs(va - x))) for x in res.params[a]])
@@ -116,6 +135,9 @@ def grid_map(res: SweepResult, a: str, b: str, metric: str):
 def rank(res: SweepResult, k: int):
     """Indices of the ``k`` best settled runs and the ``k`` worst runs that did not diverge, by
     ``config.rank_by`` (summed over loops)."""
+    if res.stream is not None:
+        best, worst = res.stream.rank()
+        return best[:k], worst[:k]
     m = res.metrics[res.config.rank_by]
     m = m if m.ndim == 1 else m.sum(axis=1)
     stable = np.flatnonzero(res.settled)
