@@ -7,30 +7,16 @@ import tomllib
 
 import numpy as np
 import pytest
+from test_sweep import EQ37
 
 from jadrc import sweep as sw
 from jadrc.cli import main
 from jadrc.config.spec import parse_spec
 from jadrc.sweep.stream import BINS_PER_DECADE
 
-SPEC = """
-[plant]
-type = "nonlinear37"
-[controller]
-order = 2
-b0 = 1.0
-wc = 4.5
-wo = 20.0
-dt = 0.001
-[scenario]
-t_final = 1.5
-[scenario.reference]
-type = "step"
-t0 = 0.1
-[scenario.disturbance]
-type = "step"
-t0 = 0.8
-amplitude = 2.0
+# eq. 3.7 without noise, over a b0 range that reaches diverging runs
+SPEC = EQ37.split("[scenario.noise]")[0].replace("t_final = 2.0", "t_final = 1.5").replace(
+    "t0 = 1.0", "t0 = 0.8") + """
 [sweep]
 samples = 3
 seed = 2
@@ -117,4 +103,5 @@ def test_cli_writes_the_summary_without_a_table(tmp_path):
     assert (out / "trajectories.npz").exists()
     assert (out / "heatmap_controller.b0_scale_controller.wo.png").exists()
     npz = np.load(out / "trajectories.npz")
-    assert npz["index"].size == 4 and npz["param_controller.wo"].size == 4
+    k = npz["index"].size  # the best settled and the worst non-diverged runs, 2 each at most
+    assert 2 <= k <= 4 and npz["param_controller.wo"].size == k and npz["y"].shape[0] == k

@@ -5,6 +5,7 @@
 from . import bounds as bounds
 from . import design as design
 from . import identify as identify
+from . import mimo as mimo
 from .linear import LoopAnalysis as LoopAnalysis
 from .linear import controller_polynomials as controller_polynomials
 from .linear import discrete_lyapunov as discrete_lyapunov
@@ -17,4 +18,4 @@ from .robustness import robustness as robustness
 
 __all__ = ["noise_to_control_variance", "discrete_lyapunov", "controller_polynomials",
            "plant_polynomials", "equivalent_controller", "loop_analysis", "LoopAnalysis",
-           "bounds", "design", "identify", "linearize", "robustness"]
+           "bounds", "design", "identify", "mimo", "linearize", "robustness"]

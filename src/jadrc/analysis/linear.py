@@ -33,7 +33,7 @@ if TYPE_CHECKING:
 
 __all__ = ["noise_to_control_variance", "discrete_lyapunov", "controller_polynomials",
            "plant_polynomials", "equivalent_controller", "loop_analysis", "LoopAnalysis",
-           "loop_from_polynomials"]
+           "loop_from_polynomials", "loop_measures"]
 
 
 def discrete_lyapunov(F, Q):
@@ -340,6 +340,23 @@ def loop_from_polynomials(nc, dc, npl, dpl, dt, *, wc, wo, omega=None) -> LoopAn
         Pw, Cw = at(w)
         return Pw * Cw
 
+    m = loop_measures(omega, L, L_of, lambda w: closed(w)[0], lambda w: closed(w)[1],
+                      lambda w: closed(w)[2], np.abs(S), np.abs(T), np.abs(CS))
+    gm, pm, delay_margin, wgc, wpc = (m[k] for k in ("gain_margin", "phase_margin",
+                                                    "delay_margin", "wgc", "wpc"))
+    Ms, Mt, noise, bw = m["Ms"], m["Mt"], m["noise"], m["bandwidth"]
+    return LoopAnalysis(stable=stable, poles=poles, gain_margin=float(gm),
+                        phase_margin=float(pm), delay_margin=float(delay_margin),
+                        w_gain_crossover=float(wgc), w_phase_crossover=float(wpc),
+                        Ms=Ms, Mt=Mt, bandwidth=bw, noise_to_control=noise, omega=omega, L=L)
+
+
+def loop_measures(omega, L, L_of, S_of, T_of, CS_of, absS, absT, absCS) -> dict:
+    """Margins and peaks of one loop from its frequency response: ``L`` (``L_of(w)``,
+    vectorized) on the grid ``omega``, and ``|S|``, ``|T|``, ``|C S|`` there with their callables
+    (for refinement).  Crossovers are refined by a 16-point log bisection and a secant step,
+    peaks by two 33-point rounds around the grid's argmax.  Returns ``{gain_margin,
+    phase_margin, delay_margin, wgc, wpc, Ms, Mt, noise, bandwidth}``."""
     def refine(f, i):
         """The zero of ``f`` (vectorized) between ``omega[i]`` and ``omega[i + 1]``: four
         rounds of a 16-point log grid (bracket / 65536), then a secant step."""
@@ -354,17 +371,7 @@ def loop_from_polynomials(nc, dc, npl, dpl, dt, *, wc, wo, omega=None) -> LoopAn
         return a - fa * (b - a) / (fb - fa) if fb != fa else np.sqrt(a * b)
 
     def peak(g, values):
-        """The maximum of ``|g(w)|`` refined around the grid's argmax (two 33-point rounds)."""
-        k = int(np.argmax(values))
-        a, b = omega[max(k - 1, 0)], omega[min(k + 1, omega.size - 1)]
-        best = float(values[k])
-        for _ in range(2):
-            w = np.geomspace(a, b, 33)
-            v = np.abs(g(w))
-            j = int(np.argmax(v))
-            best = max(best, float(v[j]))
-            a, b = w[max(j - 1, 0)], w[min(j + 1, w.size - 1)]
-        return best
+        return refined_peak(g, values, omega)
 
     mag = np.abs(L)
     gc = np.flatnonzero((mag[:-1] - 1) * (mag[1:] - 1) <= 0)
@@ -384,12 +391,26 @@ def loop_from_polynomials(nc, dc, npl, dpl, dt, *, wc, wo, omega=None) -> LoopAn
         gm, wpc = gms[j], wpcs[j]
     else:
         gm, wpc = np.inf, np.nan
-    Ms = peak(lambda w: closed(w)[0], np.abs(S))
-    Mt = peak(lambda w: closed(w)[1], np.abs(T))
-    noise = peak(lambda w: closed(w)[2], np.abs(CS))
-    below = np.flatnonzero(np.abs(T) < 1 / np.sqrt(2))
+    Ms = peak(S_of, absS)
+    Mt = peak(T_of, absT)
+    noise = peak(CS_of, absCS)
+    below = np.flatnonzero(absT < 1 / np.sqrt(2))
     bw = float(omega[below[0]]) if below.size else np.inf
-    return LoopAnalysis(stable=stable, poles=poles, gain_margin=float(gm),
-                        phase_margin=float(pm), delay_margin=float(delay_margin),
-                        w_gain_crossover=float(wgc), w_phase_crossover=float(wpc),
-                        Ms=Ms, Mt=Mt, bandwidth=bw, noise_to_control=noise, omega=omega, L=L)
+    return {"gain_margin": float(gm), "phase_margin": float(pm),
+            "delay_margin": float(delay_margin), "wgc": float(wgc), "wpc": float(wpc),
+            "Ms": Ms, "Mt": Mt, "noise": noise, "bandwidth": bw}
+
+
+def refined_peak(g, values, omega) -> float:
+    """The maximum of ``|g(w)|`` (``g`` vectorized) given its ``values`` on the grid ``omega``,
+    refined around the grid's argmax (two 33-point rounds)."""
+    k = int(np.argmax(values))
+    a, b = omega[max(k - 1, 0)], omega[min(k + 1, omega.size - 1)]
+    best = float(values[k])
+    for _ in range(2):
+        w = np.geomspace(a, b, 33)
+        v = np.abs(g(w))
+        j = int(np.argmax(v))
+        best = max(best, float(v[j]))
+        a, b = w[max(j - 1, 0)], w[min(j + 1, w.size - 1)]
+    return best

@@ -86,9 +86,20 @@ def analyse(ctrl, plant, r_op: float = 0.0):
     ``{"available": False, "reason": ...}`` where the linear analysis does not apply (MIMO,
     nonlinear controller options, no equilibrium).  Margins that do not exist (the phase never
     crosses -180 deg) are None; a margin of an unstable loop is meaningless and also None."""
+    from ..control.ddc import DDC
     from ..plants import InputDelay, ProcessPlant
     from .linear import plant_polynomials
 
+    if isinstance(ctrl, DDC):  # the MIMO loop (jadrc.analysis.mimo); no figure of L
+        from . import mimo
+
+        try:
+            a = mimo.ddc_loop_analysis(ctrl, plant)  # float64 on the host
+            Ap = mimo._plant_ss(plant, mimo.plant_elements(plant, ctrl.dt), ctrl.dt)[0]
+        except (ValueError, AttributeError, TypeError) as e:
+            return None, {"available": False, "reason": str(e)}
+        plant_stable = bool(np.all(np.abs(np.linalg.eigvals(Ap)) < 1)) if Ap.size else True
+        return None, mimo.report(a, plant_stable)
     try:
         lti, x_op, u_op = linearize(plant, r_op)
         inner = lti.plant if isinstance(lti, InputDelay) else lti

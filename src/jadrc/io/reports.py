@@ -88,8 +88,9 @@ def tune_report_md(spec, res, problem) -> str:
     scs = getattr(spec, "scenarios", ())
     more = "".join(f", responses.{sc.name}.png" for sc in scs[1:])
     first = f" (scenario {scs[0].name!r})" if len(scs) > 1 else ""
-    lines += ["", f"Figures: loss.png, responses.png{first}{more}, tradeoff.png, "
-              "robustness.png.", ""]
+    rob = res.final.get("robustness", {})
+    drawn = ", robustness.png" if rob.get("available") and not rob.get("mimo") else ""
+    lines += ["", f"Figures: loss.png, responses.png{first}{more}, tradeoff.png{drawn}.", ""]
     return "\n".join(lines)
 
 
@@ -181,6 +182,10 @@ def robustness_md(rows) -> list:
     where = ("the nominal plant linearized at the final reference's equilibrium (r = "
              f"{first['operating_point']['r']:g}, disturbance 0)" if first["linearized"]
              else "the nominal plant (exact sampled-data loop)")
+    if first.get("mimo"):
+        where += (" (MIMO: Ms, Mt and the noise gain are the larger of the multivariable peak "
+                  "(largest singular value) and every loop's own with the other loops closed; "
+                  "the margins are the smallest loop's; each loop in result.json)")
     out = ["", f"Robustness of each tuning with {where}; practice asks for Ms <= 2, gain "
            "margin >= 2 and phase margin >= 45 deg:", "",
            "| method | Ms | Mt | gain margin | phase margin (deg) | delay margin (s) | "

@@ -3,7 +3,9 @@
 Each constraint becomes a relative violation ``g`` (``g <= 0``: met): ``Ms / ms - 1`` for an
 upper bound, ``1 - GM / gain_margin`` for a lower one, worst case over the plant batch (each
 plant linearized at the equilibrium of the scenario's final reference, of every scenario of a
-``[[scenario]]`` list; LTI plants exactly, a dead time as ``z^-d``).  An unstable loop
+``[[scenario]]`` list; LTI plants exactly, a dead time as ``z^-d``; a DDC over a MIMO plant
+by :func:`jadrc.analysis.mimo.worst_case`: the larger of the multivariable peak and each loop's,
+the smallest loop margin).  An unstable loop
 violates every constraint by ``1 + (spectral radius of its closed-loop poles - 1)``, which still
 points the way back to stability.
 
@@ -59,9 +61,22 @@ class RobustnessConstraints:
         r_ops = sorted({operating_reference(spec, sc.sim_kwargs) for sc in spec.scenarios}
                        or {operating_reference(spec)})
         self.plants = []
+        from ..control.ddc import DDC
+
+        self.mimo = isinstance(spec.controller, DDC)
         for i in range(problem.S):
             plant = jax.tree.map(lambda a, i=i: a[i] if isinstance(a, jax.Array) and a.ndim
                                  else a, problem.plants)
+            if self.mimo:  # the sampled MIMO loop (jadrc.analysis.mimo): no linearization
+                from ..analysis.mimo import plant_elements
+
+                try:
+                    plant_elements(plant, self.dt)
+                except ValueError as e:
+                    raise ValueError(f"tune.robustness: the loop of plant {i} of the batch "
+                                     f"cannot be analysed ({e})") from None
+                self.plants.append(plant)
+                continue
             for r_op in r_ops:
                 try:
                     lti, _, _ = linearize(plant, r_op)
@@ -105,8 +120,13 @@ class RobustnessConstraints:
         with jax.enable_x64(True):  # float64 leaves: a float32 theta would spoil the differences
             ctrl = set_params(to_float64(self.problem.spec.controller), self.problem.names,
                               list(theta))
-            (nc, dc), _ = controller_polynomials(ctrl)
-            wc, wo = frequency_scale(ctrl)
+            if not self.mimo:
+                (nc, dc), _ = controller_polynomials(ctrl)
+                wc, wo = frequency_scale(ctrl)
+        if self.mimo:
+            from ..analysis.mimo import ddc_loop_analysis, worst_case
+
+            return [worst_case(ddc_loop_analysis(ctrl, plant)) for plant in self.plants]
         out = []
         for npl, dpl in self.plants:
             la = loop_from_polynomials(nc, dc, npl, dpl, self.dt, wc=wc, wo=wo)
