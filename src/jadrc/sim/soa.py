@@ -1,32 +1,25 @@
 """Structure-of-arrays evaluation of a per-variation function over a batch (the sweeps' fast path).
 
-``jax.vmap`` of one run's loop keeps each carried vector as an ``(N, k)`` array: every step then
-moves data between the variation and the component axes, and XLA's CPU backend splits the step
-into many loop fusions, each a pass over the batch.  This module evaluates the *same* function
-with every array element held as its own ``(N,)`` array (a batch of scalars): a state
-``x = [y, y']`` becomes two ``(N,)`` arrays, ``x[0]`` is the first of them, ``A @ x`` is a
-handful of multiply-adds.  The step becomes straight-line scalar code over ``(N,)`` arrays,
-which XLA fuses into a few loops over the batch (the shape of a hand-written C loop).
+``jax.vmap`` of one run's loop keeps each carried vector as an ``(N, k)`` array, and XLA's CPU
+backend splits the step into many loop fusions over that layout.  This module evaluates the
+*same* function with every array element held as its own ``(N,)`` array (a batch of scalars):
+``x = [y, y']`` becomes two ``(N,)`` arrays, ``x[0]`` is the first, ``A @ x`` a few
+multiply-adds: straight-line scalar code over contiguous batches, as a hand-written C loop.
 
-It works on the function's jaxpr (so any plant, controller, signal or metric written in
-``jax.numpy`` is covered), with three kinds of element:
-
-* *shared*: a ``()`` value that does not depend on the variation (the reference at ``t_k``, the
-  disturbance, a common noise sample): computed once per step for the whole batch;
-* *batched*: an ``(N,)`` array, one value per variation;
-* concrete values (literals, constants, index arithmetic): evaluated at trace time, so that
-  indices stay static.
+It works on the function's jaxpr (any plant, controller, signal or metric written in
+``jax.numpy``), with three kinds of element: *shared* ``()`` values that do not depend on the
+variation (the reference at ``t_k``, the disturbance, a common noise sample: computed once per
+step for the whole batch), *batched* ``(N,)`` arrays, and concrete values (literals, constants,
+index arithmetic: evaluated at trace time, so that indices stay static).
 
 Elementwise primitives are applied per element, reductions and ``dot_general`` unrolled, and
 every data-movement primitive (slices, reshapes, broadcasts, concatenation, gathers and scatters
-with static indices, ...) is resolved at trace time by running it on an array of element numbers.
+with static indices, ...) resolved at trace time by running it on an array of element numbers.
 Calls (``jit``, custom derivatives, remat) are entered.  Anything else (a ``while`` loop, a
 ``cond``, dynamic indices, random bits) is *opaque*: its inputs are assembled into ordinary
 batched arrays and the primitive is vmapped, exactly as ``jax.vmap`` would do, so the result is
-always right; only the speed-up is lost there.
-
-Values are those of ``jax.vmap`` up to the order of the few sums that a ``dot_general`` or a
-reduction unrolls (float64 agreement ~1e-15 relative).
+always right; only the speed-up is lost there.  Values are those of ``jax.vmap`` up to the order
+of the sums a ``dot_general`` or a reduction unrolls (float64 ~1e-15 relative).
 """
 
 from __future__ import annotations
