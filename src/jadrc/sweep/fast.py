@@ -19,14 +19,17 @@ Results equal the general path's (the same arithmetic; float64 to ~1e-15).
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..sim import soa
 from ..sim.closed_loop import _as_signal, _make_loop, check_steps
 from .variations import apply_variation
 
-__all__ = ["fast_batch_fn", "REQUIRED_METRICS"]
+__all__ = ["fast_batch_fn", "variation_outputs", "REQUIRED_METRICS"]
 
 #: the metrics every sweep computes (the unstable and settled flags need them)
 REQUIRED_METRICS = ("final_error", "settling_time")
@@ -63,13 +66,13 @@ def _loop_parts(spec, cfg, names):
                           dt=dt, steps=steps, substeps=substeps, save="metrics",
                           bound=float(bound), noise_twin=twin)
 
-    return loop_of, steps, t_final, dt
+    return loop_of, steps
 
 
 def fast_batch_fn(spec, cfg, names, metrics):
     """``fn(rows, keys) -> (metrics dict, unstable, settled, diverged, t_diverged)`` for one chunk
     (``rows`` (N, P), ``keys`` (N, 2)), ``metrics`` the names of the metrics to compute."""
-    loop_of, steps, t_final, dt = _loop_parts(spec, cfg, names)
+    loop_of, steps = _loop_parts(spec, cfg, names)
     common = bool(cfg.common_noise)
     base_key = spec.sim_kwargs.get("key", jax.random.PRNGKey(0))
 
@@ -112,9 +115,9 @@ def fast_batch_fn(spec, cfg, names, metrics):
                     els.append(soa.Elements(aval, whole=flat[i], batched=True))
                     i += 1
                     continue
-                size = int(jnp.size(jnp.zeros(aval.shape, bool)))
-                e = soa.np.empty(aval.shape, dtype=object)
-                for j, idx in enumerate(soa.np.ndindex(*aval.shape)):
+                size = math.prod(aval.shape)
+                e = np.empty(aval.shape, dtype=object)
+                for j, idx in enumerate(np.ndindex(*aval.shape)):
                     e[idx] = flat[i + j]
                 els.append(soa.Elements(aval, e=e))
                 i += size
@@ -128,22 +131,29 @@ def fast_batch_fn(spec, cfg, names, metrics):
         flatT, _ = jax.lax.scan(body, flatten(c_els), jnp.arange(steps, dtype=jnp.int32))
         carryT = jax.tree.unflatten(c_tree, [soa.from_elements(el, N)
                                              for el in unflatten(flatT)])
-        m = jax.vmap(lambda r, k, c: loop_of(r, k)[2](c))(rows, keys, carryT)
-        ref_end = jax.vmap(lambda r: _span(spec, names, r, t_final, dt, steps))(rows)
-        scale = jnp.where(ref_end > 0, ref_end, 1.0)
-        unstable = m.diverged | jnp.any(m.final_error > cfg.unstable_error * scale, axis=-1)
-        settled = ~unstable & jnp.all(m.settling_time <= cfg.settle_by * t_final, axis=-1)
-        return ({name: getattr(m, name) for name in metrics}, unstable, settled, m.diverged,
-                m.t_diverged)
+        return jax.vmap(lambda r, k, c: variation_outputs(
+            spec, cfg, apply_variation(spec, names, r), loop_of(r, k)[2](c), metrics))(
+            rows, keys, carryT)
 
     return fn
 
 
-def _span(spec, names, row, t_final, dt, steps):
-    """``|r(t_end) - y(x0)|``: the reference step of one variation (the general path's rule)."""
-    p = apply_variation(spec, names, row)
-    plant = p["plant"]
-    x0 = spec.sim_kwargs.get("x0")
+def variation_outputs(spec, cfg, parts, m, metrics):
+    """One variation's ``(metrics dict, unstable, settled, diverged, t_diverged)`` from its
+    scenario ``parts`` and :class:`jadrc.Metrics` ``m`` (both engines' rule): unstable if it
+    diverged or its final error exceeds ``unstable_error`` x the reference step
+    ``|r(t_end) - y(x0)|`` (absolute where the reference does not move); settled if stable and
+    inside the band by ``settle_by`` of the horizon."""
+    kw = spec.sim_kwargs
+    t_final = kw["t_final"]
+    dt = spec.controller.dt or kw["dt"]
+    t_end = (check_steps(t_final, dt) - 1) * dt
+    plant = parts["plant"]
+    x0 = kw.get("x0")
     x0 = plant.initial_state() if x0 is None else jnp.asarray(x0, jnp.result_type(float))
-    t_end = (steps - 1) * dt
-    return jnp.abs(jnp.asarray(_as_signal("reference", p["reference"])(t_end)) - plant.output(x0))
+    span = jnp.abs(jnp.asarray(_as_signal("reference", parts["reference"])(t_end))
+                   - plant.output(x0))
+    scale = jnp.where(span > 0, span, 1.0)
+    unstable = m.diverged | jnp.any(m.final_error > cfg.unstable_error * scale)
+    settled = ~unstable & jnp.all(m.settling_time <= cfg.settle_by * t_final)
+    return {n: getattr(m, n) for n in metrics}, unstable, settled, m.diverged, m.t_diverged

@@ -35,7 +35,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from .._resources import check_fits
 from ..sim.closed_loop import check_steps, simulate
 from .config import METRICS, SweepConfig
-from .fast import REQUIRED_METRICS, fast_batch_fn
+from .fast import REQUIRED_METRICS, fast_batch_fn, variation_outputs
 from .stream import SweepStream
 from .variations import apply_variation, random_draws, variation_rows
 
@@ -100,24 +100,12 @@ def metric_names(spec, cfg) -> tuple:
 def _batch_fn(spec, cfg, names, metrics=None):
     """The general path: one run's loop, vmapped.  Returns ``fn(rows, keys) -> (metrics dict,
     unstable, settled, diverged, t_diverged)`` like :func:`jadrc.sweep.fast.fast_batch_fn`."""
-    kw, _ = _sim_options(spec, cfg)
-    t_final = kw["t_final"]
-    dt = spec.controller.dt or kw["dt"]
-    t_end = (check_steps(t_final, dt) - 1) * dt
     metrics = metric_names(spec, cfg) if metrics is None else metrics
 
     def one(row, key):
         parts = apply_variation(spec, names, row)
-        m = _run_one(spec, cfg, parts, key).metrics
-        plant = parts["plant"]
-        x0 = kw.get("x0")
-        x0 = plant.initial_state() if x0 is None else jnp.asarray(x0, jnp.result_type(float))
-        span = jnp.abs(jnp.asarray(parts["reference"](t_end)) - plant.output(x0))
-        scale = jnp.where(span > 0, span, 1.0)
-        unstable = m.diverged | jnp.any(m.final_error > cfg.unstable_error * scale)
-        settled = ~unstable & jnp.all(m.settling_time <= cfg.settle_by * t_final)
-        return ({n: getattr(m, n) for n in metrics}, unstable, settled, m.diverged,
-                m.t_diverged)
+        return variation_outputs(spec, cfg, parts, _run_one(spec, cfg, parts, key).metrics,
+                                 metrics)
 
     return jax.vmap(one)
 
