@@ -219,23 +219,20 @@ def ddc_loop_analysis(ddc, plant, omega=None) -> MIMOLoopAnalysis:
     for i in range(m):
         j = pairing[i]
 
-        def l_of(w, i=i, j=j):
+        def parts(w, i=i, j=j):
+            """``(l_i, s_i, t_i, C_i s_i)`` of loop ``i`` at ``w`` (one plant evaluation)."""
             P, Kc = responses(w)
             Kp = Kc.copy()
             Kp[:, j, i] = 0.0
             G = np.linalg.solve(eye + P @ Kp, P)  # (I + P K')^-1 P
-            return Kc[:, j, i] * G[:, i, j]
-
-        def parts(w, i=i, j=j):
-            li = l_of(w)
-            P, Kc = responses(w)
+            li = Kc[:, j, i] * G[:, i, j]
             s = 1.0 / (1.0 + li)
-            return s, li * s, Kc[:, j, i] * s
+            return li, s, li * s, Kc[:, j, i] * s
 
-        L = l_of(omega)
-        s, t, cs = parts(omega)
-        mm = loop_measures(omega, L, l_of, lambda w: parts(w)[0], lambda w: parts(w)[1],
-                           lambda w: parts(w)[2], np.abs(s), np.abs(t), np.abs(cs))
+        L, s, t, cs = parts(omega)
+        mm = loop_measures(omega, L, lambda w: parts(w)[0], lambda w: parts(w)[1],
+                           lambda w: parts(w)[2], lambda w: parts(w)[3], np.abs(s), np.abs(t),
+                           np.abs(cs))
         loops.append({"ms": mm["Ms"], "mt": mm["Mt"], "noise_gain": mm["noise"],
                       "gain_margin": mm["gain_margin"], "phase_margin": mm["phase_margin"],
                       "delay_margin": mm["delay_margin"], "w_gain_crossover": mm["wgc"]})
