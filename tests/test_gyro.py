@@ -276,9 +276,10 @@ def test_autotune_cli_rate_spec(tmp_path):
     out = tmp_path / "out"
     assert main(["autotune", str(spec), "--out", str(out), "--quiet"]) == 0
     res = json.loads((out / "result.json").read_text())
-    assert res["final_cost"] < res["initial_cost"]
+    assert res["final"]["cost"] < res["initial"]["cost"]
     # the tuned estimator beats the dissertation's on the instantaneous error
-    assert res["final"]["mean_rms_err_pct"] < res["dissertation"]["mean_rms_err_pct"]
+    assert (res["final"]["mean_rms_err_pct"]
+            < res["baselines"]["dissertation"]["mean_rms_err_pct"])
     assert {"report.md", "loss.png", "rate.png"} <= {p.name for p in out.iterdir()}
     assert "| dissertation | 2 stages |" in (out / "report.md").read_text()
     bad = tmp_path / "bad.toml"

@@ -176,7 +176,7 @@ def run_rate(args) -> int:
     out = OutDir(args.out, "autotune")
     problem = RateProblem(spec)
     res = autotune_rate(spec, progress=not args.quiet, problem=problem)
-    tag = _tag(args, out, res["interrupted"])
+    tag = _tag(args, out, res.interrupted)
     if tag:
         out_path = out.path / "interrupted"
         where = f"{out_path}/ (the complete earlier result in {args.out}/ is kept)"
@@ -184,12 +184,12 @@ def run_rate(args) -> int:
         out_path, where = out.path, f"{args.out}/"
     write_rate_tuning(out_path, spec, res, problem, figures=not args.no_figures)
     if not tag:
-        out.finish(remove_stale=not res["interrupted"])
-    d, f = res["dissertation"], res["final"]
-    print(f"jadrc autotune: {spec.source}: mean-square rate error {res['initial_cost']:.4g} -> "
-          f"{res['final_cost']:.4g} with "
-          f"{', '.join(f'{k}={v:.4g}' for k, v in res['final_params'].items())}; mean RMS error "
+        out.finish(remove_stale=not res.interrupted)
+    d, i, f = res.baselines["dissertation"], res.initial, res.final
+    print(f"jadrc autotune: {spec.source}: mean-square rate error {i['cost']:.4g} -> "
+          f"{f['cost']:.4g} with "
+          f"{', '.join(f'{k}={v:.4g}' for k, v in f['params'].items())}; mean RMS error "
           f"{d['mean_rms_err_pct']:.3f} % (dissertation) -> {f['mean_rms_err_pct']:.3f} %, max "
           f"peak {d['max_peak_err_pct']:.3f} % -> {f['max_peak_err_pct']:.3f} % "
-          f"({res['wall_s']:.1f} s){' [interrupted]' if res['interrupted'] else ''}; wrote {where}")
-    return 130 if res["interrupted"] else 0
+          f"({res.wall_s:.1f} s){' [interrupted]' if res.interrupted else ''}; wrote {where}")
+    return 130 if res.interrupted else 0

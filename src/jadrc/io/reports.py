@@ -208,27 +208,28 @@ def robustness_md(rows) -> list:
 
 
 def rate_report_md(res) -> str:
-    """The ``report.md`` of a MEMS rate-estimator tuning run."""
+    """The ``report.md`` of a MEMS rate-estimator tuning run (``res``: its ``result.json``)."""
+    names = res["parameters"]
+    diss = res["baselines"]["dissertation"]
     lines = [f"# jadrc autotune report: {res['spec']} (MEMS rate estimator)", "",
              "Objective: mean over the runs of the mean-square instantaneous rate error after "
              f"t_rate; {res['iterations']} iterations in {res['wall_s']:.1f} s.", "",
-             "| estimator | filter | " + " | ".join(res["params"]) + " | objective | mean RMS "
+             "| estimator | filter | " + " | ".join(names) + " | objective | mean RMS "
              "err. (%) | max peak err. (%) | diverged runs |",
-             "|---" * (len(res["params"]) + 6) + "|"]
+             "|---" * (len(names) + 6) + "|"]
     est = res["estimator"]
     structure = f"{est['stages']} stages" + (" + notch" if est.get("notch") else "")
-    rows = [("dissertation", "2 stages", res["dissertation_params"], res["dissertation"]),
-            ("initial", structure, res["initial_params"], res["initial"]),
-            ("tuned", structure, res["final_params"], res["final"])]
-    for name, filt, params, summ in rows:
-        vals = " | ".join(f"{params.get(k, float('nan')):.4g}" for k in res["params"])
+    rows = [("dissertation", "2 stages", diss), ("initial", structure, res["initial"]),
+            ("tuned", structure, res["final"])]
+    for name, filt, summ in rows:
+        vals = " | ".join(f"{summ['params'].get(k, float('nan')):.4g}" for k in names)
         lines.append(f"| {name} | {filt} | {vals} | {summ['objective']:.4g} | "
                      f"{summ['mean_rms_err_pct']:.3f} | {summ['max_peak_err_pct']:.3f} | "
                      f"{summ['diverged_runs']} |")
     lines += ["", "Per run (tuned | dissertation): RMS / peak instantaneous error in % of the "
               "rate amplitude.", "", "| f_rate | plant | tuned RMS | tuned peak | diss. RMS | "
               "diss. peak |", "|---|---|---|---|---|---|"]
-    for a, b in zip(res["final"]["runs"], res["dissertation"]["runs"]):
+    for a, b in zip(res["final"]["runs"], diss["runs"]):
         lines.append(f"| {a['frate']:g} Hz | {a['plant']} | {a['rate_rms_err_pct']:.3f} | "
                      f"{a['rate_peak_err_pct']:.3f} | {b['rate_rms_err_pct']:.3f} | "
                      f"{b['rate_peak_err_pct']:.3f} |")

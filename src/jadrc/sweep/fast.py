@@ -35,10 +35,17 @@ __all__ = ["fast_batch_fn", "variation_outputs", "REQUIRED_METRICS"]
 REQUIRED_METRICS = ("final_error", "settling_time")
 
 
-def _loop_parts(spec, cfg, names):
+def sim_options(spec, cfg):
+    """``(keywords, twin)``: the scenario's simulate keywords without its signals, noise and
+    key (a sweep builds those per variation), and whether the noise twin runs."""
     kw = {k: v for k, v in spec.sim_kwargs.items()
           if k not in ("reference", "disturbance", "noise", "key")}
     twin = bool(cfg.noise_twin and spec.sim_kwargs.get("noise") is not None)
+    return kw, twin
+
+
+def _loop_parts(spec, cfg, names):
+    kw, twin = sim_options(spec, cfg)
     t_final = kw.pop("t_final")
     dt = spec.controller.dt or kw.pop("dt", None)
     kw.pop("dt", None)

@@ -35,7 +35,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from .._resources import check_fits
 from ..sim.closed_loop import check_steps, simulate
 from .config import METRICS, SweepConfig
-from .fast import REQUIRED_METRICS, fast_batch_fn, variation_outputs
+from .fast import REQUIRED_METRICS, fast_batch_fn, sim_options, variation_outputs
 from .stream import SweepStream
 from .variations import apply_variation, random_draws, variation_rows
 
@@ -74,15 +74,8 @@ class SweepResult:
         return self.size * self.steps * self.sims_per_run / max(self.wall_s, 1e-12)
 
 
-def _sim_options(spec, cfg):
-    kw = {k: v for k, v in spec.sim_kwargs.items()
-          if k not in ("reference", "disturbance", "noise", "key")}
-    twin = cfg.noise_twin and spec.sim_kwargs.get("noise") is not None
-    return kw, twin
-
-
 def _run_one(spec, cfg, parts, key, save="metrics"):
-    kw, twin = _sim_options(spec, cfg)
+    kw, twin = sim_options(spec, cfg)
     return simulate(parts["plant"], parts["controller"], reference=parts["reference"],
                     disturbance=parts["disturbance"], noise=parts["noise"], key=key, save=save,
                     noise_twin=twin, **kw)
@@ -92,7 +85,7 @@ def metric_names(spec, cfg) -> tuple:
     """The metrics a sweep computes: ``cfg.metrics`` (default all), the flags' ``final_error``
     and ``settling_time`` and ``rank_by`` always, ``u_noise_var`` only with the noise twin; in
     the order of :data:`METRICS`."""
-    _, twin = _sim_options(spec, cfg)
+    _, twin = sim_options(spec, cfg)
     want = set(cfg.metrics or METRICS) | set(REQUIRED_METRICS) | {cfg.rank_by}
     return tuple(m for m in METRICS if m in want and (twin or m != "u_noise_var"))
 
@@ -178,7 +171,7 @@ def result_bytes(spec, cfg: SweepConfig) -> int:
 
 def estimate(spec, cfg: SweepConfig) -> dict:
     """What a sweep will cost, before it runs: variations, plant-steps and result memory."""
-    kw, twin = _sim_options(spec, cfg)
+    kw, twin = sim_options(spec, cfg)
     steps = check_steps(kw["t_final"], spec.controller.dt or kw["dt"])
     return {"variations": cfg.size, "steps": steps,
             "plant_steps": cfg.size * steps * (2 if twin else 1),
@@ -270,7 +263,7 @@ def run_sweep(spec, cfg: SweepConfig | None = None, *, chunk: int | None = None,
         if progress is not None:
             progress(len(mine), len(mine), time.perf_counter() - t0)
     wall = time.perf_counter() - t0
-    kw, twin = _sim_options(spec, cfg)
+    kw, twin = sim_options(spec, cfg)
     steps = check_steps(kw["t_final"], spec.controller.dt or kw["dt"])
     if stream is not None:
         return SweepResult(params=None, metrics=None, diverged=None, unstable=None,

@@ -125,6 +125,8 @@ class TuneConfig:
     optimizer: str = key(Choice("adam", "sgd", "adabelief", "lbfgs"), "adam",
                          "optax optimizer; lbfgs: quasi-Newton with a zoom line search")
     schedule: str = key(Choice("constant", "cosine"), "constant", "learning-rate schedule")
+    lr_floor: float = key(NONNEG, 0.0, "cosine schedule: the step at the last iteration, as a "
+                                     "fraction of learning_rate")
     clip: float = key(POS, 1.0, "gradient clipping by global norm (log space)")
     patience: int = key(INT1, 15, "stop after this many iterations without improvement")
     min_delta: float = key(NUM, 1e-4, "relative improvement that counts")

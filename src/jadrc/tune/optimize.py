@@ -24,9 +24,12 @@ __all__ = ["make_optimizer", "Tracker", "run_first_order", "run_lbfgs"]
 
 
 def make_optimizer(cfg: TuneConfig):
-    """The optax chain of ``cfg``: global-norm clipping, then the optimizer and its schedule."""
+    """The optax chain of ``cfg``: global-norm clipping, then the optimizer and its schedule
+    (cosine: from ``learning_rate`` down to ``lr_floor * learning_rate`` at the last of the
+    ``iterations - 1`` steps a run takes)."""
     if cfg.schedule == "cosine":
-        lr = optax.cosine_decay_schedule(cfg.learning_rate, max(cfg.iterations, 1))
+        lr = optax.cosine_decay_schedule(cfg.learning_rate, max(cfg.iterations - 1, 1),
+                                         alpha=cfg.lr_floor)
     else:
         lr = cfg.learning_rate
     opt = {"adam": optax.adam, "sgd": optax.sgd, "adabelief": optax.adabelief}[cfg.optimizer]

@@ -31,9 +31,12 @@ class TuneResult:
     #: wall time of each phase, s: gradient_s (problem, compilation and the gradient run),
     #: baselines_s, pid_references_s, robustness_s (the exact analysis of every point)
     timings: dict = field(default_factory=dict)
+    #: tuner-specific JSON entries (e.g. the rate tuner's spec, estimator and notes)
+    extra: dict = field(default_factory=dict)
 
     def as_json(self):
-        return {"initial": self.initial, "final": self.final, "baselines": self.baselines,
+        return {**self.extra, "initial": self.initial, "final": self.final,
+                "baselines": self.baselines,
                 "history": self.history, "simulations": self.simulations, "wall_s": self.wall_s,
                 "interrupted": self.interrupted, "parameters": self.names,
                 "gradient_mode": self.mode, "starts": self.starts,

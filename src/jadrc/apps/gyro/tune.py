@@ -12,10 +12,12 @@ Objective: the mean over all runs of the mean-square *instantaneous* rate error
 ``(Omega_hat - Omega)^2`` for ``t >= t_rate`` (a diverged run costs ``diverged_penalty``).
 ``tau``, ``notch_width``, ``wo_sense`` and ``wc_sense`` are optimized in log space; ``lead``
 (in units of ``tau``: the filter's zero is at ``lead * tau`` seconds) and ``phase`` (rad)
-linearly.  Adam with a cosine-decayed step (to 10 %) and a projection onto the bounds; a
-non-finite candidate is rejected (half the step back).  The gradient is taken in forward mode
-(one tangent per tuned parameter; as exact as the reverse pass and cheaper for a handful of
-parameters).  The runs are one ``vmap``.
+linearly.  The minimizer is the one every tuner uses (:func:`jadrc.tune.optimize.run_first_order`):
+Adam with a cosine-decayed step (to 10 %), a projection onto the bounds, and a step onto more
+diverged runs (or a non-finite cost) rejected (back to the best point, step halved).  The
+gradient is taken in forward mode (one tangent per tuned parameter; as exact as the reverse pass
+and cheaper for a handful of parameters).  The runs are one ``vmap``.  :func:`autotune_rate`
+returns a :class:`jadrc.tune.TuneResult` (the dissertation's estimator is its baseline).
 """
 
 from __future__ import annotations
@@ -43,7 +45,11 @@ from ..._schema import (
     check_table,
     check_value,
 )
+from ...io.progress import Progress
 from ...plants.mems import MEMSGyro
+from ...tune.config import TuneConfig
+from ...tune.optimize import Tracker, run_first_order
+from ...tune.result import TuneResult
 from . import loop as gyro
 
 __all__ = ["build", "RateTuneSpec", "load_rate_spec", "parse_rate_spec", "RateProblem",
@@ -222,6 +228,14 @@ class RateProblem:
         self.keys = jax.random.split(jax.random.PRNGKey(spec.seed), len(plants))
         self._vg = jax.jit(self._value_and_grad_fwd)
         self._vg_rev = jax.jit(jax.value_and_grad(self._objective, has_aux=True))
+        #: the shared minimizer's settings: ``iterations`` evaluations after the start, Adam on
+        #: a cosine schedule to 10 %, no clipping, no early stop
+        self.cfg = TuneConfig(params=list(self.names), iterations=spec.iterations + 1,
+                              learning_rate=spec.learning_rate, optimizer="adam",
+                              schedule="cosine", lr_floor=0.1, clip=math.inf,
+                              patience=spec.iterations + 2, min_delta=0.0, mode="forward")
+        self.sims_per_eval = len(self.runs)
+        self.robustness = None  # no [tune.robustness] constraints here
 
     # -- coordinates: log for positive parameters, lead in units of tau, phase in rad --
     def z_of(self, params):
@@ -274,9 +288,13 @@ class RateProblem:
         return (J, m), dJ[0]
 
     def value_and_grad(self, z, *, mode="forward"):
-        """``(J, dJ/dz, metrics)``; ``mode="reverse"`` uses the checkpointed reverse pass."""
+        """``(J, summary, dJ/dz)`` as the shared minimizer takes them (``summary``: tracking = J,
+        noise = 0, diverged runs, the per-run metrics); ``mode="reverse"`` uses the
+        checkpointed reverse pass."""
         (J, m), g = (self._vg if mode == "forward" else self._vg_rev)(z)
-        return float(J), np.asarray(g), m
+        J = float(J)
+        return J, {"tracking": J, "noise": 0.0, "diverged": int(np.sum(np.asarray(m.diverged))),
+                   "metrics": m}, np.asarray(g)
 
     def evaluate(self, params):
         """Per-run metrics (numpy) for estimator values ``params`` (any of the tuned names and
@@ -316,65 +334,46 @@ def _summary(problem, m):
             "diverged_runs": int(sum(r["diverged"] for r in rows))}
 
 
-def autotune_rate(spec: RateTuneSpec, *, progress=False, problem: RateProblem | None = None):
-    """Run the optimizer; returns a JSON-ready dict (initial, final, history, summaries).
-    ``problem``: the spec's :class:`RateProblem` if the caller already has one."""
-    import optax
-
+def autotune_rate(spec: RateTuneSpec, *, progress=False,
+                  problem: RateProblem | None = None) -> TuneResult:
+    """Run the shared minimizer from the spec's estimator; returns a :class:`TuneResult` whose
+    ``initial``, ``final`` and ``baselines["dissertation"]`` entries carry the tuned ``params``,
+    the full ``estimator``, the ``cost`` and the per-run summary (``runs``, ``objective``,
+    ``mean_rms_err_pct``, ``max_peak_err_pct``, ``diverged_runs``).  Ctrl-C keeps the best so
+    far (``interrupted``).  ``problem``: the spec's :class:`RateProblem` if the caller has one."""
     if problem is None:
         problem = RateProblem(spec)
     init = {k: spec.estimator[k] for k in problem.names}
     z = problem.project(problem.z_of(init))
-    sched = optax.cosine_decay_schedule(spec.learning_rate, max(spec.iterations, 1), alpha=0.1)
-    opt = optax.adam(sched)
-    state = opt.init(z)
     t0 = time.perf_counter()
-    history = []
-    best = (math.inf, z)
-    J0 = None
-    prev = None  # the last finite point
-    rejected = 0
+    cfg = problem.cfg
+    tr = Tracker(problem, Progress("autotune", progress), cfg.iterations, False)
     interrupted = False
+    J0 = None
     try:
-        for it in range(spec.iterations + 1):
-            J, g, _ = problem.value_and_grad(z)
-            if J0 is None:
-                J0 = J
-            ok = math.isfinite(J) and bool(np.all(np.isfinite(g)))
-            history.append({"iteration": it, "cost": J if ok else None, "params": problem.params(z),
-                            "rejected": not ok})
-            if progress:
-                print(f"  [{it:3d}] mse {J:.4e} (rms {math.sqrt(J) if J >= 0 else J:.4g} rad/s) "
-                      + " ".join(f"{k}={v:.4g}" for k, v in problem.params(z).items())
-                      + ("" if ok else "  rejected: not finite, half the step back"), flush=True)
-            if not ok:
-                # a non-finite candidate (a diverged loop that escaped the freeze, an overflow):
-                # go back halfway towards the last finite point
-                rejected += 1
-                if prev is None or rejected > 5 or it == spec.iterations:
-                    break
-                z = problem.project(0.5 * (z + prev))
-                continue
-            rejected = 0
-            if J < best[0]:
-                best = (J, z)
-            if it == spec.iterations:
-                break
-            prev = z
-            upd, state = opt.update(jnp.asarray(g), state, z)
-            z = problem.project(optax.apply_updates(z, upd))
+        J0, s0, g0 = problem.value_and_grad(z)
+        tr.sims += problem.sims_per_eval
+        run_first_order(problem, tr, 0, z, J0, s0, g0)
     except KeyboardInterrupt:  # keep the best so far (the CLI exits 130)
         interrupted = True
     wall = time.perf_counter() - t0
+    best = (math.nan if J0 is None else J0, z) if tr.best is None else tr.best[:2]
+    tr.bar.close(f"stopped after {tr.iteration} iterations: mean-square rate error "
+                 f"{best[0]:.5g}")
     final = problem.params(best[1])
-    m_init = problem.evaluate(init)
-    m_final = problem.evaluate(final)
-    m_diss = problem.evaluate(DISSERTATION)
-    return {"spec": spec.source, "params": list(problem.names), "initial_params": init,
-            "final_params": final, "initial_cost": J0, "final_cost": best[0],
-            "wall_s": wall, "iterations": len(history) - 1, "history": history,
-            "interrupted": interrupted,
-            "initial": _summary(problem, m_init), "final": _summary(problem, m_final),
-            "dissertation": _summary(problem, m_diss),
-            "estimator": {**spec.estimator, **final}, "dissertation_params": dict(DISSERTATION),
-            "lead_note": "lead is in units of tau (the filter zero is at lead * tau seconds)"}
+
+    def point(params, cost=None):
+        est = {**spec.estimator, **params}
+        summ = _summary(problem, problem.evaluate(est))
+        cost = summ["objective"] if cost is None else cost
+        return {"params": {k: est[k] for k in problem.names}, "estimator": est, "cost": cost,
+                "tracking": cost, "noise": 0.0, **summ}
+
+    return TuneResult(
+        names=list(problem.names), initial=point(init, J0), final=point(final, best[0]),
+        baselines={"dissertation": point(dict(DISSERTATION))}, history=tr.history,
+        simulations=tr.sims, wall_s=wall, interrupted=interrupted, evaluated=tr.evaluated,
+        mode="forward",
+        extra={"spec": spec.source, "iterations": max(len(tr.history) - 1, 0),
+               "estimator": {**spec.estimator, **final},
+               "lead_note": "lead is in units of tau (the filter zero is at lead * tau seconds)"})
