@@ -167,19 +167,34 @@ def test_constraint_gradients_match_central_differences():
     from jadrc.tune import Problem
 
     pr = Problem(_lti_spec({"ms": 1.5, "phase_margin": 50.0}))
-    z = jax.numpy.asarray(np.log([4.0, 20.0]))
-    g = pr.robustness.g(z)
-    J = jax.jacfwd(pr.robustness.g)(z)
-    Jr = jax.jacrev(pr.robustness.g)(z)
-    np.testing.assert_allclose(np.asarray(J), np.asarray(Jr), rtol=1e-12)
+    rc = pr.robustness
+    z = np.log([8.0, 20.0])  # both constraints violated here (Ms 1.59, PM 47 deg)
+    g = rc.violations(z)
+    J = rc.jacobian(z)
+    assert g.shape == (2,) and J.shape == (2, 2)
     h = 1e-4
     for j in range(2):
         e = np.zeros(2)
         e[j] = h
-        fd = (pr.robustness.violations(np.asarray(z) + e)
-              - pr.robustness.violations(np.asarray(z) - e)) / (2 * h)
-        np.testing.assert_allclose(np.asarray(J)[:, j], fd, rtol=1e-3, atol=1e-6)
-    assert np.asarray(g).shape == (2,)
+        fd = (rc.violations(z + e) - rc.violations(z - e)) / (2 * h)
+        np.testing.assert_allclose(J[:, j], fd, rtol=1e-3, atol=1e-6)
+    # the penalty and its gradient, where a constraint is violated (else both are flat zero)
+    assert np.any(g > 0), g
+    pen, viol, d = rc.penalty(z, grad=True)
+    np.testing.assert_array_equal(viol, g)
+    assert pen > 0
+    for j in range(2):
+        e = np.zeros(2)
+        e[j] = h
+        fd = (rc.penalty(z + e)[0] - rc.penalty(z - e)[0]) / (2 * h)
+        assert d[j] == pytest.approx(fd, rel=1e-3, abs=1e-6), (j, d, fd)
+    # the full objective's gradient carries it: value_and_grad against central differences
+    J0, _, gz = pr.value_and_grad(z)
+    for j in range(2):
+        e = np.zeros(2)
+        e[j] = h
+        fd = (pr.value(z + e)[0] - pr.value(z - e)[0]) / (2 * h)
+        assert gz[j] == pytest.approx(fd, rel=1e-3), (j, gz, fd)
 
 
 def test_a_point_that_cannot_be_analysed_is_the_worst_not_a_crash():
@@ -194,7 +209,8 @@ def test_a_point_that_cannot_be_analysed_is_the_worst_not_a_crash():
     for z in ([800.0, 3.0], [3.0, float("nan")], [300.0, 300.0]):
         g = rc.violations(np.asarray(z))
         assert np.all(np.isfinite(g)) and np.all(g == rc.UNUSABLE), (z, g)
-        assert np.all(np.isfinite(np.asarray(rc.g(jax.numpy.asarray(z)))))
+        pen, _, d = rc.penalty(np.asarray(z), grad=True)
+        assert np.isfinite(pen) and np.all(np.isfinite(d)), (z, pen, d)
     ok = rc.violations(np.log([4.0, 20.0]))
     unstable = rc.violations(np.log([4.0, 1e4]))
     assert np.all(ok < rc.UNUSABLE) and np.all(unstable < rc.UNUSABLE)

@@ -202,12 +202,8 @@ class Problem:
             h2 = noise_to_control_variance(self.controller(theta)) * sigma2
             J = J + self.cfg.cost.h2_weight * h2
             aux["h2"] = h2
-        if self.robustness is not None:
-            pen, g = self.robustness.penalty(z)
-            J = J + pen
-            aux["robust_g"] = g
         aux = dict(aux, costs=costs)
-        return J, aux
+        return J, aux  # the [tune.robustness] penalty is added on the host (_penalized)
 
     def _value_and_grad_fwd(self, z):
         """Value and gradient by forward mode: one jvp per parameter, vmapped (jacfwd)."""
@@ -219,18 +215,16 @@ class Problem:
         return (J, aux), g
 
     def lbfgs_step(self, z, state):
-        """One optax L-BFGS iteration (value, gradient and line search), jitted once."""
+        """One optax L-BFGS iteration (value, gradient and line search), jitted once.
+
+        The step calls the simulation through host callbacks into the problem's own compiled
+        value-and-gradient (``tune.mode``) and value programs, so that the step itself compiles
+        optax's arithmetic only: the closed loop is compiled once per run, not again inside
+        the line search (and its trial gradients are taken in the configured mode too)."""
         if not hasattr(self, "_lbfgs"):
             opt = optax.lbfgs()
-
-            def step(z, state):
-                (J, aux), g = self._grad_fn(z)
-                upd, state = opt.update(g, state, z, value=J, grad=g,
-                                        value_fn=lambda zz: self._objective(zz)[0])
-                n_ls = optax.tree_utils.tree_get(state, "num_linesearch_steps")
-                return J, aux, g, optax.apply_updates(z, upd), state, n_ls
-
-            self._lbfgs = (opt, jax.jit(step))
+            step = jax.jit(lambda z, state: self._lbfgs_update(opt, z, state))
+            self._lbfgs = (opt, step)
         opt, step = self._lbfgs
         if state is None:
             # optax's initial state has weak-typed scalars, the state the step returns has
@@ -238,6 +232,69 @@ class Problem:
             state = jax.tree.map(lambda a: jnp.asarray(np.asarray(a)), opt.init(jnp.asarray(z)))
         J, aux, g, z_new, state, n_ls = step(jnp.asarray(z), state)
         return float(J), summarize_aux(aux), np.asarray(g), np.asarray(z_new), state, int(n_ls)
+
+    def _lbfgs_update(self, opt, z, state):
+        shapes = self._grad.eval_shape(z)  # ((J, aux), g), from the jit's own trace
+        if self.robustness is not None:
+            k = len(self.robustness.names)
+            shapes = ((shapes[0][0], {**shapes[0][1],
+                                      "robust_g": jax.ShapeDtypeStruct((k,), z.dtype)}),
+                      shapes[1])
+
+        # a callback runs with the device set and its argument on it: as numpy and with no
+        # default device, it finds the programs that calls from the host compiled
+        def host_vg(zz):
+            with jax.default_device(None):
+                J, aux, g = self._value_and_grad(np.asarray(zz))
+            return (np.asarray(J, z.dtype), aux), np.asarray(g, z.dtype)
+
+        def host_value(zz):
+            with jax.default_device(None):
+                J = self._values(np.asarray(zz)[None])[0][0]
+            return np.asarray(J, z.dtype)
+
+        @jax.custom_jvp
+        def value_fn(zz):
+            return jax.pure_callback(host_value, shapes[0][0], zz)
+
+        @value_fn.defjvp
+        def _(primals, tangents):
+            (J, _), g = jax.pure_callback(host_vg, shapes, primals[0])
+            return J, jnp.vdot(g, tangents[0])
+
+        (J, aux), g = jax.pure_callback(host_vg, shapes, z)
+        upd, state = opt.update(g, state, z, value=J, grad=g, value_fn=value_fn)
+        n_ls = optax.tree_utils.tree_get(state, "num_linesearch_steps")
+        return J, aux, g, optax.apply_updates(z, upd), state, n_ls
+
+    def _penalized(self, z, J, aux, g=None):
+        """Add the ``[tune.robustness]`` exact penalty (host, float64: jadrc.tune.robustness)
+        to the simulated ``J`` (and its gradient ``g``) at the point ``z``; ``aux`` gains the
+        violations ``robust_g``.  Outside the compiled programs, which hold no host callback
+        and so can be kept by JAX's persistent compilation cache."""
+        rc = self.robustness
+        if rc is None:
+            return J, aux, g
+        pen, viol, dpen = rc.penalty(np.asarray(z, dtype=np.float64), grad=g is not None)
+        J = np.asarray(J) + np.asarray(pen, np.asarray(J).dtype)
+        aux = dict(aux, robust_g=viol.astype(np.asarray(J).dtype))
+        if g is not None:
+            g = np.asarray(g) + dpen.astype(np.asarray(g).dtype)
+        return J, aux, g
+
+    def _values(self, Z):
+        """``(J, aux)`` of the rows of ``Z`` (one block) as numpy, penalty included."""
+        J, aux = jax.tree.map(np.asarray, self._value_batch(jnp.asarray(Z)))
+        if self.robustness is None:
+            return J, aux
+        rows = [self._penalized(z, J[i], jax.tree.map(lambda a, i=i: a[i], aux))
+                for i, z in enumerate(np.asarray(Z))]
+        return (np.stack([r[0] for r in rows]),
+                jax.tree.map(lambda *a: np.stack(a), *[r[1] for r in rows]))
+
+    def _value_and_grad(self, z):
+        (J, aux), g = jax.tree.map(np.asarray, self._grad(jnp.asarray(z)))
+        return self._penalized(z, J, aux, g)
 
     # -- public
     def project(self, z):
@@ -251,7 +308,7 @@ class Problem:
 
     def value(self, z):
         # one compiled program serves single points and batches (a batch of one here)
-        J, aux = self._value_batch(jnp.asarray(z)[None])
+        J, aux = self._values(np.asarray(z)[None])
         return float(J[0]), summarize_aux(jax.tree.map(lambda a: a[0], aux))
 
     def value_batch(self, Z):
@@ -266,14 +323,14 @@ class Problem:
             m = blk.shape[0]
             if m < B:
                 blk = np.concatenate([blk, np.repeat(blk[-1:], B - m, axis=0)])
-            J, aux = self._value_batch(jnp.asarray(blk))
+            J, aux = self._values(blk)
             Js.append(np.asarray(J)[:m])
             auxs.append(jax.tree.map(lambda a, m=m: np.asarray(a)[:m], aux))
         aux = jax.tree.map(lambda *a: np.concatenate(a), *auxs)
         return np.concatenate(Js), aux
 
     def value_and_grad(self, z):
-        (J, aux), g = self._grad(jnp.asarray(z))
+        J, aux, g = self._value_and_grad(z)
         return float(J), summarize_aux(aux), np.asarray(g)
 
     def params(self, z):

@@ -10,9 +10,11 @@ violates every constraint by ``1 + (spectral radius of its closed-loop poles - 1
 points the way back to stability.
 
 The values come from the exact float64 analysis on the host
-(:func:`jadrc.analysis.loop_from_polynomials`, ``jax.pure_callback``) whatever the JAX default;
-their derivatives are central differences of that host function in the tuner's (log)
-coordinates (``jax.custom_jvp``, so forward and reverse mode, ``jit`` and ``vmap`` work).  The
+(:func:`jadrc.analysis.loop_from_polynomials`) whatever the JAX default; their derivatives are
+central differences of that host function in the tuner's (log) coordinates.  The
+:class:`~jadrc.tune.Problem` adds the penalty and its gradient to the compiled simulation's
+value and gradient on the host, so that no compiled program holds a host callback (JAX's
+persistent compilation cache keeps them; L-BFGS's jitted step calls back into both).  The
 exact max over the frequency grid is differentiable wherever its peak is unique, which is where
 a finite difference of it is right.
 
@@ -29,7 +31,6 @@ from __future__ import annotations
 import math
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from .config import ROBUSTNESS_NAMES
@@ -88,21 +89,6 @@ class RobustnessConstraints:
                            for q in self.plants):  # an LTI plant: the same at every r
                     self.plants.append(polys)
         self.h = 1e-5  # central-difference step in the tuner's log coordinates
-        k, p = len(self.names), len(problem.names)
-
-        @jax.custom_jvp
-        def g(z):
-            return jax.pure_callback(self._host_g, jax.ShapeDtypeStruct((k,), z.dtype), z,
-                                     vmap_method="sequential")
-
-        @g.defjvp
-        def g_jvp(primals, tangents):
-            (z,), (t,) = primals, tangents
-            J = jax.pure_callback(self._host_jac, jax.ShapeDtypeStruct((k, p), z.dtype), z,
-                                  vmap_method="sequential")
-            return g(z), J @ t
-
-        self.g = g
 
     # -- host side (float64)
     def measures(self, z) -> list[dict]:
@@ -169,26 +155,31 @@ class RobustnessConstraints:
                 g[i] = max(g[i], v if math.isfinite(v) or v < 0 else self.UNUSABLE)
         return np.minimum(g, self.UNUSABLE)
 
-    def _host_g(self, z):
-        dtype = np.asarray(z).dtype
-        return self.violations(np.asarray(z, dtype=np.float64)).astype(dtype)
-
-    def _host_jac(self, z):
-        dtype = np.asarray(z).dtype
+    def jacobian(self, z) -> np.ndarray:
+        """``dg/dz`` (constraints x parameters) by central differences of :meth:`violations`
+        (step :attr:`h` in the tuner's log coordinates; a non-finite entry is 0)."""
         z = np.asarray(z, dtype=np.float64)
         J = np.zeros((len(self.names), z.size))
         for j in range(z.size):
             e = np.zeros(z.size)
             e[j] = self.h
             J[:, j] = (self.violations(z + e) - self.violations(z - e)) / (2 * self.h)
-        return np.where(np.isfinite(J), J, 0.0).astype(dtype)
+        return np.where(np.isfinite(J), J, 0.0)
 
     # -- in the objective
-    def penalty(self, z):
-        """``(rho * sum(max(0, g) + max(0, g)^2), g)`` for the objective."""
-        g = self.g(z)
-        v = jnp.maximum(g, 0.0)
-        return self.rho * jnp.sum(v + v**2), g
+    def penalty(self, z, *, grad: bool = False):
+        """``(rho * sum(max(0, g) + max(0, g)^2), g, d/dz or None)`` at ``z`` (float64).  The
+        gradient needs the Jacobian (2 analyses per parameter) only where a constraint is
+        violated; elsewhere the penalty is flat zero."""
+        g = self.violations(z)
+        v = np.maximum(g, 0.0)
+        pen = self.rho * float(np.sum(v + v**2))
+        if not grad:
+            return pen, g, None
+        d = np.zeros(np.size(z))
+        if np.any(g > 0):
+            d = self.rho * (((1.0 + 2.0 * v) * (g > 0)) @ self.jacobian(z))
+        return pen, g, d
 
     def report(self, z) -> dict:
         """``{name: {bound, value (worst case), met}}`` at ``z`` (host, exact)."""
