@@ -282,13 +282,14 @@ class Problem:
             g = np.asarray(g) + dpen.astype(np.asarray(g).dtype)
         return J, aux, g
 
-    def _values(self, Z):
-        """``(J, aux)`` of the rows of ``Z`` (one block) as numpy, penalty included."""
-        J, aux = jax.tree.map(np.asarray, self._value_batch(jnp.asarray(Z)))
+    def _values(self, Z, n=None):
+        """``(J, aux)`` of the first ``n`` rows (default all) of ``Z`` (one block) as numpy,
+        penalty included (padding rows past ``n`` are simulated but not analysed)."""
+        J, aux = jax.tree.map(lambda a: np.asarray(a)[:n], self._value_batch(jnp.asarray(Z)))
         if self.robustness is None:
             return J, aux
         rows = [self._penalized(z, J[i], jax.tree.map(lambda a, i=i: a[i], aux))
-                for i, z in enumerate(np.asarray(Z))]
+                for i, z in enumerate(np.asarray(Z)[:n])]
         return (np.stack([r[0] for r in rows]),
                 jax.tree.map(lambda *a: np.stack(a), *[r[1] for r in rows]))
 
@@ -323,9 +324,9 @@ class Problem:
             m = blk.shape[0]
             if m < B:
                 blk = np.concatenate([blk, np.repeat(blk[-1:], B - m, axis=0)])
-            J, aux = self._values(blk)
-            Js.append(np.asarray(J)[:m])
-            auxs.append(jax.tree.map(lambda a, m=m: np.asarray(a)[:m], aux))
+            J, aux = self._values(blk, m)
+            Js.append(J)
+            auxs.append(aux)
         aux = jax.tree.map(lambda *a: np.concatenate(a), *auxs)
         return np.concatenate(Js), aux
 

@@ -289,12 +289,11 @@ class RateProblem:
 
     def value_and_grad(self, z, *, mode="forward"):
         """``(J, summary, dJ/dz)`` as the shared minimizer takes them (``summary``: tracking = J,
-        noise = 0, diverged runs, the per-run metrics); ``mode="reverse"`` uses the
-        checkpointed reverse pass."""
+        noise = 0, diverged runs); ``mode="reverse"`` uses the checkpointed reverse pass."""
         (J, m), g = (self._vg if mode == "forward" else self._vg_rev)(z)
         J = float(J)
-        return J, {"tracking": J, "noise": 0.0, "diverged": int(np.sum(np.asarray(m.diverged))),
-                   "metrics": m}, np.asarray(g)
+        return J, {"tracking": J, "noise": 0.0,
+                   "diverged": int(np.sum(np.asarray(m.diverged)))}, np.asarray(g)
 
     def evaluate(self, params):
         """Per-run metrics (numpy) for estimator values ``params`` (any of the tuned names and
