@@ -6,6 +6,7 @@ robustness report and the [tune.robustness] constraints use it."""
 import tomllib
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -46,21 +47,20 @@ def test_wood_berry_elements_equal_the_plants_simulated_impulse_responses():
     elems = plant_elements(plant, dt)
     n = 120
 
-    def run(j):
-        x = plant.initial_state()
-        ys = []
-        for k in range(n):
-            u = jnp.zeros(2).at[j].set(1.0 if k == 0 else 0.0)
-            ys.append(plant.output(x))
+    @jax.jit
+    def run(j):  # one scan over the samples (an eager Python loop took two minutes)
+        def sample(x, k):
+            u = jnp.zeros(2).at[j].set(jnp.where(k == 0, 1.0, 0.0))
             xs, ue = plant.sample_input(x, u)
-            for _ in range(20):  # RK4 substeps: the ZOH solution to ~1e-13
-                xs = rk4(lambda t, z, ue=ue: plant.dynamics(t, z, ue, jnp.zeros(1)), xs, 0.0,
-                         dt / 20)
-            x = xs
-        return np.asarray(ys)
+            f = lambda t, z: plant.dynamics(t, z, ue, jnp.zeros(1))  # noqa: E731
+            # 20 RK4 substeps: the ZOH solution to ~1e-13
+            xs = jax.lax.fori_loop(0, 20, lambda _, z: rk4(f, z, 0.0, dt / 20), xs)
+            return xs, plant.output(x)
+
+        return jax.lax.scan(sample, plant.initial_state(), jnp.arange(n))[1]
 
     for j in range(2):
-        y = run(j)
+        y = np.asarray(run(j))
         for i in range(2):
             Ad, bd, c, m = elems[i][j]
             h = np.zeros(n)  # impulse response of c (zI - Ad)^-1 bd z^-m

@@ -55,6 +55,10 @@ def noise_to_control_variance(ctrl: LADRC) -> jax.Array:
     if ctrl.dt is None or ctrl.discretization != "zoh":
         raise ValueError("noise_to_control_variance needs a discrete controller with "
                          "discretization='zoh'")
+    return _jitted(_noise_to_control_variance)(ctrl)
+
+
+def _noise_to_control_variance(ctrl):
     n = ctrl.order
     N = n + 1
     dtype = jnp.result_type(float, ctrl.wo)
@@ -227,16 +231,12 @@ def plant_polynomials(plant, dt=None):
     if B.shape[1] != 1 or C.shape[0] != 1:
         raise ValueError(f"linear analysis of a SISO loop: the plant has {B.shape[1]} inputs "
                          f"and {C.shape[0]} outputs")
-    if _concrete((A, B, C)):
-        with jax.enable_x64(True):
-            A, B, C = (jnp.asarray(np.asarray(m, dtype=np.float64)) for m in (A, B, C))
-            return tuple(np.asarray(a, dtype=np.float64)
-                         for a in _plant_polynomials(A, B, C, dt, jnp.float64))
-    return _plant_polynomials(A, B, C, dt, jnp.result_type(float))
+    if _concrete((A, B, C)):  # numpy float64 on the host (scipy's expm): no JAX dispatch
+        return _plant_polynomials(*(np.asarray(m, dtype=np.float64) for m in (A, B, C)), dt)
+    return _plant_polynomials(*(jnp.asarray(m, jnp.result_type(float)) for m in (A, B, C)), dt)
 
 
-def _plant_polynomials(A, B, C, dt, dtype):
-    A, B, C = (jnp.asarray(m, dtype) for m in (A, B, C))
+def _plant_polynomials(A, B, C, dt):
     if dt is not None:
         A, B = _linear.zoh(A, B, dt)
     den = _linear.charpoly(A)

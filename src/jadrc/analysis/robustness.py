@@ -11,6 +11,7 @@ plants exactly, nonlinear plants at that operating point, stated in the result).
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -41,32 +42,48 @@ def linearize(plant, r: float = 0.0, *, iters: int = 50):
                          f"inputs and {plant.n_outputs} outputs")
     with jax.enable_x64(True):
         p = to_float64(plant)
-        n, q = p.n_states, p.n_disturbances
-        w0 = jnp.zeros((q,), jnp.float64)
-
-        def resid(v):
-            x, u = v[:n], v[n:]
-            return jnp.concatenate([p.dynamics(0.0, x, u, w0), p.output(x) - r])
-
         v = jnp.concatenate([jnp.asarray(p.initial_state(), jnp.float64), jnp.zeros(1)])
-        v = v.at[0].set(r) if n else v
-        J = jax.jacfwd(resid)
-        for _ in range(iters):
-            F = resid(v)
-            if float(jnp.max(jnp.abs(F))) < 1e-12 * max(1.0, abs(r)):
-                break
-            v = v - jnp.linalg.lstsq(J(v), F)[0]
-        F = resid(v)
-        if not bool(jnp.all(jnp.isfinite(F))) or float(jnp.max(jnp.abs(F))) > 1e-8 * max(
-                1.0, abs(r)):
-            raise ValueError(f"linearize: no equilibrium with output {r:g} found (residual "
-                             f"{float(jnp.max(jnp.abs(F))):.3g})")
-        x_op, u_op = v[:n], v[n:]
-        A = jax.jacfwd(lambda x: p.dynamics(0.0, x, u_op, w0))(x_op)
-        B = jax.jacfwd(lambda u: p.dynamics(0.0, x_op, u, w0))(u_op)
-        C = jax.jacfwd(lambda x: p.output(x))(x_op)
-        lti = LTIPlant(np.asarray(A), np.asarray(B).reshape(n, 1), np.asarray(C).reshape(1, n))
-        return lti, np.asarray(x_op), np.asarray(u_op)
+        v = v.at[0].set(r) if p.n_states else v
+        v, F, A, B, C = (np.asarray(a) for a in _equilibrium(p, jnp.float64(r), v, iters))
+    n = plant.n_states
+    if not np.all(np.isfinite(F)) or float(np.max(np.abs(F))) > 1e-8 * max(1.0, abs(r)):
+        raise ValueError(f"linearize: no equilibrium with output {r:g} found (residual "
+                         f"{float(np.max(np.abs(F))):.3g})")
+    x_op, u_op = v[:n], v[n:]
+    lti = LTIPlant(A, B.reshape(n, 1), C.reshape(1, n))
+    return lti, x_op, u_op
+
+
+@partial(jax.jit, static_argnames="iters")
+def _equilibrium(p, r, v, iters):
+    """Newton (least squares) on ``[dynamics(x, u, 0), output(x) - r] = 0`` from ``v = [x, u]``
+    until the residual is below ``1e-12 max(1, |r|)`` or ``iters`` steps, as one compiled loop
+    (eagerly, the ``jacfwd`` steps dispatched some hundred small programs: 7 s per plant);
+    returns ``(v, residual, A, B, C)`` at the point found."""
+    n = p.n_states
+    w0 = jnp.zeros((p.n_disturbances,), v.dtype)
+
+    def resid(v):
+        x, u = v[:n], v[n:]
+        return jnp.concatenate([p.dynamics(0.0, x, u, w0), p.output(x) - r])
+
+    tol = 1e-12 * jnp.maximum(1.0, jnp.abs(r))
+
+    def cond(c):
+        k, _, F = c
+        return (k < iters) & ~(jnp.max(jnp.abs(F)) < tol)
+
+    def body(c):
+        k, v, F = c
+        v = v - jnp.linalg.lstsq(jax.jacfwd(resid)(v), F)[0]
+        return k + 1, v, resid(v)
+
+    _, v, F = jax.lax.while_loop(cond, body, (0, v, resid(v)))
+    x_op, u_op = v[:n], v[n:]
+    A = jax.jacfwd(lambda x: p.dynamics(0.0, x, u_op, w0))(x_op)
+    B = jax.jacfwd(lambda u: p.dynamics(0.0, x_op, u, w0))(u_op)
+    C = jax.jacfwd(lambda x: p.output(x))(x_op)
+    return v, F, A, B, C
 
 
 def _finite(v):

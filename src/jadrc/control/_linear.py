@@ -25,17 +25,18 @@ from . import gains as _gains
 
 def charpoly(M):
     """Coefficients ``[1, c_1, ..., c_N]`` of ``det(z I - M)`` (Faddeev-LeVerrier; exact for the
-    small matrices here and differentiable)."""
+    small matrices here and differentiable); numpy in, numpy out."""
+    xp = np if isinstance(M, np.ndarray) else jnp  # numpy in, numpy out (host analysis)
     N = M.shape[0]
-    eye = jnp.eye(N, dtype=M.dtype)
+    eye = xp.eye(N, dtype=M.dtype)
     B = eye
-    coeffs = [jnp.ones((), M.dtype)]
+    coeffs = [xp.ones((), M.dtype)]
     for k in range(1, N + 1):
         AB = M @ B
-        ck = -jnp.trace(AB) / k
+        ck = -xp.trace(AB) / k
         coeffs.append(ck)
         B = AB + ck * eye
-    return jnp.stack(coeffs)
+    return xp.stack(coeffs)
 
 
 def law_gains(ctrl, dtype):

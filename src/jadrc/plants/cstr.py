@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 
@@ -78,14 +80,18 @@ class CSTR(AbstractPlant):
         return jnp.stack([(self.CA_in - x[0]) / self.CA_in, x[1]])
 
     def steady_state(self, Fin, Fw, guess=(300.0, 310.0, 300.0), iterations=60):
-        """The equilibrium ``x`` for constant inputs (Newton's method from ``guess``)."""
+        """The equilibrium ``x`` for constant inputs (Newton's method from ``guess``, one
+        compiled loop: traceable and differentiable)."""
         u = jnp.asarray([Fin, Fw], jnp.result_type(float))
-        w = jnp.zeros(2, u.dtype)
-        x = jnp.asarray(guess, u.dtype)
-        f = lambda z: self.dynamics(0.0, z, u, w)  # noqa: E731
-        for _ in range(iterations):
-            x = x - jnp.linalg.solve(jax.jacfwd(f)(x), f(x))
-        return x
+        return _newton(self, u, jnp.asarray(guess, u.dtype), iterations)
 
     def initial_state(self, y0=None):
         return self.steady_state(0.0075, 7.0)
+
+
+@partial(jax.jit, static_argnames="iterations")
+def _newton(plant, u, x, iterations):
+    w = jnp.zeros(2, u.dtype)
+    f = lambda z: plant.dynamics(0.0, z, u, w)  # noqa: E731
+    return jax.lax.fori_loop(0, iterations,
+                             lambda _, z: z - jnp.linalg.solve(jax.jacfwd(f)(z), f(z)), x)
