@@ -61,9 +61,9 @@ def settling_time_factor(order, band=0.02, half_gain=False):
                 hi = mid
         return 0.5 * (lo + hi)
     from ..control._linear import zoh
-    from ..control.gains import companion, controller_gains
+    from ..control.gains import companion
 
-    k = 0.5 * np.asarray(controller_gains(n, 1.0), dtype=float)
+    k = 0.5 * np.array([math.comb(n, i - 1) for i in range(1, n + 1)], dtype=float)  # wc = 1
     # companion form of s^n + k_n s^(n-1) + ... + k_1 with unit DC gain
     A = companion(k)
     Bv = np.zeros(n)
@@ -72,13 +72,20 @@ def settling_time_factor(order, band=0.02, half_gain=False):
     steps = 40000
     h = horizon / steps
     Phi, Gam = zoh(A, Bv, h)
+    # x_i = Phi x_(i-1) + Gam from x_0 = 0, by blocks of B samples (x_(i+B) = Phi^B x_i + x_B)
+    B = 250
+    X = np.zeros((B, n))
     x = np.zeros(n)
-    last = 0.0
-    for i in range(1, steps + 1):
+    for i in range(B):
         x = Phi @ x + Gam
-        if abs(1.0 - x[0]) > band:
-            last = i * h
-    return last
+        X[i] = x
+    PhiB, xB = np.linalg.matrix_power(Phi, B), X[-1].copy()
+    blocks = [X]
+    for _ in range(-(-steps // B) - 1):
+        blocks.append(blocks[-1] @ PhiB.T + xB)
+    y = np.concatenate(blocks)[:steps, 0]  # samples 1 .. steps
+    out = np.flatnonzero(np.abs(1.0 - y) > band)
+    return float((out[-1] + 1) * h) if out.size else 0.0
 
 
 def wc_from_settling_time(ts, order, band=0.02, half_gain=False):
