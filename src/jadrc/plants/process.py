@@ -186,12 +186,7 @@ class ProcessPlant(AbstractPlant):
     def lti(self) -> LTIPlant:
         """The rational part as an :class:`~jadrc.plants.LTIPlant` (the chain's realization;
         differentiable in the leaves)."""
-        nd = self.n_dynamic
-        dtype = jnp.result_type(float, self.tau.dtype)
-        eye = jnp.eye(nd, dtype=dtype)
-        A = jax.vmap(lambda e: self._chain(e, jnp.zeros((), dtype)))(eye).T
-        B = self._chain(jnp.zeros((nd,), dtype), jnp.ones((), dtype))[:, None]
-        C = jax.vmap(self._out)(eye)[None, :]
+        A, B, C = _lti_matrices(self)
         return LTIPlant(A, B, C, B)
 
     def rational_polynomials(self):
@@ -206,3 +201,16 @@ class ProcessPlant(AbstractPlant):
         if self.integrating:
             den = np.polymul(den, [1.0, 0.0])
         return num, den
+
+
+@jax.jit
+def _lti_matrices(p):
+    """``(A, B, C)`` of the chain's realization, one compiled program per structure (eagerly,
+    the vmaps dispatched some dozens of small programs: 0.25 s per call)."""
+    nd = p.n_dynamic
+    dtype = jnp.result_type(float, p.tau.dtype)
+    eye = jnp.eye(nd, dtype=dtype)
+    A = jax.vmap(lambda e: p._chain(e, jnp.zeros((), dtype)))(eye).T
+    B = p._chain(jnp.zeros((nd,), dtype), jnp.ones((), dtype))[:, None]
+    C = jax.vmap(p._out)(eye)[None, :]
+    return A, B, C
