@@ -62,8 +62,9 @@ def settling_time_factor(order, band=0.02, half_gain=False):
         return 0.5 * (lo + hi)
     from ..control._linear import zoh
     from ..control.gains import companion
+    from .bounds import tracking_matrix
 
-    k = 0.5 * np.array([math.comb(n, i - 1) for i in range(1, n + 1)], dtype=float)  # wc = 1
+    k = 0.5 * tracking_matrix(n, 1.0)[1]  # the gains of (s + 1)^n, halved
     # companion form of s^n + k_n s^(n-1) + ... + k_1 with unit DC gain
     A = companion(k)
     Bv = np.zeros(n)

@@ -26,7 +26,7 @@ from . import gains as _gains
 def charpoly(M):
     """Coefficients ``[1, c_1, ..., c_N]`` of ``det(z I - M)`` (Faddeev-LeVerrier; exact for the
     small matrices here and differentiable); numpy in, numpy out."""
-    xp = np if isinstance(M, np.ndarray) else jnp  # numpy in, numpy out (host analysis)
+    xp = np if isinstance(M, np.ndarray) else jnp
     N = M.shape[0]
     eye = xp.eye(N, dtype=M.dtype)
     B = eye
