@@ -25,3 +25,49 @@ if not TEST_XLA_CACHE:
 os.environ["JADRC_CACHE_DIR"] = TEST_XLA_CACHE
 jax.config.update("jax_compilation_cache_dir", TEST_XLA_CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+# The tests that took 17 s or more in a 2-worker run (CI, 2 cores), slowest first.  They are
+# collected first, so that pytest-xdist hands them out at the start and the short tests fill
+# the end of the run (longest-first scheduling); the order changes nothing else.
+HEAVY = [
+    "test_notebooks.py::test_notebook_executes",
+    "test_scenarios.py::test_autotune_and_simulate_write_each_scenario",
+    "test_tuning.py::test_diverging_start_is_rescued_without_nan",
+    "test_edges_cli.py::test_interrupted_autotune_never_overwrites_a_complete_result",
+    "test_theory.py::test_diffrax_fixed_step_gradient_and_divergence",
+    "test_features.py::test_options_in_autotune_and_sweep",
+    "test_tuning.py::test_same_seed_same_result",
+    "test_identify_process.py::test_autotune_from_step_cli",
+    "test_sweep.py::test_two_process_distributed_sweep_equals_single_process",
+    "test_tuning.py::test_cvar_tuning_lowers_cvar_over_the_batch",
+    "test_gyro.py::test_gradients_forward_reverse_checkpoint_fd",
+    "test_edges_cli.py::test_out_and_sizes_are_checked_before_the_work",
+    "test_edges_cli.py::test_identify_rejects_poor_fits_and_bad_files_clearly",
+    "test_edges_cli.py::test_sweep_refuses_values_its_keys_forbid_and_huge_sizes",
+    "test_ddc.py::test_ddc_autotune_and_sweep_per_loop_parameters",
+    "test_theory.py::test_diffrax_sde_measurement_and_process_noise",
+    "test_sweep_fast.py::test_fast_path_equals_general_path",
+    "test_edges_cli.py::test_autotune_where_every_run_diverges_fails_with_a_hint",
+    "test_validation_cli.py::test_cli_persistent_compilation_cache",
+    "test_sweep.py::test_sharded_and_chunked_equal_plain_vmap_and_loop",
+    "test_gyro.py::test_autotune_cli_rate_spec",
+    "test_process_pid.py::test_autotune_reports_simc_and_tuned_pid_references",
+    "test_gyro.py::test_diverged_run_errors_are_worst_and_gradients_finite",
+    "test_tuning.py::test_lands_on_closed_form_optimum",
+    "test_ddc.py::test_sims_write_their_arrays",
+    "test_sims.py::test_eso_model_info_figs_1_2",
+    "test_gyro.py::test_readme_mems_block_runs_and_documents_the_rate_spec",
+    "test_transforms.py::test_gradient_wrt_plant_parameter_and_checkpoint_equivalence",
+    "test_features.py::test_incremental_and_tf_forms_equal_positional_with_limits_and_noise",
+    "test_tuning.py::test_noise_measure_is_the_mean_over_fixed_noise_keys",
+]
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(HEAVY)}
+
+    def key(item):
+        name = item.nodeid.split("[")[0].removeprefix("tests/")
+        return rank.get(name, len(HEAVY))
+
+    items.sort(key=key)  # stable: the rest keep their collection order

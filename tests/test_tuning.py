@@ -102,6 +102,7 @@ def test_diverging_start_is_rescued_without_nan():
     data = _short_default(iterations=8)
     data["scenario"]["t_final"] = 8.0
     data["controller"]["wc"] = 6.0  # (6, 20) diverges on eq. 3.7
+    data["tune"]["cost"]["noise_keys"] = 1  # the rescue is the point here, not the noise measure
     res = autotune(parse_spec(data), baselines=False)
     assert res.initial["diverged_runs"] == 1 and res.initial["cost"] == 10.0
     assert res.final["diverged_runs"] == 0 and res.final["cost"] < 1.0
@@ -186,6 +187,7 @@ def test_tune_spec_errors(over, match):
 
 def test_ratio_constraint_is_enforced():
     data = _short_default(iterations=5)
+    data["tune"]["cost"]["noise_keys"] = 1
     data["tune"]["constraints"] = [{"num": "wo", "den": "wc", "min_ratio": 6.0}]
     spec = parse_spec(data)
     p = Problem(spec)
