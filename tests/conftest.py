@@ -5,17 +5,7 @@ import os
 import shutil
 import tempfile
 
-# XLA's classic CPU emitters (--xla_cpu_use_fusion_emitters=false) for the whole run, its
-# subprocesses included: the suite is compile-bound, and they compile this project's loops
-# about a third faster (the divergence-rescue tuning test: 10.9 s -> 7.2 s of compilation);
-# results agree to rounding.  JADRC_TEST_XLA_DEFAULTS=1 runs the suite on XLA's defaults (what
-# a Python session gets), and an XLA_FLAGS that names the flag is left alone.
-if os.environ.get("JADRC_TEST_XLA_DEFAULTS", "") in ("", "0"):
-    _flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_use_fusion_emitters" not in _flags:
-        os.environ["XLA_FLAGS"] = f"{_flags} --xla_cpu_use_fusion_emitters=false".strip()
-
-import jax  # noqa: E402  (after XLA_FLAGS: the backend reads them when it starts)
+import jax
 
 jax.config.update("jax_enable_x64", True)
 # two CPU devices, so the sharded sweep is tested against the single-device one
