@@ -216,7 +216,8 @@ def test_cli_autotune_needs_a_tune_table(tmp_path, capsys):
 
 def test_cli_persistent_compilation_cache(tmp_path):
     """The CLI fills its compilation cache (JADRC_CACHE_DIR), and --no-cache / JADRC_NO_CACHE
-    leave it alone; the second run's results equal the first's."""
+    leave it alone; the second run's results equal the first's.  JADRC_CACHE_MIN_COMPILE_S = 0
+    keeps every program, so that the test does not hang on how fast this machine compiles."""
     spec = tmp_path / "s.toml"
     spec.write_text('[plant]\ntype = "process"\nK = 2.0\ntau = [1.0]\n'
                     '[controller]\norder = 1\nb0 = 2.0\nwc = 1.0\nwo = 5.0\ndt = 0.05\n'
@@ -224,7 +225,8 @@ def test_cli_persistent_compilation_cache(tmp_path):
 
     def run(*extra, env_extra=None):
         env = {k: v for k, v in os.environ.items() if k != "JADRC_NO_CACHE"}
-        env.update({"JADRC_CACHE_DIR": str(tmp_path / "cache"), **(env_extra or {})})
+        env.update({"JADRC_CACHE_DIR": str(tmp_path / "cache"), "JADRC_CACHE_MIN_COMPILE_S": "0",
+                    **(env_extra or {})})
         p = subprocess.run([sys.executable, "-m", "jadrc.cli", *extra, "simulate", str(spec),
                             "--out", str(tmp_path / "o"), "--no-figures"], env=env,
                            capture_output=True, text=True)
@@ -240,3 +242,13 @@ def test_cli_persistent_compilation_cache(tmp_path):
     entries = list((tmp_path / "cache").iterdir())
     assert entries, "the compilation cache stayed empty"
     assert run() == m1
+
+
+def test_cli_cache_threshold_must_be_a_number(tmp_path):
+    env = dict(os.environ, JADRC_CACHE_DIR=str(tmp_path / "c"), JADRC_CACHE_MIN_COMPILE_S="soon")
+    env.pop("JADRC_NO_CACHE", None)
+    p = subprocess.run([sys.executable, "-m", "jadrc.cli", "show-spec"], env=env,
+                       capture_output=True, text=True)
+    assert p.returncode == 2
+    assert "JADRC_CACHE_MIN_COMPILE_S must be a number of seconds, got 'soon'" in p.stderr
+    assert "Traceback" not in p.stderr

@@ -227,7 +227,9 @@ def compilation_cache(*, disabled: bool = False):
     ``--no-cache`` or ``JADRC_NO_CACHE=1``; a cache directory that cannot be created is
     skipped silently (the run is only slower).  JAX writes entries atomically (temporary file
     and rename), so concurrent runs share it safely; no size cap is set (JAX's LRU eviction is
-    off), so delete the directory to reclaim space."""
+    off), so delete the directory to reclaim space.  Only programs that took at least
+    ``$JADRC_CACHE_MIN_COMPILE_S`` seconds to compile (default 0.5) are kept: the many tiny
+    ones load no faster than they compile."""
     if disabled or os.environ.get("JADRC_NO_CACHE", "") not in ("", "0"):
         return None
     path = cache_dir()
@@ -240,7 +242,12 @@ def compilation_cache(*, disabled: bool = False):
     import jax
 
     jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    try:
+        min_s = float(os.environ.get("JADRC_CACHE_MIN_COMPILE_S", "") or 0.5)
+    except ValueError:
+        raise ValueError("JADRC_CACHE_MIN_COMPILE_S must be a number of seconds, got "
+                         f"{os.environ['JADRC_CACHE_MIN_COMPILE_S']!r}") from None
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", max(min_s, 0.0))
     return path
 
 
@@ -257,8 +264,8 @@ def main(argv=None) -> int:
         parser.print_help()
         return EXIT_BAD_INPUT
     # the command line only: main([...]) called from Python leaves JAX's configuration alone
-    compilation_cache(disabled=args.no_cache or argv is not None)
     try:
+        compilation_cache(disabled=args.no_cache or argv is not None)
         return args.func(args)
     except ValueError as e:  # SpecError and construction errors
         print(f"jadrc: error: {e}", file=sys.stderr)
