@@ -7,6 +7,8 @@ import tempfile
 
 import jax
 
+from jadrc.cli.main import compilation_cache
+
 jax.config.update("jax_enable_x64", True)
 # two CPU devices, so the sharded sweep is tested against the single-device one
 jax.config.update("jax_num_cpu_devices", 2)
@@ -23,8 +25,7 @@ if not TEST_XLA_CACHE:
     os.environ["JADRC_TEST_XLA_CACHE"] = TEST_XLA_CACHE
     atexit.register(shutil.rmtree, TEST_XLA_CACHE, ignore_errors=True)
 os.environ["JADRC_CACHE_DIR"] = TEST_XLA_CACHE
-jax.config.update("jax_compilation_cache_dir", TEST_XLA_CACHE)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+compilation_cache()  # as the command line sets it up (its threshold too)
 
 # The tests that took 17 s or more in a 2-worker run (CI, 2 cores), slowest first.  They are
 # collected first, so that pytest-xdist hands them out at the start and the short tests fill

@@ -1,8 +1,8 @@
 """Every notebook in notebooks/ runs top to bottom in a fresh kernel at the small size."""
 
-import os
 from pathlib import Path
 
+import jax
 import pytest
 
 NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
@@ -18,9 +18,10 @@ def test_notebook_executes(path, tmp_path, monkeypatch):
     nbclient = pytest.importorskip("nbclient")
     monkeypatch.setenv("JADRC_SMALL", "1")
     monkeypatch.setenv("MPLBACKEND", "Agg")
-    # the kernel shares the run's compilation cache (tests/conftest.py)
-    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", os.environ["JADRC_TEST_XLA_CACHE"])
-    monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+    if jax.config.jax_compilation_cache_dir:  # the kernel shares the run's cache (conftest)
+        monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", jax.config.jax_compilation_cache_dir)
+        monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS",
+                           str(jax.config.jax_persistent_cache_min_compile_time_secs))
     nb = nbformat.read(path, as_version=4)
     client = nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
                                      resources={"metadata": {"path": str(tmp_path)}})

@@ -244,11 +244,12 @@ def test_cli_persistent_compilation_cache(tmp_path):
     assert run() == m1
 
 
-def test_cli_cache_threshold_must_be_a_number(tmp_path):
-    env = dict(os.environ, JADRC_CACHE_DIR=str(tmp_path / "c"), JADRC_CACHE_MIN_COMPILE_S="soon")
+@pytest.mark.parametrize("value", ["soon", "-1", "nan", "inf"])
+def test_cli_cache_threshold_must_be_a_number(tmp_path, value):
+    env = dict(os.environ, JADRC_CACHE_DIR=str(tmp_path / "c"), JADRC_CACHE_MIN_COMPILE_S=value)
     env.pop("JADRC_NO_CACHE", None)
     p = subprocess.run([sys.executable, "-m", "jadrc.cli", "show-spec"], env=env,
                        capture_output=True, text=True)
     assert p.returncode == 2
-    assert "JADRC_CACHE_MIN_COMPILE_S must be a number of seconds, got 'soon'" in p.stderr
+    assert f"JADRC_CACHE_MIN_COMPILE_S must be a number of seconds, got '{value}'" in p.stderr
     assert "Traceback" not in p.stderr

@@ -8,6 +8,7 @@ answer is not usable (autotune: every run diverged; identify: a poor fit), 130 i
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
@@ -242,12 +243,14 @@ def compilation_cache(*, disabled: bool = False):
     import jax
 
     jax.config.update("jax_compilation_cache_dir", str(path))
+    raw = os.environ.get("JADRC_CACHE_MIN_COMPILE_S", "")
     try:
-        min_s = float(os.environ.get("JADRC_CACHE_MIN_COMPILE_S", "") or 0.5)
+        min_s = float(raw) if raw else 0.5
     except ValueError:
-        raise ValueError("JADRC_CACHE_MIN_COMPILE_S must be a number of seconds, got "
-                         f"{os.environ['JADRC_CACHE_MIN_COMPILE_S']!r}") from None
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", max(min_s, 0.0))
+        min_s = math.nan
+    if not 0.0 <= min_s < math.inf:
+        raise ValueError(f"JADRC_CACHE_MIN_COMPILE_S must be a number of seconds, got {raw!r}")
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", min_s)
     return path
 
 
