@@ -12,7 +12,8 @@ steps on the true process against Skogestad's SIMC PI/PID of the identified mode
 
     python benchmarks/bench_from_step.py [--quick] [PROCESS ...]
         (--quick: 1 % noise only, 10 iterations; --noise=0.05: one noise level;
-         PROCESS: some of the names below)
+         --optimizer=lbfgs: another optimizer than the generated spec's; PROCESS: some of
+         the names below)
 """
 
 import sys
@@ -78,6 +79,8 @@ def main():
     for a in sys.argv[1:]:
         if a.startswith("--noise="):  # e.g. --noise=0.05: one noise level
             noises = [float(a.split("=", 1)[1])]
+    optimizer = next((a.split("=", 1)[1] for a in sys.argv[1:]
+                      if a.startswith("--optimizer=")), None)
     print(f"{'process':18s} {'noise':>5s} {'model':6s} {'K (true)':>14s} {'T1 (true)':>14s} "
           f"{'L (true)':>12s} | {'Ms true':>7s} {'GM':>5s} {'PM':>5s} | {'IAE adrc':>8s} "
           f"{'IAE simc':>8s} | {'s':>5s}")
@@ -91,7 +94,10 @@ def main():
             fit = identify_process(t, u, y)
             m = fit.best
             text = spec_from_fit(fit, name, ms=MS, iterations=10 if quick else 30)
-            spec = parse_spec(tomllib.loads(text), name, tables=("tune",))
+            data = tomllib.loads(text)
+            if optimizer:
+                data["tune"]["optimizer"] = optimizer
+            spec = parse_spec(data, name, tables=("tune",))
             res = autotune(spec, baselines=False, progress=False)
             problem = Problem(spec)
             ctrl = problem.controller(np.exp(np.asarray(problem.z_of(res.final["params"]))))

@@ -158,6 +158,7 @@ def test_spec_from_fit_is_a_valid_tuning_spec_with_a_simc_start():
         data = tomllib.loads(text)
         spec = parse_spec(data, "gen", tables=("tune",))
         assert spec.tune.robustness.ms == 1.6 and spec.tune.robust.samples == 4
+        assert spec.tune.optimizer == "slsqp"  # the Ms bound binds: taken as a constraint
         assert set(spec.tune.robust.vary) >= {"K", "dead_time", "tau.1"}
         assert data["controller"]["input_delay"] == pytest.approx(
             round(fit.best.dead_time / DT) * DT)

@@ -91,22 +91,56 @@ def _lti_spec(robustness=None, **tune):
     return parse_spec(d)
 
 
-def test_robustness_constraints_are_enforced_or_reported():
+@pytest.mark.parametrize("optimizer", ["lbfgs", "slsqp"])
+def test_robustness_constraints_are_enforced_or_reported(optimizer):
     from jadrc.tune import autotune
 
-    free = autotune(_lti_spec(), baselines=False)
+    free = autotune(_lti_spec(optimizer=optimizer), baselines=False)
     ms_free = free.final["robustness"]["ms"]
     ms_init = free.initial["robustness"]["ms"]
     assert ms_free > ms_init + 0.1  # the unconstrained optimum buys tracking with robustness
     bound = 0.5 * (ms_free + ms_init)
-    res = autotune(_lti_spec({"ms": bound}), baselines=False)
+    res = autotune(_lti_spec({"ms": bound}, optimizer=optimizer), baselines=False)
     c = res.final["constraints"]["ms"]
     assert c["met"] and c["value"] <= bound * (1 + 1e-3)
     assert res.final["robustness"]["ms"] == pytest.approx(c["value"], rel=1e-9)
     assert res.final["tracking"] >= free.final["tracking"]  # robustness costs tracking
 
 
-def test_an_infeasible_constraint_exits_4_naming_it(tmp_path):
+def test_slsqp_takes_binding_constraints_in_fewer_simulations_than_the_penalty():
+    """The same binding constraints (the unconstrained optimum has Ms 1.71, PM 40 deg): L-BFGS
+    on the exact penalty stalls along the constraint (85-252 simulations in 30 iterations, and
+    a cost of 0.31 for PM >= 55 where SLSQP finds 0.053); SLSQP takes them as constraints."""
+    from jadrc.tune import autotune
+
+    for rob in ({"phase_margin": 55.0}, {"ms": 1.35}):
+        runs = {o: autotune(_lti_spec(rob, optimizer=o, iterations=30), baselines=False)
+                for o in ("lbfgs", "slsqp")}
+        for r in runs.values():
+            assert all(c["met"] for c in r.final["constraints"].values()), r.final
+        assert runs["slsqp"].simulations * 4 <= runs["lbfgs"].simulations, rob
+        assert runs["slsqp"].final["cost"] <= runs["lbfgs"].final["cost"] * (1 + 1e-3), rob
+
+
+def test_slsqp_keeps_the_bounds_and_ratio_constraints_and_records_its_iterations():
+    from jadrc.tune import autotune
+
+    res = autotune(_lti_spec({"phase_margin": 55.0}, optimizer="slsqp", iterations=8,
+                             constraints=[{"num": "wo", "den": "wc", "min_ratio": 3.0}]),
+                   baselines=False)
+    for h in res.history:
+        p = h["params"]
+        assert p["wo"] >= 3.0 * p["wc"] * (1 - 1e-9), h
+        assert 0.5 * (1 - 1e-9) <= p["wc"] <= 30.0 * (1 + 1e-9), h
+    assert res.history[0]["params"] == pytest.approx(res.initial["params"], rel=1e-12)
+    assert 2 <= len(res.history) <= 8
+    assert res.final["constraints"]["phase_margin"]["met"]
+    assert res.final["cost"] < res.initial["cost"]
+    assert res.final["params"]["wo"] >= 3.0 * res.final["params"]["wc"] * (1 - 1e-9)
+
+
+@pytest.mark.parametrize("optimizer", ["lbfgs", "slsqp"])
+def test_an_infeasible_constraint_exits_4_naming_it(tmp_path, optimizer):
     import os
     import subprocess
     import sys
@@ -131,10 +165,10 @@ t0 = 0.1
 [tune]
 params = ["wc", "wo"]
 iterations = 4
-optimizer = "lbfgs"
+optimizer = "OPTIMIZER"
 [tune.robustness]
 ms = 1.0001
-""")
+""".replace("OPTIMIZER", optimizer))
     out = tmp_path / "o"
     p = subprocess.run([sys.executable, "-m", "jadrc.cli", "autotune", str(spec), "--out",
                         str(out), "--no-baselines", "--no-figures", "--quiet"],

@@ -11,7 +11,7 @@ from ..plants import ProcessPlant
 from .baselines import run_baselines
 from .config import TuneConfig
 from .objective import Problem
-from .optimize import Tracker, run_first_order, run_lbfgs
+from .optimize import Tracker, runner
 from .pid_reference import pid_references
 from .result import TuneResult, add_robustness, entry
 
@@ -39,7 +39,7 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
     tr.sims += spe
     tr.offer(J0, starts[0], s0)
     initial = entry(problem, starts[0], J0, s0)
-    run = run_lbfgs if cfg.optimizer == "lbfgs" else run_first_order
+    run, own_gradient = runner(cfg)
     interrupted = False
     start_info = []
     try:
@@ -47,7 +47,7 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
             g = None  # L-BFGS's jitted step computes its own gradient
             if si == 0:
                 J, summ = J0, s0
-            elif cfg.optimizer == "lbfgs":
+            elif own_gradient:
                 J, summ = problem.value(z)
                 tr.sims += spe
             else:

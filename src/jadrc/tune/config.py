@@ -122,8 +122,10 @@ class TuneConfig:
     constraints: list = field(default_factory=list)
     iterations: int = key(INT1, 60, "gradient iterations per start")
     learning_rate: float = key(POS, 0.05, "Adam step in log space (0.05 ~ 5 % per step)")
-    optimizer: str = key(Choice("adam", "sgd", "adabelief", "lbfgs"), "adam",
-                         "optax optimizer; lbfgs: quasi-Newton with a zoom line search")
+    optimizer: str = key(Choice("adam", "sgd", "adabelief", "lbfgs", "slsqp"), "adam",
+                         "optax optimizer; lbfgs: quasi-Newton with a zoom line search; slsqp: "
+                         "scipy's quasi-Newton SQP, [tune.robustness] as constraints (for "
+                         "binding constraints)")
     schedule: str = key(Choice("constant", "cosine"), "constant", "learning-rate schedule")
     lr_floor: float = key(NONNEG, 0.0, "cosine schedule: the step at the last iteration, as a "
                                      "fraction of learning_rate")

@@ -164,7 +164,8 @@ def spec_from_fit(fit, data: str = "", *, ms: float = 1.7, order: int | None = N
              "wo": (start["wo"] / 10, min(start["wo"] * 10, 1.0 / dt)),
              "b0": (abs(start["b0"]) / 4, abs(start["b0"]) * 4)}
     lines += ["", "[tune]", "params = [" + ", ".join(f'"{p}"' for p in params) + "]",
-              'optimizer = "lbfgs"', f"iterations = {iterations}", "",
+              'optimizer = "slsqp"   # the Ms bound binds: SLSQP takes it as a constraint',
+              f"iterations = {iterations}", "",
               "[tune.bounds]"]
     lines += [f"{p} = [{_fmt(lo_hi[p][0])}, {_fmt(lo_hi[p][1])}]" for p in params]
     lines += ["", "[tune.cost]", 'tracking = "iae"', "noise_keys = 2", "",

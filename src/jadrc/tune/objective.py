@@ -334,6 +334,14 @@ class Problem:
         J, aux, g = self._value_and_grad(z)
         return float(J), summarize_aux(aux), np.asarray(g)
 
+    def value_and_grad_unpenalized(self, z):
+        """``(J, g, J_penalized, summary)``: the simulated objective and its gradient without
+        the ``[tune.robustness]`` penalty (for an optimizer that takes the constraints as
+        constraints), and the penalized cost and summary (violation included) of the point."""
+        (J, aux), g = jax.tree.map(np.asarray, self._grad(jnp.asarray(z)))
+        Jp, auxp, _ = self._penalized(z, J, aux)
+        return float(J), np.asarray(g, dtype=float), float(Jp), summarize_aux(auxp)
+
     def params(self, z):
         return {n: float(math.exp(v)) for n, v in zip(self.names, np.asarray(z))}
 

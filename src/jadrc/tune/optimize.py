@@ -5,7 +5,9 @@ bandwidths), projected onto the bounds and constraints after every step.
   clipping; a step onto more diverged runs than the start had (or a non-finite cost) is
   rejected (back to the best point, step halved, regrowing by 1.5x per accepted step); early
   stop after ``patience`` iterations without a relative improvement ``min_delta``;
-* :func:`run_lbfgs`: optax's L-BFGS with its zoom line search, one jitted step.
+* :func:`run_lbfgs`: optax's L-BFGS with its zoom line search, one jitted step;
+* :func:`run_slsqp`: scipy's SLSQP, a quasi-Newton SQP that takes the ``[tune.robustness]``
+  constraints as constraints (their float64 host values and Jacobians) instead of a penalty.
 
 Both take a *problem* (``value_and_grad(z)``, ``lbfgs_step``, ``project(z)``, ``params(z)``,
 ``sims_per_eval``, ``cfg``) and a :class:`Tracker` that keeps the best point, the history and
@@ -14,13 +16,16 @@ the simulation count.
 
 from __future__ import annotations
 
+import math
+
 import jax.numpy as jnp
 import numpy as np
 import optax
 
 from .config import TuneConfig
 
-__all__ = ["make_optimizer", "Tracker", "run_first_order", "run_lbfgs"]
+__all__ = ["make_optimizer", "Tracker", "run_first_order", "run_lbfgs", "run_slsqp",
+           "runner"]
 
 
 def make_optimizer(cfg: TuneConfig):
@@ -136,3 +141,82 @@ def run_lbfgs(problem, tr, si, z, J, summ, g):
         z = problem.project(z_new)
 
 
+
+
+#: the length of SLSQP's first step in the tuner's (log) coordinates: a factor 1.35
+SLSQP_STEP = 0.3
+
+
+def run_slsqp(problem, tr, si, z, J, summ, g):
+    """scipy's SLSQP (sequential least-squares quadratic programming, a quasi-Newton SQP) from
+    ``z``.
+
+    The simulated objective (value and gradient in the configured mode, no penalty) is the
+    function; each ``[tune.robustness]`` constraint ``g_i(z) <= 0`` (relative violation, worst
+    case over the plant batch, float64 on the host) a nonlinear inequality with its Jacobian;
+    the bounds are bounds and the ratio constraints linear inequalities.  SLSQP's line search
+    works on its own merit function, so a binding constraint costs no more line-search
+    evaluations than the objective's curvature does, where the exact penalty's kink makes
+    L-BFGS's zoom line search stall along the constraint (measured: the README).  Every point
+    it simulates is offered to the tracker with the penalized cost the baselines are ranked by
+    (zero penalty where the constraints are met); the start and then one recorded iteration
+    per SLSQP iteration; stops at ``iterations``, or when an iteration changes the cost by less
+    than ``min_delta`` (relative) with the constraints met."""
+    from scipy.optimize import minimize
+
+    cfg = problem.cfg
+    rc = problem.robustness
+    spe = problem.sims_per_eval
+    seen = {}  # point -> (J, g, J_penalized, summary): SLSQP asks for points it has evaluated
+
+    def evaluate(x):
+        x = np.asarray(x, dtype=float)
+        k = x.tobytes()
+        if k not in seen:
+            Jr, gr, Jp, s = problem.value_and_grad_unpenalized(x)
+            tr.sims += spe
+            tr.offer(Jp, x.copy(), s)
+            if len(seen) > 64:
+                seen.clear()
+            seen[k] = (Jr, np.where(np.isfinite(gr), gr, 0.0), Jp, s)
+        return seen[k]
+
+    cons = []
+    if rc is not None:
+        cons.append({"type": "ineq", "fun": lambda x: -rc.violations(x),
+                     "jac": lambda x: -rc.jacobian(x)})
+    for num, den, k in cfg.constraints:  # num >= k den: z_num - z_den - log k >= 0
+        a = np.zeros(len(problem.names))
+        a[problem.names.index(num)] = 1.0
+        a[problem.names.index(den)] = -1.0
+        c = math.log(k)
+        cons.append({"type": "ineq", "fun": lambda x, a=a, c=c: np.array([a @ x - c]),
+                     "jac": lambda x, a=a: a[None, :]})
+
+    def record(x):
+        _, _, Jp, s = evaluate(x)
+        tr.record(si, np.asarray(x, dtype=float).copy(), Jp, s)
+
+    # SLSQP's first step is the gradient step of an identity Hessian: scaled so that it moves
+    # SLSQP_STEP in the log coordinates (unscaled, a gradient of 50 threw the default spec into
+    # a corner of its bounds and then onto its diverging plateau); its stopping test then reads
+    # the relative improvement min_delta of the start's cost
+    z = np.asarray(problem.project(z), dtype=float)
+    J0, g0, _, _ = evaluate(z)
+    record(z)  # iteration 0: the start, as the other optimizers record it
+    gn = float(np.linalg.norm(g0))
+    scale = SLSQP_STEP / gn if gn > 0 else 1.0 / max(abs(J0), 1e-12)
+    minimize(lambda x: tuple(scale * v for v in evaluate(x)[:2]), z, jac=True, method="SLSQP",
+             bounds=list(zip(problem.lo, problem.hi)), constraints=cons, callback=record,
+             options={"maxiter": max(cfg.iterations - 1, 1),
+                      "ftol": cfg.min_delta * max(abs(J0), 1e-12) * scale})
+
+
+def runner(cfg):
+    """The run function of ``cfg.optimizer`` and whether it computes its own first gradient
+    (``run(problem, tracker, start, z, J, summary, g)``; ``g`` may be None for those)."""
+    if cfg.optimizer == "lbfgs":
+        return run_lbfgs, True
+    if cfg.optimizer == "slsqp":
+        return run_slsqp, True
+    return run_first_order, False

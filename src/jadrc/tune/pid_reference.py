@@ -118,7 +118,7 @@ def pid_references(problem, *, tuned: bool = True):
     problem's objective, each ``{params, cost, tracking, noise, diverged_runs, simulations,
     robustness, constraints?, simc?}``; ``skipped`` says why a reference could not be made;
     ``pid_problem`` is the PID's :class:`~jadrc.tune.Problem` (None when skipped)."""
-    from .optimize import Tracker, run_first_order, run_lbfgs
+    from .optimize import Tracker, runner
     from .result import add_robustness, entry
 
     spec, cfg = problem.spec, problem.cfg
@@ -143,9 +143,9 @@ def pid_references(problem, *, tuned: bool = True):
         tr = Tracker(p2, Progress("tuned_pid", False), cfg.iterations, False)
         tr.offer(J, z0, s)
         tr.sims += p2.sims_per_eval
-        run = run_lbfgs if cfg.optimizer == "lbfgs" else run_first_order
+        run, own_gradient = runner(cfg)
         g = None
-        if cfg.optimizer != "lbfgs":
+        if not own_gradient:
             J, s, g = p2.value_and_grad(z0)
         run(p2, tr, 0, z0, J, s, g)
         Jb, zb, sb = tr.best
