@@ -262,7 +262,7 @@ def test_autotune_reports_simc_and_tuned_pid_references(tmp_path):
     spec_path.write_text(SPEC + textwrap.dedent("""
         [tune]
         params = ["wc", "wo"]
-        optimizer = "lbfgs"
+        optimizer = "slsqp"  # as autotune --from-step writes
         iterations = 3
         [tune.bounds]
         wc = [0.1, 2.0]

@@ -124,6 +124,12 @@ def test_slsqp_takes_binding_constraints_in_fewer_simulations_than_the_penalty()
 
 def test_slsqp_keeps_the_bounds_and_ratio_constraints_and_records_its_iterations():
     from jadrc.tune import autotune
+    from jadrc.tune.config import TuneConfig
+    from jadrc.tune.optimize import run_first_order, run_lbfgs, run_slsqp, runner
+
+    # the runner of each optimizer (autotune's gradient run and the tuned PID share it)
+    for opt, run in (("lbfgs", run_lbfgs), ("slsqp", run_slsqp), ("adam", run_first_order)):
+        assert runner(TuneConfig(params=["wc"], optimizer=opt))[0] is run
 
     res = autotune(_lti_spec({"phase_margin": 55.0}, optimizer="slsqp", iterations=8,
                              constraints=[{"num": "wo", "den": "wc", "min_ratio": 3.0}]),
@@ -176,6 +182,7 @@ ms = 1.0001
                        text=True, timeout=600)
     assert p.returncode == 4, p.stderr
     assert "[tune.robustness] not met: ms <= 1.0001" in p.stderr
+    assert ('tune.optimizer = "slsqp"' in p.stderr) is (optimizer != "slsqp")
     res = json.loads((out / "result.json").read_text())
     c = res["final"]["constraints"]["ms"]
     assert not c["met"] and c["value"] <= res["initial"]["constraints"]["ms"]["value"]
@@ -248,3 +255,13 @@ def test_a_point_that_cannot_be_analysed_is_the_worst_not_a_crash():
     ok = rc.violations(np.log([4.0, 20.0]))
     unstable = rc.violations(np.log([4.0, 1e4]))
     assert np.all(ok < rc.UNUSABLE) and np.all(unstable < rc.UNUSABLE)
+
+
+def test_a_binding_constraint_is_recognised_for_the_cli_note():
+    from jadrc.cli.autotune import _binds
+
+    assert _binds({"value": 1.699, "bound": 1.7, "sense": "max"})
+    assert not _binds({"value": 1.5, "bound": 1.7, "sense": "max"})
+    assert _binds({"value": 45.0, "bound": 45.0, "sense": "min"})
+    assert not _binds({"value": 60.0, "bound": 45.0, "sense": "min"})
+    assert not _binds({"value": None, "bound": 45.0, "sense": "min"})

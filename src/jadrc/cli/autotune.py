@@ -110,7 +110,9 @@ def run(args) -> int:
     if f["diverged_runs"] == problem.S:
         print(f"jadrc: error: {_all_diverged_hint(spec, res, problem)}", file=sys.stderr)
         return EXIT_FAILED
-    unmet = {k: c for k, c in f.get("constraints", {}).items() if not c["met"]}
+    cons = f.get("constraints", {})
+    unmet = {k: c for k, c in cons.items() if not c["met"]}
+    slsqp = spec.tune.optimizer == "slsqp"
     if unmet:
         what = "; ".join(
             f"{k} {'<=' if c['sense'] == 'max' else '>='} {c['bound']:g} "
@@ -118,9 +120,25 @@ def run(args) -> int:
             for k, c in unmet.items())
         print(f"jadrc: error: [tune.robustness] not met: {what}; the least-violating point is "
               f"kept in {args.out}/. Relax the bound, widen [tune.bounds] or add starts "
-              "(tune.multi_start)", file=sys.stderr)
+              "(tune.multi_start)" + ("" if slsqp else ", or take the constraints as "
+                                       'constraints (tune.optimizer = "slsqp")'),
+              file=sys.stderr)
         return EXIT_FAILED
+    binding = [k for k, c in cons.items() if _binds(c)]
+    if binding and not slsqp and not args.quiet:
+        print(f"jadrc autotune: note: [tune.robustness] {', '.join(binding)} binds at the "
+              f"answer; tune.optimizer = \"slsqp\" takes binding constraints as constraints, "
+              f"usually in far fewer simulations than the {spec.tune.optimizer} run's penalty",
+              file=sys.stderr)
     return 0
+
+
+def _binds(c, rel=0.01):
+    """A met constraint whose worst-case value lies within ``rel`` of its bound."""
+    v, b = c.get("value"), c["bound"]
+    if v is None:
+        return False
+    return v >= b * (1 - rel) if c["sense"] == "max" else v <= b * (1 + rel)
 
 
 def _from_step(args, out):
