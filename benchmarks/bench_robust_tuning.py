@@ -5,7 +5,8 @@ For each process ``plant`` (type ``process``, sampled at ``dt``) this
 
 1. computes Skogestad's SIMC PI/PID (tau_c = theta, half rule incl. dt/2) and its Ms;
 2. tunes an order-1 LADRC (``wc``, ``wo``, ``b0``; the ESO fed the control delayed by the model's
-   whole-sample dead time) by L-BFGS on the IAE of one scenario holding a setpoint step at t = 0
+   whole-sample dead time) by SLSQP (``--optimizer lbfgs``: L-BFGS on the exact penalty) on
+   the IAE of one scenario holding a setpoint step at t = 0
    and a unit load step at the plant input at t = T/2, under ``[tune.robustness] ms`` = the SIMC
    controller's Ms (so the ADRC is never allowed to be less robust than the rule it is compared
    with), and a PID by the same objective and constraint, started at SIMC;
@@ -14,6 +15,7 @@ For each process ``plant`` (type ``process``, sampled at ``dt``) this
    simulation count.
 
     python benchmarks/bench_robust_tuning.py [--only NAME] [--iterations 30] [--starts 2]
+                                             [--optimizer slsqp|lbfgs]
 """
 
 from __future__ import annotations
@@ -52,7 +54,7 @@ def _toml(d):
     return "\n".join(out)
 
 
-def spec_text(plant, dt, t_final, ms, iterations, starts):
+def spec_text(plant, dt, t_final, ms, iterations, starts, optimizer="slsqp"):
     p = ProcessPlant(**plant, dt=dt)
     rule = simc(p, dt)
     tau1 = rule["tau1"] or 10.0
@@ -79,7 +81,7 @@ disturbance = {{ type = "step", t0 = {t_final / 2!r}, amplitude = 1.0 }}
 
 [tune]
 params = ["wc", "wo", "b0"]
-optimizer = "lbfgs"
+optimizer = "{optimizer}"
 iterations = {iterations}
 multi_start = {starts}
 
@@ -117,6 +119,7 @@ def main():
     ap.add_argument("--only", default=None)
     ap.add_argument("--iterations", type=int, default=30)
     ap.add_argument("--starts", type=int, default=2)
+    ap.add_argument("--optimizer", default="slsqp", help="slsqp (default) or lbfgs")
     a = ap.parse_args()
     rows = []
     for name, (plant, dt, t_final) in MODELS.items():
@@ -128,7 +131,8 @@ def main():
 
         rule = simc(p, dt)
         ms_simc = robustness(PID(kp=rule["kp"], ki=rule["ki"], kd=rule["kd"], dt=dt), p)["ms"]
-        text, _ = spec_text(plant, dt, t_final, round(ms_simc, 4), a.iterations, a.starts)
+        text, _ = spec_text(plant, dt, t_final, round(ms_simc, 4), a.iterations, a.starts,
+                            a.optimizer)
         spec = parse_spec(tomllib.loads(text), f"<{name}>")
         t0 = time.perf_counter()
         res = autotune(spec)
