@@ -113,6 +113,29 @@ def test_dead_time_is_a_differentiable_leaf_with_a_finite_difference_gradient():
     np.testing.assert_allclose(batch, [float(iae(t)) for t in ths], rtol=1e-10)
 
 
+@pytest.mark.parametrize("kd", [0.0, 0.6])
+def test_pid_gains_have_the_same_gradient_in_reverse_and_forward_mode(kd):
+    """A PI (kd = 0) with back-calculation had a zero reverse-mode gradient: the tracking time
+    sqrt(T_i T_d) sat in a masked branch whose derivative at T_d = 0 is inf, 0 * inf = NaN,
+    and the step's gradient guard turned the NaN into 0, so the tuned PID never moved."""
+    p = ProcessPlant(K=1.0, tau=[5.0], dead_time=0.5, dt=0.1)
+
+    def iae(g):
+        pid = PID(kp=g[0], ki=g[1], kd=kd, dt=0.1, u_min=-1.5, u_max=1.5,
+                  anti_windup="back_calculation")
+        return simulate(p, pid, reference=signals.Step(0.0), t_final=20.0,
+                        disturbance=signals.Step(10.0, 0.5), save="metrics").metrics.iae[0]
+
+    g0 = jnp.array([1.8, 0.4])
+    rev = np.asarray(jax.grad(iae)(g0))
+    fwd = np.asarray(jax.jacfwd(iae)(g0))
+    h = 1e-6
+    fd = [(float(iae(g0 + h * e)) - float(iae(g0 - h * e))) / (2 * h) for e in np.eye(2)]
+    assert np.all(np.abs(rev) > 1e-3), rev
+    np.testing.assert_allclose(rev, fwd, rtol=1e-9)
+    np.testing.assert_allclose(rev, fd, rtol=1e-4)
+
+
 def test_whole_sample_dead_time_equals_the_input_delay_wrapper():
     ctrl = jadrc.LADRC(order=1, b0=1.0, wc=1.0, wo=5.0, dt=0.1)
     a = ProcessPlant(K=1.0, tau=[1.0], dead_time=0.3, dt=0.1)

@@ -116,7 +116,11 @@ class PID(AbstractController):
         ki = jnp.maximum(self.ki, jnp.finfo(self._dtype()).tiny)
         ti = self.kp / ki
         td = self.kd / self.kp
-        return jnp.where(td > 0, jnp.sqrt(ti * jnp.maximum(td, 0.0)), ti)
+        # double where: sqrt's derivative at 0 is inf, and 0 * inf in the masked branch made the
+        # reverse-mode gradient of a PI (kd = 0) NaN, which the step's gradient guard then
+        # zeroed: a tuned PI never moved from its start
+        pos = td > 0
+        return jnp.where(pos, jnp.sqrt(jnp.where(pos, ti * td, 1.0)), ti)
 
     def _ad_bd(self):
         tf = self.filter_time()
