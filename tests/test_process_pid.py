@@ -81,6 +81,39 @@ def test_process_loop_analysis_and_simulation_match_python_control(K, tau, tz, t
         np.testing.assert_allclose(np.asarray(res.y)[:, 0], y, atol=2e-5 * max(1, np.abs(y).max()))
 
 
+def test_margins_read_every_gain_crossover_as_python_control_does():
+    """A delayed-input ESO's loop (a tuned ADRC on e^-s / (s + 1)) crosses |L| = 1 three times:
+    at 0.66 rad/s with arg L = -122 deg, and twice near its resonance at 4.3-4.6 rad/s with L
+    close to +1.  The last crossover alone gave PM -175 deg and a delay margin of 0 for a loop
+    with Ms 1.59; like python-control, jadrc now reads the crossover whose margin is smallest
+    in magnitude.  (python-control's root finder on this order-25 loop also returns spurious
+    crossovers up to Nyquist where |L| is 0.01-0.23, so its own pick, -10.6 deg, is wrong here:
+    compare with its genuine crossovers.)"""
+    p = ProcessPlant(K=1.0, tau=[1.0], dead_time=1.0, dt=DT)
+    c = jadrc.LADRC(order=1, b0=2.747, wc=2.778, wo=5.198, dt=DT, input_delay=1.0)
+    la = loop_analysis(c, p)
+    (nc, dc), _ = controller_polynomials(c)
+    n, d = plant_polynomials(p, DT)
+    L = control.tf(nc, dc, DT) * control.tf(np.trim_zeros(n, "f"), d, DT)
+    _, pms, _, _, wcs, _ = control.stability_margins(L, returnall=True)
+    genuine = [abs(abs(L(np.exp(1j * w * DT))) - 1) < 1e-6 for w in wcs]
+    pms, wcs = np.asarray(pms)[genuine], np.asarray(wcs)[genuine]
+    assert la.stable and len(wcs) == 3, wcs
+    j = int(np.argmin(np.abs(pms)))
+    assert la.phase_margin == pytest.approx(pms[j], rel=1e-6) and 50 < la.phase_margin < 70
+    assert la.w_gain_crossover == pytest.approx(wcs[j], rel=1e-6)
+    # the delay margin: the smallest extra delay that takes any crossover to -1
+    lag = np.radians(np.mod(pms, 360.0)) / wcs
+    assert la.delay_margin == pytest.approx(float(np.min(lag)), rel=1e-6)
+    assert la.delay_margin < np.radians(la.phase_margin) / la.w_gain_crossover  # a resonance's
+    # an extra delay just below it keeps the sampled loop stable, just above it does not
+    k = int(la.delay_margin / DT)
+    for extra, stable in ((k - 1, True), (k + 2, False)):
+        Le = L * control.tf([1.0], [1.0] + [0.0] * extra, DT)
+        poles = control.poles(control.feedback(Le))
+        assert bool(np.max(np.abs(poles)) < 1) is stable, (extra, np.max(np.abs(poles)))
+
+
 def test_process_analysis_is_float64_in_the_default_float32():
     with jax.enable_x64(False):
         r32 = robustness(PID(kp=2.0, ki=0.2, kd=1.0, dt=0.1),

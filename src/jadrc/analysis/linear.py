@@ -376,10 +376,19 @@ def loop_measures(omega, L, L_of, S_of, T_of, CS_of, absS, absT, absCS) -> dict:
     mag = np.abs(L)
     gc = np.flatnonzero((mag[:-1] - 1) * (mag[1:] - 1) <= 0)
     if gc.size:
-        wgc = refine(lambda w: np.abs(L_of(w)) - 1, gc[-1])
-        pm = 180.0 + np.degrees(np.angle(L_of(np.array([wgc]))[0]))
-        pm = (pm + 180.0) % 360.0 - 180.0
-        delay_margin = np.radians(pm) / wgc if pm > 0 else 0.0
+        # every gain crossover counts: a delayed-input ESO's loop can rise above |L| = 1 again
+        # near its resonance, with L close to +1 there; the last crossover alone read such a
+        # loop (Ms 1.59, PM 58 deg at its first crossover) as PM -175 deg, delay margin 0.
+        # As python-control: each crossover's 180 + arg L in [-180, 180), the one smallest in
+        # magnitude; the delay margin is the smallest phase lag that takes a crossover to -1,
+        # over its frequency (0 where the phase margin is not positive).
+        ws = np.array([refine(lambda w: np.abs(L_of(w)) - 1, i) for i in gc])
+        ang = np.degrees(np.angle(L_of(ws)))
+        pms = np.mod(ang, 360.0) - 180.0
+        j = int(np.argmin(np.abs(pms)))
+        wgc, pm = float(ws[j]), float(pms[j])
+        lag = np.radians(np.mod(ang + 180.0, 360.0)) / ws
+        delay_margin = float(np.min(lag)) if pm > 0 else 0.0
     else:
         wgc, pm, delay_margin = np.nan, np.inf, np.inf
     im = np.imag(L)
