@@ -143,6 +143,9 @@ def test_slsqp_keeps_the_bounds_and_ratio_constraints_and_records_its_iterations
     assert res.final["constraints"]["phase_margin"]["met"]
     assert res.final["cost"] < res.initial["cost"]
     assert res.final["params"]["wo"] >= 3.0 * res.final["params"]["wc"] * (1 - 1e-9)
+    one = autotune(_lti_spec({"phase_margin": 55.0}, optimizer="slsqp", iterations=1),
+                   baselines=False)
+    assert len(one.history) == 1 and one.final["params"] == pytest.approx(one.initial["params"])
 
 
 @pytest.mark.parametrize("optimizer", ["lbfgs", "slsqp"])

@@ -9,7 +9,7 @@ bandwidths), projected onto the bounds and constraints after every step.
 * :func:`run_slsqp`: scipy's SLSQP, a quasi-Newton SQP that takes the ``[tune.robustness]``
   constraints as constraints (their float64 host values and Jacobians) instead of a penalty.
 
-Both take a *problem* (``value_and_grad(z)``, ``lbfgs_step``, ``project(z)``, ``params(z)``,
+Each takes a *problem* (``value_and_grad(z)``, ``lbfgs_step``, ``project(z)``, ``params(z)``,
 ``sims_per_eval``, ``cfg``) and a :class:`Tracker` that keeps the best point, the history and
 the simulation count.
 """
@@ -141,8 +141,6 @@ def run_lbfgs(problem, tr, si, z, J, summ, g):
         z = problem.project(z_new)
 
 
-
-
 #: the length of SLSQP's first step in the tuner's (log) coordinates: a factor 1.35
 SLSQP_STEP = 0.3
 
@@ -204,11 +202,13 @@ def run_slsqp(problem, tr, si, z, J, summ, g):
     z = np.asarray(problem.project(z), dtype=float)
     J0, g0, _, _ = evaluate(z)
     record(z)  # iteration 0: the start, as the other optimizers record it
+    if cfg.iterations <= 1:
+        return
     gn = float(np.linalg.norm(g0))
     scale = SLSQP_STEP / gn if gn > 0 else 1.0 / max(abs(J0), 1e-12)
     minimize(lambda x: tuple(scale * v for v in evaluate(x)[:2]), z, jac=True, method="SLSQP",
              bounds=list(zip(problem.lo, problem.hi)), constraints=cons, callback=record,
-             options={"maxiter": max(cfg.iterations - 1, 1),
+             options={"maxiter": cfg.iterations - 1,
                       "ftol": cfg.min_delta * max(abs(J0), 1e-12) * scale})
 
 
