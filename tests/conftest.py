@@ -48,7 +48,11 @@ HEAVY = [
     "test_ddc.py::test_ddc_autotune_and_sweep_per_loop_parameters",
     "test_theory.py::test_diffrax_sde_measurement_and_process_noise",
     "test_sweep_fast.py::test_fast_path_equals_general_path",
+    "test_robustness.py::test_robustness_constraints_are_enforced_or_reported",
     "test_edges_cli.py::test_autotune_where_every_run_diverges_fails_with_a_hint",
+    "test_robustness.py::test_an_infeasible_constraint_exits_4_naming_it",
+    "test_robustness.py::test_slsqp_takes_binding_constraints_in_fewer_simulations_than_the_"
+    "penalty",
     "test_validation_cli.py::test_cli_persistent_compilation_cache",
     "test_sweep.py::test_sharded_and_chunked_equal_plain_vmap_and_loop",
     "test_gyro.py::test_autotune_cli_rate_spec",

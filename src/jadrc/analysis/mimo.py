@@ -172,7 +172,8 @@ def _closed_loop_radius(plant, elems, ctrls, pairing, dt):
 
 def ddc_loop_analysis(ddc, plant, omega=None) -> MIMOLoopAnalysis:
     """The multivariable and per-loop robustness of a discrete DDC loop (see the module)."""
-    from .linear import controller_polynomials, loop_measures, refined_peak
+    from .linear import controller_polynomials
+    from .margins import loop_measures, refined_peak
 
     dt = ddc.dt
     if dt is None:
