@@ -114,13 +114,12 @@ def test_slsqp_takes_binding_constraints_in_fewer_simulations_than_the_penalty()
     simulations and 0.71 against 14 and 0.375; measured, not repeated here.)"""
     from jadrc.tune import autotune
 
-    for rob in ({"phase_margin": 55.0},):
-        runs = {o: autotune(_lti_spec(rob, optimizer=o, iterations=30), baselines=False)
-                for o in ("lbfgs", "slsqp")}
-        for r in runs.values():
-            assert all(c["met"] for c in r.final["constraints"].values()), r.final
-        assert runs["slsqp"].simulations * 4 <= runs["lbfgs"].simulations, rob
-        assert runs["slsqp"].final["cost"] <= runs["lbfgs"].final["cost"] * (1 + 1e-3), rob
+    runs = {o: autotune(_lti_spec({"phase_margin": 55.0}, optimizer=o, iterations=30),
+                        baselines=False) for o in ("lbfgs", "slsqp")}
+    for r in runs.values():
+        assert all(c["met"] for c in r.final["constraints"].values()), r.final
+    assert runs["slsqp"].simulations * 4 <= runs["lbfgs"].simulations
+    assert runs["slsqp"].final["cost"] <= runs["lbfgs"].final["cost"] * (1 + 1e-3)
 
 
 def test_slsqp_keeps_the_bounds_and_ratio_constraints_and_records_its_iterations():

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..control import _linear
 from ..control import gains as _gains
-from .margins import loop_measures, refined_peak  # noqa: F401 (re-exported)
+from .margins import loop_measures
 
 if TYPE_CHECKING:
     from ..control.ladrc import LADRC

@@ -13,7 +13,7 @@ controller matrix ``K`` (``K[pi(i), i] = C_i``) and ``L = P K``:
   states);
 * **per loop** (loop at a time, the other loops closed): loop ``i`` broken at its control,
   ``l_i = C_i [(I + P K')^-1 P]_(i, pi(i))`` with ``K'`` the controller without loop ``i``;
-  its Ms, Mt, gain, phase and delay margins (:func:`~jadrc.analysis.loop_measures`).
+  its Ms, Mt, gain, phase and delay margins (:func:`~jadrc.analysis.margins.loop_measures`).
 
 Plants: :class:`~jadrc.plants.WoodBerry` (its ``K``, ``T`` and dead times) and MIMO
 :class:`~jadrc.plants.LTIPlant` (``A``, ``B``, ``C``); every number in float64 on the host.

@@ -44,7 +44,7 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
     start_info = []
     try:
         for si, z in enumerate(starts):
-            g = None  # L-BFGS's jitted step computes its own gradient
+            g = None  # L-BFGS and SLSQP compute their own first gradient (runner)
             if si == 0:
                 J, summ = J0, s0
             elif own_gradient:

@@ -89,6 +89,7 @@ class RobustnessConstraints:
                            for q in self.plants):  # an LTI plant: the same at every r
                     self.plants.append(polys)
         self.h = 1e-5  # central-difference step in the tuner's log coordinates
+        self._memo = {}  # point -> violations (see violations)
 
     # -- host side (float64)
     def measures(self, z) -> list[dict]:
@@ -129,8 +130,17 @@ class RobustnessConstraints:
         """``g`` per constraint, worst case over the batch (``<= 0``: met).  A point whose
         loop cannot be analysed (a line-search trial far outside the bounds: ``exp(z)``
         overflows, the polynomials are not finite) violates every constraint by
-        :attr:`UNUSABLE`, more than any unstable loop that can still be analysed."""
+        :attr:`UNUSABLE`, more than any unstable loop that can still be analysed.  Memoized per
+        point: the penalty of a simulated point and SLSQP's constraint ask for the same ones."""
         z = np.asarray(z, dtype=np.float64)
+        k = z.tobytes()
+        if k not in self._memo:
+            if len(self._memo) >= 256:
+                self._memo.clear()
+            self._memo[k] = self._violations(z)
+        return self._memo[k].copy()
+
+    def _violations(self, z) -> np.ndarray:
         bad = np.full(len(self.names), self.UNUSABLE)
         if not np.all(np.isfinite(z)) or np.any(np.abs(z) > 700.0):
             return bad
