@@ -82,6 +82,25 @@ def test_noise_enters_measurement_and_is_reproducible():
     assert np.std(np.asarray(a.y_meas - a.y)) == pytest.approx(0.01, rel=0.1)
 
 
+@pytest.mark.parametrize("opts", [dict(), dict(checkpoint=True), dict(save_every=3)])
+def test_noise_drawn_per_block_is_the_per_sample_draw(opts):
+    # the loop draws a block's noise at once; sample k must still be noise.sample(key, k), in
+    # every block layout (one block, ~sqrt(T) checkpoint blocks, groups of save_every) and
+    # across padding (1001 samples fill none of them exactly)
+    plant = Nonlinear37()
+    ctrl = jadrc.LADRC(2, 1.0, 4.5, 20.0, dt=1e-3)
+    noise, key = WhiteNoise(std=0.01), jax.random.PRNGKey(3)
+    res = jadrc.simulate(plant, ctrl, t_final=1.001, reference=Step(0.5), noise=noise, key=key,
+                         **opts)
+    ks = np.arange(1001)[::opts.get("save_every", 1)]
+    want = np.array([float(noise.sample(key, int(k), 1e-3, (1,))[0]) for k in ks[:40]])
+    got = np.asarray(res.y_meas - res.y)[:, 0]
+    assert got.shape == (len(ks),)
+    np.testing.assert_allclose(got[:40], want, rtol=1e-9, atol=1e-15)
+    want_last = float(noise.sample(key, int(ks[-1]), 1e-3, (1,))[0])
+    assert got[-1] == pytest.approx(want_last, rel=1e-9, abs=1e-15)
+
+
 def test_total_disturbance_of_eq37_is_the_true_f():
     plant = Nonlinear37()
     ctrl = jadrc.LADRC(2, 1.0, 4.5, 20.0, dt=1e-3)

@@ -223,13 +223,16 @@ def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window
 
     guarded = (plant, controller, reference, disturbance, x0, cstate0, y0, r_end, window, band)
 
-    def step(carry, k):
-        # every input of the step passes the gradient guard: the derivative that leaves a step
-        # is finite even where a diverging step overflowed (see jadrc._guard)
-        return _step(*guard_tree(guarded), guard_tree(carry), k)
+    def step(carry, inp):
+        # ``inp`` is the sample index k, or (k, v) with the noise sample v drawn beforehand for
+        # a whole block (:func:`noise_block`).  Every input of the step passes the gradient
+        # guard: the derivative that leaves a step is finite even where a diverging step
+        # overflowed (see jadrc._guard)
+        k, v = inp if isinstance(inp, tuple) else (inp, None)
+        return _step(*guard_tree(guarded), guard_tree(carry), k, v)
 
     def _step(plant, controller, reference, disturbance, x0, cstate0, y0, r_end, window, band,
-              carry, k):
+              carry, k, v_drawn):
         w_at, r_at = _signals(reference, disturbance, R, m, q, dtype)
         umin, umax = controller.limits()
 
@@ -281,7 +284,9 @@ def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window
         valid = k < steps
         y_true = plant.output(x)
         v = jnp.zeros((m,), dtype)
-        if noise is not None:
+        if v_drawn is not None:
+            v = v_drawn
+        elif noise is not None:
             v = noise.sample(key, k, dt, (m,)).astype(dtype)
         rk = r_at(t)
         active = valid & ~diverged
@@ -346,18 +351,39 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
     carry0, step, finish = _make_loop(
         plant, controller, reference, disturbance, noise, key, x0, window, band, cstate0, dt=dt,
         steps=steps, substeps=substeps, save=save, bound=bound, noise_twin=noise_twin)
-    if save_every > 1:
-        block, group = save_every, save_every
-    else:
-        block, group = (sqrt_block(steps) if checkpoint else steps), None
-    carryT, outs = scan_samples(step, carry0, steps, block=block, group=group,
-                                checkpoint=checkpoint)
+    g = save_every if save_every > 1 else None
+    block = noise_block_size(steps, g or 1, sqrt_block(steps) if checkpoint else NOISE_BLOCK)
+    carryT, outs = scan_samples(step, carry0, steps, block=block, group=g,
+                                checkpoint=checkpoint,
+                                block_inputs=noise_block(noise, key, dt, plant.n_outputs))
     metrics = finish(carryT)
     if outs is None:
         return SimResult(None, None, None, None, None, None, None, None, None, None, metrics)
     return SimResult(t=outs["t"], y=outs["y"], y_meas=outs["y_meas"], u=outs["u"], r=outs["r"],
                      x=outs["x"], xhat=outs["xhat"], f=outs["f"], ext=outs["ext"], w=outs["w"],
                      metrics=metrics)
+
+
+#: the most samples whose noise is drawn at once (and kept: (block, outputs) floats)
+NOISE_BLOCK = 8192
+
+
+def noise_block_size(steps: int, group: int, most: int) -> int:
+    """The scan block: a multiple of ``group`` of at most about ``most`` samples, sized so
+    that the padding past ``steps`` is under one group per block."""
+    n_blocks = -(-steps // max(most, group))
+    return group * -(-steps // (n_blocks * group))
+
+
+def noise_block(noise, key, dt, m):
+    """``kb -> v``: the measurement noise ``v`` (len(kb), m) of a block of sample indices,
+    drawn at once, vectorized (sample k is still ``noise.sample(key, k)``: the values drawn per
+    step); None without noise.  On CPU the PRNG's hash is a loop: once per block instead of
+    once per sample makes a noisy loop about twice as fast."""
+    if noise is None:
+        return None
+    dtype = jnp.result_type(float)
+    return lambda kb: jax.vmap(lambda k: noise.sample(key, k, dt, (m,)).astype(dtype))(kb)
 
 
 def _initial_u(cstate, p, dtype):

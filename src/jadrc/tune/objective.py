@@ -67,6 +67,11 @@ def sample_variations(cfg: TuneConfig):
     return S, vals
 
 
+#: the most trial points of one L-BFGS line search (optax's default); a search that uses them
+#: all found no decrease: the objective's floating-point noise floor (see run_lbfgs)
+LBFGS_LINESEARCH_STEPS = 20
+
+
 class Problem:
     """The tuning objective of a spec: plant batch, noise keys, cost and constraints."""
 
@@ -222,7 +227,8 @@ class Problem:
         optax's arithmetic only: the closed loop is compiled once per run, not again inside
         the line search (and its trial gradients are taken in the configured mode too)."""
         if not hasattr(self, "_lbfgs"):
-            opt = optax.lbfgs()
+            opt = optax.lbfgs(linesearch=optax.scale_by_zoom_linesearch(
+                max_linesearch_steps=LBFGS_LINESEARCH_STEPS, initial_guess_strategy="one"))
             step = jax.jit(lambda z, state: self._lbfgs_update(opt, z, state))
             self._lbfgs = (opt, step)
         opt, step = self._lbfgs

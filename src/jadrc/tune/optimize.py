@@ -23,6 +23,7 @@ import numpy as np
 import optax
 
 from .config import TuneConfig
+from .objective import LBFGS_LINESEARCH_STEPS
 
 __all__ = ["make_optimizer", "Tracker", "run_first_order", "run_lbfgs", "run_slsqp",
            "runner"]
@@ -123,7 +124,9 @@ def run_first_order(problem, tr, si, z, J, summ, g):
 
 def run_lbfgs(problem, tr, si, z, J, summ, g):
     """L-BFGS from ``z``: each iteration costs one value-and-gradient plus the line search's
-    evaluations; stops after 3 iterations without relative improvement ``min_delta``."""
+    evaluations; stops after 3 iterations without relative improvement ``min_delta``, or
+    after a line search that tried all its points without a decrease (at the objective's
+    floating-point noise floor, where the next iteration would repeat the failed search)."""
     cfg = problem.cfg
     state = None
     loc_best = np.inf
@@ -136,7 +139,8 @@ def run_lbfgs(problem, tr, si, z, J, summ, g):
             loc_best, stall = J, 0
         else:
             stall += 1
-        if stall >= min(3, cfg.patience) or not np.all(np.isfinite(z_new)):
+        if (stall >= min(3, cfg.patience) or not np.all(np.isfinite(z_new))
+                or n_ls >= LBFGS_LINESEARCH_STEPS):
             break
         z = problem.project(z_new)
 
