@@ -319,3 +319,38 @@ def test_lbfgs_step_compiles_once():
         z = p.project(z)
         assert np.isfinite(J)
     assert p._lbfgs[1]._cache_size() == 1
+
+
+def test_lbfgs_stops_after_a_line_search_that_found_no_decrease():
+    """A line search that used all its trial points found no decrease (the float32 noise
+    floor): the next iteration would repeat it from the same point, so L-BFGS stops there;
+    a search that succeeds keeps it going."""
+    from types import SimpleNamespace
+
+    from jadrc.tune.objective import LBFGS_LINESEARCH_STEPS
+    from jadrc.tune.optimize import run_lbfgs
+
+    class Fake:
+        sims_per_eval = 2
+
+        def __init__(self, searches):
+            self.searches, self.calls = list(searches), 0
+            self.cfg = SimpleNamespace(iterations=len(searches), min_delta=0.0, patience=10)
+
+        def lbfgs_step(self, z, state):
+            n_ls = self.searches[self.calls]
+            self.calls += 1
+            return 1.0 / self.calls, {}, np.zeros(1), z - 0.1, state, n_ls
+
+        def project(self, z):
+            return z
+
+    tr = SimpleNamespace(sims=0, record=lambda *a: None)
+    p = Fake([1, 3, LBFGS_LINESEARCH_STEPS, 1, 1])
+    run_lbfgs(p, tr, 0, np.zeros(1), None, None, None)
+    assert p.calls == 3  # the failed search ends the run
+    assert tr.sims == 2 * (2 + 4 + 1 + LBFGS_LINESEARCH_STEPS)
+    p = Fake([LBFGS_LINESEARCH_STEPS - 1] * 5)
+    run_lbfgs(p, SimpleNamespace(sims=0, record=lambda *a: None), 0, np.zeros(1), None, None,
+              None)
+    assert p.calls == 5  # ran all its iterations
