@@ -15,6 +15,7 @@ from JAX's monitoring events.
 """
 
 import argparse
+import dataclasses
 import json
 import os
 import subprocess
@@ -56,8 +57,7 @@ def best_time(fn, reps=5):
 def measure(label, spec):
     out = {}
     for mode in ("forward", "reverse"):
-        spec.tune.mode = mode
-        p = Problem(spec)
+        p = Problem(dataclasses.replace(spec, tune=dataclasses.replace(spec.tune, mode=mode)))
         z = jnp.asarray(p.project(p.z0))
         value = jax.jit(lambda zz, p=p: p._objective(zz)[0])
         t0 = time.perf_counter()
@@ -71,7 +71,7 @@ def measure(label, spec):
         out[mode] = (compile_value, compile_grad, tf, tg)
     cv, cgf, tf, tgf = out["forward"]
     _, cgr, _, tgr = out["reverse"]
-    print(f"{label}: {len(spec.tune.params)} parameters, {Problem(spec).S} plant(s)")
+    print(f"{label}: {len(spec.tune.params)} parameters, {p.S} plant(s)")
     print(f"  objective compile {cv:.2f} s, forward evaluation {tf * 1e3:.1f} ms")
     print(f"  forward-mode value+grad: {tgf * 1e3:.1f} ms = {tgf / tf:.2f}x forward "
           f"(compile {cgf:.2f} s)")

@@ -322,35 +322,38 @@ def test_lbfgs_step_compiles_once():
 
 
 def test_lbfgs_stops_after_a_line_search_that_found_no_decrease():
-    """A line search that used all its trial points found no decrease (the float32 noise
-    floor): the next iteration would repeat it from the same point, so L-BFGS stops there;
-    a search that succeeds keeps it going."""
+    """A line search that used all its trial points after an iteration that improved by less
+    than min_delta: the float32 noise floor, where the next iteration would repeat it, so
+    L-BFGS stops there. A failed search while the cost still falls (a penalty's kink) does
+    not stop it."""
     from types import SimpleNamespace
 
-    from jadrc.tune.objective import LBFGS_LINESEARCH_STEPS
+    from jadrc.tune.objective import LBFGS_LINESEARCH_STEPS as MAX
     from jadrc.tune.optimize import run_lbfgs
 
     class Fake:
         sims_per_eval = 2
 
-        def __init__(self, searches):
-            self.searches, self.calls = list(searches), 0
-            self.cfg = SimpleNamespace(iterations=len(searches), min_delta=0.0, patience=10)
+        def __init__(self, costs, searches):
+            self.costs, self.searches, self.calls = costs, searches, 0
+            self.cfg = SimpleNamespace(iterations=len(searches), min_delta=1e-4, patience=10)
 
         def lbfgs_step(self, z, state):
-            n_ls = self.searches[self.calls]
+            J, n_ls = self.costs[self.calls], self.searches[self.calls]
             self.calls += 1
-            return 1.0 / self.calls, {}, np.zeros(1), z - 0.1, state, n_ls
+            return J, {}, np.zeros(1), z - 0.1, state, n_ls
 
         def project(self, z):
             return z
 
-    tr = SimpleNamespace(sims=0, record=lambda *a: None)
-    p = Fake([1, 3, LBFGS_LINESEARCH_STEPS, 1, 1])
-    run_lbfgs(p, tr, 0, np.zeros(1), None, None, None)
-    assert p.calls == 3  # the failed search ends the run
-    assert tr.sims == 2 * (2 + 4 + 1 + LBFGS_LINESEARCH_STEPS)
-    p = Fake([LBFGS_LINESEARCH_STEPS - 1] * 5)
-    run_lbfgs(p, SimpleNamespace(sims=0, record=lambda *a: None), 0, np.zeros(1), None, None,
-              None)
-    assert p.calls == 5  # ran all its iterations
+    def run(p):
+        tr = SimpleNamespace(sims=0, record=lambda *a: None)
+        run_lbfgs(p, tr, 0, np.zeros(1), None, None, None)
+        return tr.sims
+
+    p = Fake([1.0, 0.5, 0.49999, 0.49998, 0.49997], [1, 3, MAX, 1, 1])
+    assert run(p) == 2 * (2 + 4 + 1 + MAX)
+    assert p.calls == 3  # the failed search at the noise floor ends the run
+    p = Fake([1.0, 0.5, 0.4, 0.3, 0.2], [1, MAX, MAX, 1, 1])
+    run(p)
+    assert p.calls == 5  # failed searches while the cost falls: it ran all its iterations

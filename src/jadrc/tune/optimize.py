@@ -125,8 +125,10 @@ def run_first_order(problem, tr, si, z, J, summ, g):
 def run_lbfgs(problem, tr, si, z, J, summ, g):
     """L-BFGS from ``z``: each iteration costs one value-and-gradient plus the line search's
     evaluations; stops after 3 iterations without relative improvement ``min_delta``, or
-    after a line search that tried all its points without a decrease (at the objective's
-    floating-point noise floor, where the next iteration would repeat the failed search)."""
+    earlier where such an iteration's line search tried all its points without a decrease:
+    the objective's floating-point noise floor, where the next iteration would repeat the
+    failed search.  (A failed search while the cost still falls, e.g. at the kink of a
+    robustness penalty, does not stop the run: the next iteration often gets past it.)"""
     cfg = problem.cfg
     state = None
     loc_best = np.inf
@@ -140,7 +142,7 @@ def run_lbfgs(problem, tr, si, z, J, summ, g):
         else:
             stall += 1
         if (stall >= min(3, cfg.patience) or not np.all(np.isfinite(z_new))
-                or n_ls >= LBFGS_LINESEARCH_STEPS):
+                or (stall and n_ls >= LBFGS_LINESEARCH_STEPS)):
             break
         z = problem.project(z_new)
 
