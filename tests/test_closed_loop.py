@@ -2,6 +2,7 @@
 
 import math
 
+import jax
 import numpy as np
 import pytest
 
@@ -178,3 +179,20 @@ def test_metrics_against_trajectory():
     outside = np.abs(y - 1.0) > 0.02
     np.testing.assert_allclose(m.settling_time[0], t[outside].max(), rtol=1e-12)
     assert float(m.overshoot[0]) == pytest.approx(max(0.0, (y.max() - 1.0)), abs=1e-12)
+
+
+def test_reverse_gradient_keeps_one_state_per_step():
+    """Each step is rematerialized under reverse mode: the backward pass stores the loop's
+    state per sample (plant 2, ESO 3, the last control and the divergence flags: about 8
+    floats), not every intermediate of the step (24 floats per sample without it)."""
+
+    def temp(t_final):
+        def loss(wo):
+            ctrl = jadrc.LADRC(2, 1.0, 4.5, wo, dt=1e-3)
+            return jadrc.simulate(Nonlinear37(), ctrl, t_final=t_final, reference=Step(1.0),
+                                  save="metrics").metrics.ise[0]
+
+        return jax.jit(jax.grad(loss)).lower(20.0).compile().memory_analysis().temp_size_in_bytes
+
+    per_sample = (temp(2.0) - temp(1.0)) / 1000
+    assert 0 < per_sample <= 12 * 8  # float64 (the tests' precision)
