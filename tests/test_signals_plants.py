@@ -160,3 +160,18 @@ def test_motion_stage_nominal_gain_and_dead_zone():
                                [0, 25.0], rtol=1e-12)
     # Fig. 4: ESO compensation makes the stage an ideal double integrator
     assert float(p.peak_torque) == pytest.approx(1.5)
+
+
+def test_noisy_batch_holds_little_memory_per_run():
+    """Each run of a vmapped batch with its own noise key holds its block of drawn noise (and
+    the hash's intermediates) while the block runs: the block stays small, so a million runs
+    fit (float64: 0.4 KB per run drawn per sample, 0.9 KB in blocks of 16, 10 KB in blocks of
+    256)."""
+    def run(key):
+        ctrl = jadrc.LADRC(2, 1.0, 4.5, 20.0, dt=1e-3)
+        return jadrc.simulate(Nonlinear37(), ctrl, t_final=10.0, reference=Step(1.0),
+                              noise=WhiteNoise(std=0.01), key=key, save="metrics").metrics.ise
+
+    keys = jax.random.split(jax.random.PRNGKey(0), 512)
+    stats = jax.jit(jax.vmap(run)).lower(keys).compile().memory_analysis()
+    assert stats.temp_size_in_bytes / 512 <= 2048

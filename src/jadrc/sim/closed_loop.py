@@ -364,8 +364,11 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
                      metrics=metrics)
 
 
-#: the most samples whose noise is drawn at once (and kept: (block, outputs) floats)
-NOISE_BLOCK = 8192
+#: the most samples whose noise is drawn at once.  A block's noise and the hash's intermediates
+#: are held per run while the block runs: a vmapped batch with its own key per run pays for
+#: them per run (float64, measured: 0.87 KB per run at 16 samples, 10 KB at 256, 200 KB at
+#: 5000); 16 is as fast as 256 or 8192 on the default objective
+NOISE_BLOCK = 16
 
 
 def noise_block_size(steps: int, group: int, most: int) -> int:
