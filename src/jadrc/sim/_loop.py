@@ -27,6 +27,13 @@ def sqrt_block(steps: int) -> int:
     return max(1, int(math.ceil(math.sqrt(steps))))
 
 
+def block_size(steps: int, group: int, most: int) -> int:
+    """The scan block for :func:`scan_samples`: a multiple of ``group`` of at most about
+    ``most`` samples, sized so that the padding past ``steps`` is under one group per block."""
+    n_blocks = -(-steps // max(most, group))
+    return group * -(-steps // (n_blocks * group))
+
+
 def scan_samples(step, carry0, steps: int, *, block: int, group: int | None = None,
                  checkpoint: bool = False, block_inputs=None, unroll: int = 1):
     """Scan ``step`` over ``k = 0 .. n_blocks * block - 1`` (see module); ``block`` must be a

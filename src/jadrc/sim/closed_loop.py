@@ -30,7 +30,7 @@ from ..control.base import AbstractController
 from ..plants.base import AbstractPlant
 from ..signals import Constant, Signal, WhiteNoise
 from . import metrics as _metrics
-from ._loop import benign, freeze, scan_samples, sqrt_block, state_limit, tree_ok
+from ._loop import benign, block_size, freeze, scan_samples, sqrt_block, state_limit, tree_ok
 
 __all__ = ["simulate", "SimResult", "check_steps", "trajectory_bytes", "MAX_STEPS"]
 
@@ -352,7 +352,7 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
         plant, controller, reference, disturbance, noise, key, x0, window, band, cstate0, dt=dt,
         steps=steps, substeps=substeps, save=save, bound=bound, noise_twin=noise_twin)
     g = save_every if save_every > 1 else None
-    block = noise_block_size(steps, g or 1, sqrt_block(steps) if checkpoint else NOISE_BLOCK)
+    block = block_size(steps, g or 1, sqrt_block(steps) if checkpoint else NOISE_BLOCK)
     carryT, outs = scan_samples(step, carry0, steps, block=block, group=g,
                                 checkpoint=checkpoint,
                                 block_inputs=noise_block(noise, key, dt, plant.n_outputs))
@@ -369,13 +369,6 @@ def _simulate(plant, controller, reference, disturbance, noise, key, x0, window,
 #: them per run (float64, measured: 0.87 KB per run at 16 samples, 10 KB at 256, 200 KB at
 #: 5000); 16 is as fast as 256 or 8192 on the default objective
 NOISE_BLOCK = 16
-
-
-def noise_block_size(steps: int, group: int, most: int) -> int:
-    """The scan block: a multiple of ``group`` of at most about ``most`` samples, sized so
-    that the padding past ``steps`` is under one group per block."""
-    n_blocks = -(-steps // max(most, group))
-    return group * -(-steps // (n_blocks * group))
 
 
 def noise_block(noise, key, dt, m):

@@ -41,7 +41,7 @@ from ..._rk4 import rk4
 from ..._validate import check_dt, check_positive_int
 from ...control.ddc import DDC
 from ...plants.mems import MASS, MEMSGyro
-from ...sim._loop import benign, freeze, scan_samples, sqrt_block, state_limit, tree_ok
+from ...sim._loop import benign, block_size, freeze, scan_samples, sqrt_block, state_limit, tree_ok
 from .estimator import (
     DRIVE_AMPLITUDE,
     DRIVE_FREQUENCY,
@@ -254,8 +254,8 @@ def _simulate_gyro(plant, controller, est, noise, key, t_drive, t_rate, A, w, *,
     # indices (sample k still comes from fold_in(key, k)); saved outputs are every save_every-th
     # sample of a block; under checkpoint a block of ~sqrt(T) samples is rematerialized
     g = save_every if save_every is not None else GROUP
-    block = sqrt_block(steps) if checkpoint else min(steps, 10000 if save_every is None else 2000)
-    block = g * max(1, -(-block // g))
+    block = block_size(steps, g, sqrt_block(steps) if checkpoint
+                       else 10000 if save_every is None else 2000)
     def noise_of(kb):  # a block's noise at once, vectorized (sample k from fold_in(key, k))
         return None if noise is None else jax.vmap(lambda k: noise.sample(key, k, dt))(kb)
 
