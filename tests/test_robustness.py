@@ -109,9 +109,10 @@ def test_robustness_constraints_are_enforced_or_reported(optimizer):
 
 def test_slsqp_takes_binding_constraints_in_fewer_simulations_than_the_penalty():
     """The same binding constraint (the unconstrained optimum has PM 40 deg): L-BFGS on the
-    exact penalty stalls along it (85 simulations in 30 iterations, and a cost of 0.31 where
-    SLSQP finds 0.053 in 12); SLSQP takes it as a constraint.  (Ms <= 1.35 reads alike: 89
-    simulations and 0.71 against 14 and 0.375; measured, not repeated here.)"""
+    exact penalty stalls along it (71 simulations, 85 before its noise-floor stop, and a cost
+    of 0.31 where SLSQP finds 0.053 in 12); SLSQP takes it as a constraint.  (Ms <= 1.35 reads
+    alike: 89 simulations and 0.71 against 14 and 0.375, measured before that stop; not
+    repeated here.)"""
     from jadrc.tune import autotune
 
     runs = {o: autotune(_lti_spec({"phase_margin": 55.0}, optimizer=o, iterations=30),
