@@ -118,7 +118,11 @@ def test_autotune_where_every_run_diverges_fails_with_a_hint(tmp_path):
 
 
 def test_interrupted_autotune_never_overwrites_a_complete_result(tmp_path):
-    spec = _spec(tmp_path, extra=TUNE.format(iterations=1))
+    # Adam that cannot stop early (patience = the iteration count, any improvement counts): the
+    # interrupted run is still iterating when the signal comes, however fast the machine (the
+    # default L-BFGS may converge within the second the test waits after its first progress line)
+    spec = _spec(tmp_path, extra=TUNE.format(iterations=1).replace(
+        "[tune.bounds]", 'optimizer = "adam"\npatience = 200\nmin_delta = 0.0\n[tune.bounds]'))
     out = tmp_path / "o"
     first = _cli(["autotune", str(spec), "--out", str(out), "--no-baselines", "--no-figures",
                   "--quiet"], tmp_path)
