@@ -173,3 +173,24 @@ def test_hoisted_step_moves_the_invariant_work_out_of_the_loop():
                           soa.to_elements(jnp.asarray(2, jnp.int32), False)])
     np.testing.assert_allclose(np.asarray(soa.from_elements(out[0], 3)),
                                np.exp(-np.asarray(wo) * 0.01) + math.cos(2.0), rtol=1e-14)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_stored_state_is_bit_identical_and_its_division_survives_compilation(dtype):
+    """The fast path's stored plant state (closed_loop._stored): the same bits for every value
+    (signed zero, the smallest normal number, inf and NaN included; subnormals are flushed to
+    zero, as by every arithmetic op of XLA's CPU code), the integer leaves untouched, and the
+    division by 1 left in the compiled program (XLA must not fold it, or the plant step is
+    recomputed once per carried value again)."""
+    from jadrc.sim.closed_loop import _stored
+
+    tiny = np.finfo(np.dtype(dtype)).tiny
+    x = jnp.asarray([0.0, -0.0, 1.5, -3e7, tiny, -tiny, np.inf, -np.inf, np.nan], dtype)
+    n = jnp.arange(3)
+    f = jax.jit(lambda x, n, t: _stored((x, n), t))
+    t = jnp.asarray(0.25, dtype)
+    xs, ns = f(x, n, t)
+    assert xs.dtype == x.dtype and ns.dtype == n.dtype
+    np.testing.assert_array_equal(np.asarray(xs).view(np.uint8), np.asarray(x).view(np.uint8))
+    np.testing.assert_array_equal(np.asarray(ns), np.asarray(n))
+    assert " divide(" in f.lower(x, n, t).compile().as_text()

@@ -154,6 +154,20 @@ def simulate(plant: AbstractPlant, controller: AbstractController, *, t_final: f
                      noise_twin=bool(noise_twin))
 
 
+def _stored(tree, t):
+    """``tree``'s floating leaves divided by a 1.0 that XLA cannot fold (computed from the
+    step's time ``t``): the same values bit for bit (``x / 1 == x`` in IEEE arithmetic, inf and
+    NaN included; subnormals flush to zero, as in every arithmetic op of XLA's CPU code, and
+    the state comes out of the plant's arithmetic anyway), but a division is an op that XLA's
+    CPU fusion will not duplicate.  Without it
+    every carried value that reads the new plant state (each state component, the divergence
+    flag, its time) is a loop fusion that recomputes the whole plant step (an RK4 each); with
+    it the plant step is computed once and stored."""
+    one = 1.0 + 0.0 * t
+    return jax.tree.map(
+        lambda a: a / one.astype(a.dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
+
+
 def _signals(reference, disturbance, R, m, q, dtype):
     """``w_at(t)`` (q,) and ``r_at(t)`` (m, R+1): the disturbance and the reference with its
     derivatives."""
@@ -197,10 +211,14 @@ def trajectory_bytes(plant, controller, steps: int, save_every: int = 1) -> int:
 
 
 def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window, band,
-               cstate0=None, *, dt, steps, substeps, save, bound, noise_twin):
+               cstate0=None, *, dt, steps, substeps, save, bound, noise_twin,
+               materialize=False):
     """The loop of one run as ``(carry0, step, finish)``: ``carry, out = step(carry, k)`` for the
     sample index ``k`` (steps ``k >= steps`` are padding and change nothing) and
-    ``metrics = finish(carry)``.  :func:`_simulate` scans it; :mod:`jadrc.sweep` vmaps it."""
+    ``metrics = finish(carry)``.  :func:`_simulate` scans it; :mod:`jadrc.sweep` vmaps it.
+
+    ``materialize`` (the sweeps' structure-of-arrays path): the plant's new state is stored
+    once per step before the divergence test and the freeze read it (see :func:`_stored`)."""
     dtype = jnp.result_type(float)
     m, p, q = plant.n_outputs, plant.n_inputs, plant.n_disturbances
     R = controller.reference_order
@@ -275,6 +293,8 @@ def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window
                 u, cs_new = controller.sim_step(cs, y_meas, rk)
                 x_new = plant_step(x, u, t)
                 xhat = controller.aligned_estimate(cs, cs_new)
+            if materialize:
+                x_new = _stored(x_new, t)
             ok = (tree_ok(x_new, bound) & tree_ok(plant.output(x_new), bound)
                   & tree_ok((cs_new, u)))
             return y_meas, u, x_new, cs_new, xhat, ok
