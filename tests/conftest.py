@@ -28,8 +28,9 @@ os.environ["JADRC_CACHE_DIR"] = TEST_XLA_CACHE
 compilation_cache()  # as the command line sets it up (its threshold too)
 
 # The tests that took 17 s or more in a 2-worker run (CI, 2 cores), slowest first.  They are
-# collected first, so that pytest-xdist hands them out at the start and the short tests fill
-# the end of the run (longest-first scheduling); the order changes nothing else.
+# collected first.  pytest-xdist hands out whole files (--dist loadfile, pyproject.toml) in the
+# order their first test appears, so the files holding these tests start first and the short
+# files fill the end of the run (longest-first scheduling); the order changes nothing else.
 HEAVY = [
     "test_notebooks.py::test_notebook_executes",
     "test_scenarios.py::test_autotune_and_simulate_write_each_scenario",
