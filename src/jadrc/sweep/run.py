@@ -110,9 +110,11 @@ def _keys(spec, cfg, index):
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(index)
 
 
-#: the fewest variations per device when the device count is automatic (measured on the fast
-#: path: 1681 variations run 12 % faster on one device than split over two)
-MIN_PER_DEVICE = 2048
+#: the fewest variations per device when the device count is automatic.  Measured on the fast
+#: path with its stored plant state, 2 cores, eq. 3.7, best of 3 in two rounds: two devices
+#: against one 1.11x at 256 variations, 1.37x at 512, 1.31x at 1024, 1.24x on the shipped
+#: 1681-variation spec (before that change one device was 12 % faster at 1681)
+MIN_PER_DEVICE = 128
 
 #: the automatic chunk per device is a multiple of this: XLA's CPU loops over a batch vectorize
 #: only then (measured: 1681 variations per step 3.6x slower than 1688 on the fast path)
