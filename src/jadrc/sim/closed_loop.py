@@ -157,12 +157,12 @@ def simulate(plant: AbstractPlant, controller: AbstractController, *, t_final: f
 def _stored(tree, t):
     """``tree``'s floating leaves divided by a 1.0 that XLA cannot fold (computed from the
     step's time ``t``): the same values bit for bit (``x / 1 == x`` in IEEE arithmetic, inf and
-    NaN included; subnormals flush to zero, as in every arithmetic op of XLA's CPU code, and
-    the state comes out of the plant's arithmetic anyway), but a division is an op that XLA's
-    CPU fusion will not duplicate.  Without it
-    every carried value that reads the new plant state (each state component, the divergence
-    flag, its time) is a loop fusion that recomputes the whole plant step (an RK4 each); with
-    it the plant step is computed once and stored."""
+    NaN included; subnormals flush to zero, as in every arithmetic op of XLA's CPU code), but a
+    division is an op that XLA's CPU fusion never duplicates.  Without it every carried value
+    that reads the new plant state (each state component, the divergence flag, its time) is a
+    loop fusion that recomputes the whole plant step (an RK4 each); with it the plant step is
+    computed once and stored.  Used by the sweeps' structure-of-arrays path only: on the
+    vmapped general loop (the default objective, 8-16 lanes) it measured no faster."""
     one = 1.0 + 0.0 * t
     return jax.tree.map(
         lambda a: a / one.astype(a.dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree)

@@ -31,9 +31,6 @@ from .variations import apply_variation
 
 __all__ = ["fast_batch_fn", "variation_outputs", "REQUIRED_METRICS"]
 
-#: store the plant's new state once per step (:func:`jadrc.sim.closed_loop._stored`)
-MATERIALIZE = True
-
 #: the metrics every sweep computes (the unstable and settled flags need them)
 REQUIRED_METRICS = ("final_error", "settling_time")
 
@@ -74,8 +71,7 @@ def _loop_parts(spec, cfg, names):
                           _as_signal("disturbance", p["disturbance"]), p["noise"], key, x0,
                           tuple(jnp.asarray(v, dtype) for v in win), jnp.asarray(band, dtype),
                           dt=dt, steps=steps, substeps=substeps, save="metrics",
-                          bound=float(bound), noise_twin=twin,
-                          materialize=MATERIALIZE)
+                          bound=float(bound), noise_twin=twin, materialize=True)
 
     return loop_of, steps
 
