@@ -315,9 +315,38 @@ def test_lbfgs_step_compiles_once():
     p = Problem(parse_spec(data))
     z, state = p.project(p.z0), None
     for _ in range(3):
-        J, _, _, z, state, _ = p.lbfgs_step(z, state)
+        J, _, _, z, state, _, _ = p.lbfgs_step(z, state)
         z = p.project(z)
         assert np.isfinite(J)
+    assert p._lbfgs[1]._cache_size() == 1
+
+
+def test_lbfgs_step_simulates_each_point_once_and_caps_a_stalled_search(monkeypatch):
+    """The search's accepted trial is the next iteration's start: simulated once, with the
+    values a fresh evaluation gives; a stalled iteration's search stops at
+    LBFGS_STALLED_TRIALS points (one compilation for both lengths)."""
+    from jadrc.tune import objective
+    from jadrc.tune.objective import LBFGS_STALLED_TRIALS
+
+    data = _short_default()
+    data["scenario"]["t_final"] = 0.5
+    data["tune"]["cost"]["noise_keys"] = 1
+    p = Problem(parse_spec(data))
+    z, state = p.project(p.z0), None
+    J, _, g, z_new, state, n_ls, n_sim = p.lbfgs_step(z, state)
+    assert n_sim == 1 + n_ls  # nothing remembered yet: the start and every trial
+    z2 = p.project(z_new)
+    J2, s2, g2, _, _, n_ls2, n_sim2 = p.lbfgs_step(z2, state)
+    assert n_sim2 == n_ls2  # the start was the accepted trial: not simulated again
+    Jf, sf, gf = p.value_and_grad(z2)  # a fresh evaluation of the same point
+    assert J2 == Jf and s2 == sf and np.array_equal(g2, gf)
+    assert J == p.value_and_grad(z)[0]
+    # from the same start as a stall (any cost is at or above -inf) the search gets the short
+    # cap: here one trial point (the uncapped search above needed more)
+    assert n_ls >= 2 and LBFGS_STALLED_TRIALS >= 2
+    monkeypatch.setattr(objective, "LBFGS_STALLED_TRIALS", 1)
+    _, _, _, _, _, n_ls3, n_sim3 = p.lbfgs_step(z, None, stall_at=-np.inf)
+    assert n_ls3 == 1 and n_sim3 <= 2
     assert p._lbfgs[1]._cache_size() == 1
 
 
@@ -329,6 +358,7 @@ def test_lbfgs_stops_after_a_line_search_that_found_no_decrease():
     from types import SimpleNamespace
 
     from jadrc.tune.objective import LBFGS_LINESEARCH_STEPS as MAX
+    from jadrc.tune.objective import LBFGS_STALLED_TRIALS as STALLED
     from jadrc.tune.optimize import run_lbfgs
 
     class Fake:
@@ -336,12 +366,14 @@ def test_lbfgs_stops_after_a_line_search_that_found_no_decrease():
 
         def __init__(self, costs, searches):
             self.costs, self.searches, self.calls = costs, searches, 0
+            self.stalled = []
             self.cfg = SimpleNamespace(iterations=len(searches), min_delta=1e-4, patience=10)
 
-        def lbfgs_step(self, z, state):
+        def lbfgs_step(self, z, state, stall_at):
             J, n_ls = self.costs[self.calls], self.searches[self.calls]
             self.calls += 1
-            return J, {}, np.zeros(1), z - 0.1, state, n_ls
+            self.stalled.append(not J < stall_at)
+            return J, {}, np.zeros(1), z - 0.1, state, n_ls, 1 + n_ls
 
         def project(self, z):
             return z
@@ -354,6 +386,13 @@ def test_lbfgs_stops_after_a_line_search_that_found_no_decrease():
     p = Fake([1.0, 0.5, 0.49999, 0.49998, 0.49997], [1, 3, MAX, 1, 1])
     assert run(p) == 2 * (2 + 4 + 1 + MAX)
     assert p.calls == 3  # the failed search at the noise floor ends the run
+    assert p.stalled == [False, False, True]  # the threshold the problem caps the search at
+    p = Fake([1.0, 0.5, 0.49999, 0.49998, 0.49997], [1, 3, STALLED, 1, 1])
+    run(p)
+    assert p.calls == 3  # a stalled iteration's search is exhausted at STALLED points
+    p = Fake([1.0, 0.5, 0.49999, 0.49998, 0.49997], [1, 3, STALLED - 1, 1, 1])
+    run(p)
+    assert p.calls == 5  # one that succeeded within them does not stop the run
     p = Fake([1.0, 0.5, 0.4, 0.3, 0.2], [1, MAX, MAX, 1, 1])
     run(p)
     assert p.calls == 5  # failed searches while the cost falls: it ran all its iterations

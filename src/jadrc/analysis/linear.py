@@ -314,32 +314,29 @@ def loop_from_polynomials(nc, dc, npl, dpl, dt, *, wc, wo, omega=None) -> LoopAn
             omega = omega[omega < np.pi / dt * (1 - 1e-9)]
     omega = _np(omega)
 
-    def at(w):
+    def values(w):
+        """``(a, b, c, d)``: ``nc, dc, npl, dpl`` at ``s = e^(j w dt)`` (or ``j w``)."""
         s = np.exp(1j * w * dt) if dt is not None else 1j * w
-        C = np.polyval(nc, s) / np.polyval(dc, s)
-        P = np.polyval(npl, s) / np.polyval(dpl, s)
-        return P, C
+        return np.polyval(nc, s), np.polyval(dc, s), np.polyval(npl, s), np.polyval(dpl, s)
 
-    def closed(w):
+    def L_of(w, v=None):
+        a, b, c, d = values(w) if v is None else v
+        return (c / d) * (a / b)  # P C
+
+    def closed(w, v=None):
         """``(S, T, C S)`` from the polynomials (no inf / inf where C or P has a pole on the
         grid or overflows): ``S = dc dp / chi``, ``T = nc np / chi``, ``C S = nc dp / chi``."""
-        s = np.exp(1j * w * dt) if dt is not None else 1j * w
-        a, b = np.polyval(nc, s), np.polyval(dc, s)
-        c, d = np.polyval(npl, s), np.polyval(dpl, s)
+        a, b, c, d = values(w) if v is None else v
         chi = b * d + a * c
         return b * d / chi, a * c / chi, a * d / chi
 
-    P, C = at(omega)
-    L = P * C
-    S, T, CS = closed(omega)
+    v = values(omega)  # the grid's polynomials, evaluated once
+    L = L_of(omega, v)
+    S, T, CS = closed(omega, v)
     char = np.polyadd(np.polymul(dpl, dc), np.polymul(npl, nc))
     poles = np.roots(char)
     stable = bool(np.all(np.abs(poles) < 1 - 1e-9)) if dt is not None else bool(
         np.all(poles.real < -1e-12))
-
-    def L_of(w):
-        Pw, Cw = at(w)
-        return Pw * Cw
 
     m = loop_measures(omega, L, L_of, lambda w: closed(w)[0], lambda w: closed(w)[1],
                       lambda w: closed(w)[2], np.abs(S), np.abs(T), np.abs(CS))

@@ -23,7 +23,7 @@ import numpy as np
 import optax
 
 from .config import TuneConfig
-from .objective import LBFGS_LINESEARCH_STEPS
+from .objective import LBFGS_LINESEARCH_STEPS, LBFGS_STALLED_TRIALS
 
 __all__ = ["make_optimizer", "Tracker", "run_first_order", "run_lbfgs", "run_slsqp",
            "runner"]
@@ -124,25 +124,32 @@ def run_first_order(problem, tr, si, z, J, summ, g):
 
 def run_lbfgs(problem, tr, si, z, J, summ, g):
     """L-BFGS from ``z``: each iteration costs one value-and-gradient plus the line search's
-    evaluations; stops after 3 iterations without relative improvement ``min_delta``, or
-    earlier where such an iteration's line search tried all its points without a decrease:
-    the objective's floating-point noise floor, where the next iteration would repeat the
-    failed search.  (A failed search while the cost still falls, e.g. at the kink of a
-    robustness penalty, does not stop the run: the next iteration often gets past it.)"""
+    evaluations (the search's accepted point is the next iteration's start: simulated once);
+    stops after 3 iterations without relative improvement ``min_delta``, or earlier where such
+    an iteration's line search tried all its points without a decrease: the objective's
+    floating-point noise floor, where the next iteration would repeat the failed search.  A
+    stalled iteration's search gets :data:`~jadrc.tune.objective.LBFGS_STALLED_TRIALS` trial
+    points instead of :data:`~jadrc.tune.objective.LBFGS_LINESEARCH_STEPS` (the problem
+    decides from the iteration's cost before the search, see ``Problem.lbfgs_step``).  (A
+    failed search while the cost still falls, e.g. at the kink of a robustness penalty, does
+    not stop the run: the next iteration often gets past it.)"""
     cfg = problem.cfg
     state = None
     loc_best = np.inf
     stall = 0
     for _it in range(cfg.iterations):
-        J, summ, _, z_new, state, n_ls = problem.lbfgs_step(z, state)
-        tr.sims += problem.sims_per_eval * (1 + n_ls)
+        stall_at = loc_best - cfg.min_delta * abs(loc_best) if np.isfinite(loc_best) \
+            else np.inf
+        J, summ, _, z_new, state, n_ls, n_sim = problem.lbfgs_step(z, state, stall_at)
+        tr.sims += problem.sims_per_eval * n_sim
         tr.record(si, z, J, summ)
-        if not np.isfinite(loc_best) or J < loc_best - cfg.min_delta * abs(loc_best):
+        if J < stall_at:
             loc_best, stall = J, 0
         else:
             stall += 1
+        cap = LBFGS_STALLED_TRIALS if stall else LBFGS_LINESEARCH_STEPS
         if (stall >= min(3, cfg.patience) or not np.all(np.isfinite(z_new))
-                or (stall and n_ls >= LBFGS_LINESEARCH_STEPS)):
+                or (stall and n_ls >= cap)):
             break
         z = problem.project(z_new)
 
