@@ -318,15 +318,15 @@ def test_lbfgs_step_compiles_once():
         J, _, _, z, state, _, _ = p.lbfgs_step(z, state)
         z = p.project(z)
         assert np.isfinite(J)
-    assert p._lbfgs[1]._cache_size() == 1
+    assert p._lbfgs.step._cache_size() == 1
 
 
 def test_lbfgs_step_simulates_each_point_once_and_caps_a_stalled_search(monkeypatch):
     """The search's accepted trial is the next iteration's start: simulated once, with the
     values a fresh evaluation gives; a stalled iteration's search stops at
     LBFGS_STALLED_TRIALS points (one compilation for both lengths)."""
-    from jadrc.tune import objective
-    from jadrc.tune.objective import LBFGS_STALLED_TRIALS
+    from jadrc.tune import lbfgs
+    from jadrc.tune.lbfgs import LBFGS_STALLED_TRIALS
 
     data = _short_default()
     data["scenario"]["t_final"] = 0.5
@@ -344,10 +344,10 @@ def test_lbfgs_step_simulates_each_point_once_and_caps_a_stalled_search(monkeypa
     # from the same start as a stall (any cost is at or above -inf) the search gets the short
     # cap: here one trial point (the uncapped search above needed more)
     assert n_ls >= 2 and LBFGS_STALLED_TRIALS >= 2
-    monkeypatch.setattr(objective, "LBFGS_STALLED_TRIALS", 1)
+    monkeypatch.setattr(lbfgs, "LBFGS_STALLED_TRIALS", 1)
     _, _, _, _, _, n_ls3, n_sim3 = p.lbfgs_step(z, None, stall_at=-np.inf)
     assert n_ls3 == 1 and n_sim3 <= 2
-    assert p._lbfgs[1]._cache_size() == 1
+    assert p._lbfgs.step._cache_size() == 1
 
 
 def test_lbfgs_stops_after_a_line_search_that_found_no_decrease():
@@ -357,8 +357,8 @@ def test_lbfgs_stops_after_a_line_search_that_found_no_decrease():
     not stop it."""
     from types import SimpleNamespace
 
-    from jadrc.tune.objective import LBFGS_LINESEARCH_STEPS as MAX
-    from jadrc.tune.objective import LBFGS_STALLED_TRIALS as STALLED
+    from jadrc.tune.lbfgs import LBFGS_LINESEARCH_STEPS as MAX
+    from jadrc.tune.lbfgs import LBFGS_STALLED_TRIALS as STALLED
     from jadrc.tune.optimize import run_lbfgs
 
     class Fake:

@@ -42,13 +42,13 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from .._params import set_params
 from .._sampling import transform
 from ..analysis.linear import noise_to_control_variance
 from ..sim.closed_loop import simulate
 from .config import TuneConfig
+from .lbfgs import LbfgsStep
 
 __all__ = ["Problem", "sample_variations", "summarize_aux"]
 
@@ -65,21 +65,6 @@ def sample_variations(cfg: TuneConfig):
         else:
             vals[name] = transform(d, jax.random.uniform(k, (S,)), None)
     return S, vals
-
-
-#: the most trial points of one L-BFGS line search (optax's default); a search that uses them
-#: all found no decrease: the objective's floating-point noise floor (see run_lbfgs)
-LBFGS_LINESEARCH_STEPS = 20
-#: the most trial points of a line search from a stalled iteration (its cost did not improve on
-#: the run's best by ``min_delta``): such a search that finds no decrease ends the run (see
-#: run_lbfgs), and at the noise floor it would otherwise simulate all 20 trial points for nothing
-LBFGS_STALLED_TRIALS = 5
-
-
-def _lbfgs(max_trials):
-    """optax's L-BFGS with its zoom line search of at most ``max_trials`` trial points."""
-    return optax.lbfgs(linesearch=optax.scale_by_zoom_linesearch(
-        max_linesearch_steps=max_trials, initial_guess_strategy="one"))
 
 
 class Problem:
@@ -230,97 +215,13 @@ class Problem:
         return (J, aux), g
 
     def lbfgs_step(self, z, state, stall_at=math.inf):
-        """One optax L-BFGS iteration (value, gradient and line search), jitted once.
-
-        Returns ``(J, summary, g, z_new, state, n_ls, n_sim)``: the cost, its summary and
-        gradient at ``z``, the next point, the optimizer state, the line search's trial count
-        and the value-and-gradients it simulated (``n_sim <= 1 + n_ls``).
-
-        The step calls the simulation through host callbacks into the problem's own compiled
-        value-and-gradient (``tune.mode``) and value programs, so that the step itself compiles
-        optax's arithmetic only: the closed loop is compiled once per run, not again inside
-        the line search (and its trial gradients are taken in the configured mode too).
-
-        * The last few simulated points are remembered: the search's accepted trial is the
-          next iteration's start, which then costs no second simulation (the same values).
-        * ``stall_at``: the cost at or above which this iteration is a stall for
-          :func:`~jadrc.tune.optimize.run_lbfgs` (it did not improve on the run's best by
-          ``min_delta``).  Decided on the host from the cost at ``z`` before the search starts:
-          a stalled iteration's search gets at most :data:`LBFGS_STALLED_TRIALS` trial points
-          (a search that then finds no decrease ends the run), the others
-          :data:`LBFGS_LINESEARCH_STEPS`.  The cap is a value the first callback returns into
-          the step: one compilation."""
+        """One optax L-BFGS iteration from ``z`` (value, gradient and line search, jitted once):
+        ``(J, summary, g, z_new, state, n_ls, n_sim)``; see :class:`jadrc.tune.lbfgs.LbfgsStep`
+        (``stall_at``: the cost at or above which this iteration is a stall)."""
         if not hasattr(self, "_lbfgs"):
-            step = jax.jit(self._lbfgs_update)
-            self._lbfgs = (_lbfgs(LBFGS_LINESEARCH_STEPS), step)
-            self._vg_memo = {}
-        opt, step = self._lbfgs
-        if state is None:
-            # optax's initial state has weak-typed scalars, the state the step returns has
-            # none: strong types from the start, or the step would compile a second time
-            state = jax.tree.map(lambda a: jnp.asarray(np.asarray(a)), opt.init(jnp.asarray(z)))
-        # the threshold stays on the host (float64: the comparison run_lbfgs makes), read by
-        # the step's first callback
-        self._stall_at, self._n_sim = float(stall_at), 0
-        J, aux, g, z_new, state, n_ls = step(jnp.asarray(z), state)
-        return (float(J), summarize_aux(aux), np.asarray(g), np.asarray(z_new), state,
-                int(n_ls), self._n_sim)
-
-    def _memo_vg(self, zz):
-        """``self._value_and_grad(zz)`` remembered for the last few points (keyed by their
-        bits), counting the simulated ones."""
-        zz = np.asarray(zz)
-        k = (zz.dtype.str, zz.tobytes())
-        if k not in self._vg_memo:
-            if len(self._vg_memo) >= 4:
-                self._vg_memo.pop(next(iter(self._vg_memo)))
-            self._vg_memo[k] = self._value_and_grad(zz)
-            self._n_sim += 1
-        return self._vg_memo[k]
-
-    def _lbfgs_update(self, z, state):
-        shapes = self._grad.eval_shape(z)  # ((J, aux), g), from the jit's own trace
-        if self.robustness is not None:
-            k = len(self.robustness.names)
-            shapes = ((shapes[0][0], {**shapes[0][1],
-                                      "robust_g": jax.ShapeDtypeStruct((k,), z.dtype)}),
-                      shapes[1])
-        cap_shape = jax.ShapeDtypeStruct((), jnp.int32)
-
-        # a callback runs with the device set and its argument on it: as numpy and with no
-        # default device, it finds the programs that calls from the host compiled
-        def host_start(zz):
-            with jax.default_device(None):
-                J, aux, g = self._memo_vg(zz)
-            # the comparison run_lbfgs makes with this cost (float64, on the host)
-            stalled = not float(J) < self._stall_at
-            cap = LBFGS_STALLED_TRIALS if stalled else LBFGS_LINESEARCH_STEPS
-            return ((np.asarray(J, z.dtype), aux), np.asarray(g, z.dtype)), np.int32(cap)
-
-        def host_vg(zz):
-            with jax.default_device(None):
-                J, aux, g = self._memo_vg(zz)
-            return (np.asarray(J, z.dtype), aux), np.asarray(g, z.dtype)
-
-        def host_value(zz):
-            with jax.default_device(None):
-                J = self._values(np.asarray(zz)[None])[0][0]
-            return np.asarray(J, z.dtype)
-
-        @jax.custom_jvp
-        def value_fn(zz):
-            return jax.pure_callback(host_value, shapes[0][0], zz)
-
-        @value_fn.defjvp
-        def _(primals, tangents):
-            (J, _), g = jax.pure_callback(host_vg, shapes, primals[0])
-            return J, jnp.vdot(g, tangents[0])
-
-        ((J, aux), g), cap = jax.pure_callback(host_start, (shapes, cap_shape), z)
-        opt = _lbfgs(cap)  # the same transformation; only the search's length is traced
-        upd, state = opt.update(g, state, z, value=J, grad=g, value_fn=value_fn)
-        n_ls = optax.tree_utils.tree_get(state, "num_linesearch_steps")
-        return J, aux, g, optax.apply_updates(z, upd), state, n_ls
+            self._lbfgs = LbfgsStep(self)
+        J, aux, g, z_new, state, n_ls, n_sim = self._lbfgs(z, state, stall_at)
+        return J, summarize_aux(aux), g, z_new, state, n_ls, n_sim
 
     def _penalized(self, z, J, aux, g=None):
         """Add the ``[tune.robustness]`` exact penalty (host, float64: jadrc.tune.robustness)

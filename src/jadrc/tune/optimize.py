@@ -23,7 +23,7 @@ import numpy as np
 import optax
 
 from .config import TuneConfig
-from .objective import LBFGS_LINESEARCH_STEPS, LBFGS_STALLED_TRIALS
+from .lbfgs import LBFGS_LINESEARCH_STEPS, LBFGS_STALLED_TRIALS
 
 __all__ = ["make_optimizer", "Tracker", "run_first_order", "run_lbfgs", "run_slsqp",
            "runner"]
