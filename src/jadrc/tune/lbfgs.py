@@ -93,17 +93,15 @@ class LbfgsStep:
 
         # a callback runs with the device set and its argument on it: as numpy and with no
         # default device, it finds the programs that calls from the host compiled
-        def host_start(zz):
-            with jax.default_device(None):
-                J, aux, g = self.value_and_grad(zz)
-            stalled = not float(J) < self.stall_at  # as run_lbfgs compares (float64)
-            cap = LBFGS_STALLED_TRIALS if stalled else LBFGS_LINESEARCH_STEPS
-            return ((np.asarray(J, z.dtype), aux), np.asarray(g, z.dtype)), np.int32(cap)
-
         def host_vg(zz):
             with jax.default_device(None):
                 J, aux, g = self.value_and_grad(zz)
             return (np.asarray(J, z.dtype), aux), np.asarray(g, z.dtype)
+
+        def host_start(zz):  # the start's value and gradient, and its search's cap
+            out = host_vg(zz)
+            stalled = not float(out[0][0]) < self.stall_at  # as run_lbfgs compares (float64)
+            return out, np.int32(LBFGS_STALLED_TRIALS if stalled else LBFGS_LINESEARCH_STEPS)
 
         def host_value(zz):
             with jax.default_device(None):

@@ -23,7 +23,7 @@ import numpy as np
 import optax
 
 from .config import TuneConfig
-from .lbfgs import LBFGS_LINESEARCH_STEPS, LBFGS_STALLED_TRIALS
+from .lbfgs import LBFGS_STALLED_TRIALS
 
 __all__ = ["make_optimizer", "Tracker", "run_first_order", "run_lbfgs", "run_slsqp",
            "runner"]
@@ -128,9 +128,9 @@ def run_lbfgs(problem, tr, si, z, J, summ, g):
     stops after 3 iterations without relative improvement ``min_delta``, or earlier where such
     an iteration's line search tried all its points without a decrease: the objective's
     floating-point noise floor, where the next iteration would repeat the failed search.  A
-    stalled iteration's search gets :data:`~jadrc.tune.objective.LBFGS_STALLED_TRIALS` trial
-    points instead of :data:`~jadrc.tune.objective.LBFGS_LINESEARCH_STEPS` (the problem
-    decides from the iteration's cost before the search, see ``Problem.lbfgs_step``).  (A
+    stalled iteration's search gets :data:`~jadrc.tune.lbfgs.LBFGS_STALLED_TRIALS` trial
+    points instead of :data:`~jadrc.tune.lbfgs.LBFGS_LINESEARCH_STEPS` (the step decides from
+    the iteration's cost before the search, see :class:`jadrc.tune.lbfgs.LbfgsStep`).  (A
     failed search while the cost still falls, e.g. at the kink of a robustness penalty, does
     not stop the run: the next iteration often gets past it.)"""
     cfg = problem.cfg
@@ -147,9 +147,9 @@ def run_lbfgs(problem, tr, si, z, J, summ, g):
             loc_best, stall = J, 0
         else:
             stall += 1
-        cap = LBFGS_STALLED_TRIALS if stall else LBFGS_LINESEARCH_STEPS
+        # a stalled iteration's search was capped at LBFGS_STALLED_TRIALS (the same test)
         if (stall >= min(3, cfg.patience) or not np.all(np.isfinite(z_new))
-                or (stall and n_ls >= cap)):
+                or (stall and n_ls >= LBFGS_STALLED_TRIALS)):
             break
         z = problem.project(z_new)
 
