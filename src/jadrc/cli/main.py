@@ -13,6 +13,7 @@ import os
 import sys
 from pathlib import Path
 
+from ..io.interrupt import requested, sigint_remembered
 from ._common import EXIT_BAD_INPUT
 
 
@@ -266,6 +267,17 @@ def main(argv=None) -> int:
     if not getattr(args, "command", None):
         parser.print_help()
         return EXIT_BAD_INPUT
+    # SIGINT raises KeyboardInterrupt and is remembered: one that Python drops (delivered inside a
+    # garbage-collector callback) still stops the command at its next progress update
+    with sigint_remembered():
+        rc = _run(args, argv)
+        if rc == 0 and requested():  # dropped while the last step ran: the outputs are complete
+            print("jadrc: interrupted (after the outputs were complete)", file=sys.stderr)
+            return 130
+        return rc
+
+
+def _run(args, argv) -> int:
     # the command line only: main([...]) called from Python leaves JAX's configuration alone
     try:
         compilation_cache(disabled=args.no_cache or argv is not None)
@@ -280,7 +292,7 @@ def main(argv=None) -> int:
         print("jadrc: interrupted", file=sys.stderr)
         return 130
     except Exception as e:  # an interrupt that a library wrapped (e.g. inside a compilation)
-        if _interrupted(e):
+        if _interrupted(e) or requested():
             print("jadrc: interrupted", file=sys.stderr)
             return 130
         raise

@@ -1,11 +1,14 @@
 """Progress lines on stderr: one bar for every long-running command (tuning iterations, sweep
 chunks).  On a terminal the line is redrawn in place; otherwise a line every ``every`` updates
-and at the end."""
+and at the end.  Every update is also where a dropped Ctrl-C stops the command
+(:func:`jadrc.io.interrupt.check`)."""
 
 from __future__ import annotations
 
 import sys
 import time
+
+from .interrupt import check
 
 
 class Progress:
@@ -24,6 +27,7 @@ class Progress:
         return time.perf_counter() - self.t0
 
     def update(self, done: int, total: int, text: str = "", *, eta: bool = False):
+        check()  # a Ctrl-C that Python dropped (jadrc.io.interrupt) stops here, bar or not
         if not self.enabled:
             return
         frac = min(1.0, done / max(total, 1))
