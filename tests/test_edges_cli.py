@@ -1,5 +1,7 @@
-"""Issue 17 at the command line: every case runs the real command in a subprocess."""
+"""Issue 17 at the command line: every case runs the real command in a subprocess (but the
+dropped Ctrl-C, which needs the signal delivered at a chosen point: in-process)."""
 
+import gc
 import json
 import os
 import signal
@@ -9,6 +11,10 @@ import sys
 import time
 
 import numpy as np
+import pytest
+
+from jadrc.io.interrupt import check, requested, sigint_remembered
+from jadrc.io.progress import Progress
 
 SPEC = """
 [plant]
@@ -117,12 +123,18 @@ def test_autotune_where_every_run_diverges_fails_with_a_hint(tmp_path):
     assert res["final"]["diverged_runs"] == 1
 
 
+def _adam_spec(tmp_path, iterations):
+    """Adam that cannot stop early (patience = the iteration count, any improvement counts)."""
+    return _spec(tmp_path, extra=TUNE.format(iterations=iterations).replace(
+        "[tune.bounds]", f'optimizer = "adam"\npatience = {max(iterations, 200)}\n'
+        'min_delta = 0.0\n[tune.bounds]'))
+
+
 def test_interrupted_autotune_never_overwrites_a_complete_result(tmp_path):
     # Adam that cannot stop early (patience = the iteration count, any improvement counts): the
     # interrupted run is still iterating when the signal comes, however fast the machine (the
     # default L-BFGS may converge within the second the test waits after its first progress line)
-    spec = _spec(tmp_path, extra=TUNE.format(iterations=1).replace(
-        "[tune.bounds]", 'optimizer = "adam"\npatience = 200\nmin_delta = 0.0\n[tune.bounds]'))
+    spec = _adam_spec(tmp_path, iterations=1)
     out = tmp_path / "o"
     first = _cli(["autotune", str(spec), "--out", str(out), "--no-baselines", "--no-figures",
                   "--quiet"], tmp_path)
@@ -164,6 +176,91 @@ def test_interrupted_autotune_never_overwrites_a_complete_result(tmp_path):
     assert side["interrupted"] is True and side["history"]
     assert "inf" not in (out / "report.interrupted.md").read_text()
     assert (out / "responses.interrupted.png").is_file()
+
+
+# -- a Ctrl-C that Python drops (delivered inside a garbage-collector callback, reported as
+# "Exception ignored") still stops the command: the fresh-clone CI once saw an interrupted
+# autotune run all its 200 iterations and exit 0 (jadrc.io.interrupt)
+
+def _dropped_sigint():
+    """SIGINT to this process while a garbage-collector callback runs: the KeyboardInterrupt that
+    the handler raises there never reaches the caller."""
+    fired = []
+
+    def cb(phase, info):
+        if phase == "start" and not fired:
+            fired.append(1)
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(10_000):  # the Python-level handler runs between these bytecodes
+                pass
+
+    gc.callbacks.append(cb)
+    try:
+        gc.collect()
+    finally:
+        gc.callbacks.remove(cb)
+    assert fired
+
+
+@pytest.fixture
+def default_sigint():
+    prev = signal.signal(signal.SIGINT, signal.default_int_handler)  # a test runner may ignore it
+    yield
+    signal.signal(signal.SIGINT, prev)
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_a_dropped_ctrl_c_stops_the_next_progress_update(default_sigint):
+    bar = Progress("x", False)
+    _dropped_sigint()  # Python's own handler: the interrupt is lost (what this module fixes)
+    bar.update(1, 10)
+    with sigint_remembered():
+        assert not requested()
+        bar.update(1, 10)
+        _dropped_sigint()
+        assert requested()
+        with pytest.raises(KeyboardInterrupt):
+            bar.update(2, 10)
+        with pytest.raises(KeyboardInterrupt):  # and every later check: the user asked to stop
+            check()
+        with pytest.raises(KeyboardInterrupt):  # a SIGINT that is not dropped raises at once
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(10_000):
+                pass
+    assert not requested()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    check()  # outside the context nothing is remembered
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a process that ignores SIGINT keeps ignoring it
+    with sigint_remembered():
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_autotune_stops_at_the_first_iteration_after_a_dropped_ctrl_c(tmp_path, monkeypatch,
+                                                                      default_sigint):
+    from jadrc.cli import main
+    from jadrc.tune import optimize
+
+    record = optimize.Tracker.record
+    calls = []
+
+    def record_after_a_dropped_interrupt(self, *a):
+        calls.append(1)
+        if len(calls) == 1:
+            _dropped_sigint()
+        return record(self, *a)
+
+    monkeypatch.setattr(optimize.Tracker, "record", record_after_a_dropped_interrupt)
+    spec = _adam_spec(tmp_path, iterations=6)
+    out = tmp_path / "o"
+    rc = main(["autotune", str(spec), "--out", str(out), "--no-baselines", "--no-figures",
+                "--quiet"])
+    assert rc == 130
+    assert len(calls) == 1  # the 6 iterations stopped at the first
+    res = json.loads((out / "result.json").read_text())
+    assert res["interrupted"] is True and len(res["history"]) == 1
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
 
 
 STEP = "t,u,y\n" + "".join(
