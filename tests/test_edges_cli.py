@@ -124,7 +124,8 @@ def test_autotune_where_every_run_diverges_fails_with_a_hint(tmp_path):
 
 
 def _adam_spec(tmp_path, iterations):
-    """Adam that cannot stop early (patience = the iteration count, any improvement counts)."""
+    """Adam that cannot stop early (patience at least the iteration count, any improvement
+    counts)."""
     return _spec(tmp_path, extra=TUNE.format(iterations=iterations).replace(
         "[tune.bounds]", f'optimizer = "adam"\npatience = {max(iterations, 200)}\n'
         'min_delta = 0.0\n[tune.bounds]'))
