@@ -231,7 +231,9 @@ def compilation_cache(*, disabled: bool = False):
     and rename), so concurrent runs share it safely; no size cap is set (JAX's LRU eviction is
     off), so delete the directory to reclaim space.  Only programs that took at least
     ``$JADRC_CACHE_MIN_COMPILE_S`` seconds to compile (default 0.5) are kept: the many tiny
-    ones load no faster than they compile."""
+    ones load no faster than they compile.  The tuning objective's traced programs are kept
+    beside them, in ``programs/`` (:mod:`jadrc.io.programs`: a run again skips tracing and
+    lowering them)."""
     if disabled or os.environ.get("JADRC_NO_CACHE", "") not in ("", "0"):
         return None
     path = cache_dir()
@@ -252,6 +254,9 @@ def compilation_cache(*, disabled: bool = False):
     if not 0.0 <= min_s < math.inf:
         raise ValueError(f"JADRC_CACHE_MIN_COMPILE_S must be a number of seconds, got {raw!r}")
     jax.config.update("jax_persistent_cache_min_compile_time_secs", min_s)
+    from ..io import programs
+
+    programs.enable(path / "programs")  # the traced programs too (jadrc.io.programs)
     return path
 
 

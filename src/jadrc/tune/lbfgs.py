@@ -83,7 +83,7 @@ class LbfgsStep:
 
     def _update(self, z, state):
         p = self.problem
-        shapes = p._grad.eval_shape(z)  # ((J, aux), g), from the jit's own trace
+        shapes = p._grad.eval_shape(z)  # ((J, aux), g): the jit's own trace or the kept program
         if p.robustness is not None:
             k = len(p.robustness.names)
             shapes = ((shapes[0][0], {**shapes[0][1],

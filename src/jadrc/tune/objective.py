@@ -46,6 +46,7 @@ import numpy as np
 from .._params import set_params
 from .._sampling import transform
 from ..analysis.linear import noise_to_control_variance
+from ..io.programs import Program
 from ..sim.closed_loop import simulate
 from .config import TuneConfig
 from .lbfgs import LbfgsStep
@@ -119,14 +120,17 @@ class Problem:
             from .robustness import RobustnessConstraints
 
             self.robustness = RobustnessConstraints(self)
-        self._value_batch = jax.jit(jax.vmap(self._objective))
+        # kept across runs where the command line keeps programs (jadrc.io.programs), by the
+        # value of everything they are traced from
+        context = (type(self), spec, cfg, self.names, self.S, self.plants, self.scenarios)
+        self._value_batch = Program(jax.jit(jax.vmap(self._objective)), "value_batch", context)
         #: rows per batched evaluation (one compiled program for every batch size)
         self.block = max(1, cfg.baselines.rule_grid)
         if cfg.mode == "forward":
             self._grad_fn = self._value_and_grad_fwd
         else:
             self._grad_fn = jax.value_and_grad(self._objective, has_aux=True)
-        self._grad = jax.jit(self._grad_fn)
+        self._grad = Program(jax.jit(self._grad_fn), f"value_and_grad_{cfg.mode}", context)
 
     # -- pieces
     def controller(self, theta):

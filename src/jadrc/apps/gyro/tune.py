@@ -45,6 +45,7 @@ from ..._schema import (
     check_table,
     check_value,
 )
+from ...io.programs import Program
 from ...io.progress import Progress
 from ...plants.mems import MEMSGyro
 from ...tune.config import TuneConfig
@@ -226,8 +227,12 @@ class RateProblem:
         self.plants = jax.tree.map(lambda *a: jnp.stack(a), *plants)
         self.noise = None if spec.noise is None else gyro.GyroNoise(**spec.noise)
         self.keys = jax.random.split(jax.random.PRNGKey(spec.seed), len(plants))
-        self._vg = jax.jit(self._value_and_grad_fwd)
-        self._vg_rev = jax.jit(jax.value_and_grad(self._objective, has_aux=True))
+        # kept across runs where the command line keeps programs (jadrc.io.programs)
+        context = (type(self), spec, self.names, self.steps, self.plants, self.noise, self.keys)
+        self._vg = Program(jax.jit(self._value_and_grad_fwd), "rate_value_and_grad_forward",
+                           context)
+        self._vg_rev = Program(jax.jit(jax.value_and_grad(self._objective, has_aux=True)),
+                               "rate_value_and_grad_reverse", context)
         #: the shared minimizer's settings: ``iterations`` evaluations after the start, Adam on
         #: a cosine schedule to 10 %, no clipping, no early stop
         self.cfg = TuneConfig(params=list(self.names), iterations=spec.iterations + 1,

@@ -1,0 +1,169 @@
+"""Traced programs kept across runs (jadrc.io.programs): loaded, not traced, where everything
+they were traced from is the same; traced again where anything differs; never stale."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax import export
+
+from jadrc.config.spec import parse_spec
+from jadrc.io import programs
+from jadrc.io.programs import fingerprint
+from jadrc.tune import Problem
+
+
+@pytest.fixture
+def kept(tmp_path):
+    """Programs kept in a fresh directory for the test (the suite's own setting restored)."""
+    old = programs.enable(tmp_path / "programs")
+    yield tmp_path / "programs"
+    programs.enable(old)
+
+
+def _data(effort_weight=1e-3):
+    """A small loop (an integrator under a discrete order-1 ADRC, 0.5 s): quick to compile."""
+    return {
+        "plant": {"type": "lti", "num": [2.0], "den": [1.0, 0.0]},
+        "controller": {"order": 1, "b0": 2.0, "wc": 3.0, "wo": 15.0, "dt": 0.01},
+        "scenario": {"t_final": 0.5, "reference": {"type": "step", "t0": 0.0}},
+        "tune": {"params": ["wc", "wo"], "bounds": {"wc": [1.0, 30.0], "wo": [3.0, 150.0]},
+                 "cost": {"tracking": "ise", "effort_weight": effort_weight,
+                          "noise_weight": 0.0},
+                 "baselines": {"random_search": False, "nelder_mead": False}},
+    }
+
+
+Z = np.log([3.0, 15.0])
+
+
+def _evaluate(p, z):
+    """Value-and-gradient and the batched values of one and of two points (numpy)."""
+    z = jnp.asarray(z)
+    out = [p._grad(z), p._value_batch(z[None]), p._value_batch(jnp.stack([z, z + 0.1]))]
+    return [np.asarray(a) for a in jax.tree.leaves(out)]
+
+
+@dataclasses.dataclass
+class _Foreign:  # a class whose code the digest does not cover
+    a: float = 1.0
+
+
+def test_fingerprint_is_by_value_and_refuses_what_it_cannot_encode():
+    spec = parse_spec(_data())
+    assert fingerprint(spec) == fingerprint(parse_spec(_data()))  # by value, not identity
+    assert fingerprint(spec) != fingerprint(parse_spec(_data(effort_weight=2e-3)))
+    a = np.arange(6.0)
+    b = a.copy()
+    b[3] = 3.0 + 1e-15  # one element of an array
+    assert fingerprint(a) != fingerprint(b)
+    assert fingerprint(a) != fingerprint(a.reshape(2, 3))
+    assert fingerprint(a) != fingerprint(a.astype(np.float32))
+    weak = jnp.asarray(2.0)
+    assert weak.weak_type and fingerprint(weak) != fingerprint(jnp.asarray(weak, weak.dtype))
+    assert fingerprint(0.0) != fingerprint(-0.0)
+    assert fingerprint(1) != fingerprint(1.0) != fingerprint(True)
+    assert fingerprint({"x": 1, "y": 2}) == fingerprint({"y": 2, "x": 1})
+    assert fingerprint((1, 2)) != fingerprint([1, 2])
+    assert fingerprint(jax.random.PRNGKey(0)) != fingerprint(jax.random.PRNGKey(1))
+    k = 2.0
+    for refused in (lambda x: x, lambda x: k * x, _Foreign(), np.array([None]),
+                    {1: "not a str key"}, [spec, object()]):
+        assert fingerprint(refused) is None, refused
+    loop = []
+    loop.append(loop)
+    assert fingerprint(loop) is None
+
+
+def test_a_kept_program_is_loaded_not_traced_and_gives_the_same_numbers(kept, monkeypatch):
+    z = Z
+    plain = _evaluate(Problem(parse_spec(_data())), z)  # the suite's own setting
+    first = Problem(parse_spec(_data()))
+    got = _evaluate(first, z)
+    files = sorted(kept.iterdir())
+    # the value-and-gradient and the batched objective for each of its two batch sizes
+    assert len(files) == 3 and all(f.suffix == ".jaxexport" for f in files)
+    for a, b in zip(got, plain):
+        np.testing.assert_array_equal(a, b)
+
+    def no_export(*a, **k):
+        raise AssertionError("traced again although the program was kept")
+
+    monkeypatch.setattr(export, "export", no_export)
+    again = Problem(parse_spec(_data()))  # another run of the same spec
+    for a, b in zip(_evaluate(again, z), plain):
+        np.testing.assert_array_equal(a, b)
+    assert sorted(kept.iterdir()) == files
+    # the L-BFGS step reads the output types from the kept program
+    shapes = again._grad.eval_shape(jnp.asarray(z))
+    assert jax.tree.structure(shapes) == jax.tree.structure(again._grad.fn.eval_shape(
+        jnp.asarray(z)))
+
+
+def test_anything_changed_after_parsing_is_traced_again_never_served_stale(kept):
+    z = Z
+    spec = parse_spec(_data())
+    base_p = Problem(spec)
+    base = _evaluate(base_p, z)
+    n = len(list(kept.iterdir()))
+    # the reference of the scenario changed on the parsed spec (its TOML text is the same)
+    sc = spec.scenarios[0]
+    kw = dict(sc.sim_kwargs, reference=dataclasses.replace(sc.sim_kwargs["reference"],
+                                                           amplitude=2.0))
+    louder = dataclasses.replace(spec, scenarios=(dataclasses.replace(sc, sim_kwargs=kw),))
+    assert louder.text == spec.text
+    p = Problem(louder)
+    got = _evaluate(p, z)
+    assert len(list(kept.iterdir())) == 2 * n  # its own programs
+    assert not np.array_equal(got[0], base[0])  # another value
+    for a, b in zip(got, [np.asarray(x) for x in jax.tree.leaves(
+            [p._grad.fn(jnp.asarray(z)), p._value_batch.fn(jnp.asarray(z)[None]),
+             p._value_batch.fn(jnp.stack([jnp.asarray(z), jnp.asarray(z) + 0.1]))])]):
+        np.testing.assert_array_equal(a, b)  # the values of its own trace
+    # float32 instead of float64: other programs again
+    with jax.enable_x64(False):
+        p32 = Problem(parse_spec(_data()))
+        v32 = np.asarray(p32._value_batch(jnp.asarray(z, jnp.float32)[None])[0])
+    assert v32.dtype == np.float32 and len(list(kept.iterdir())) == 2 * n + 1
+    np.testing.assert_allclose(v32, np.asarray(base_p._value_batch(jnp.asarray(z)[None])[0]),
+                               rtol=1e-4)
+
+
+def test_a_corrupt_or_foreign_file_is_replaced(kept):
+    z = Z
+    good = _evaluate(Problem(parse_spec(_data())), z)
+    files = sorted(kept.iterdir())
+    files[0].write_bytes(b"not a program")
+    files[1].write_bytes(files[2].read_bytes())  # a valid program of another call
+    for a, b in zip(_evaluate(Problem(parse_spec(_data())), z), good):
+        np.testing.assert_array_equal(a, b)
+    assert files[0].read_bytes() != b"not a program"
+    assert files[1].read_bytes() != files[2].read_bytes()
+
+
+def test_a_context_it_cannot_encode_is_traced_as_usual(kept):
+    p = Problem(parse_spec(_data()))
+    f = programs.Program(p._grad.fn, "closure", (p.spec, lambda: None))
+    z = jnp.asarray(Z)
+    np.testing.assert_array_equal(np.asarray(f(z)[0][0]), np.asarray(p._grad.fn(z)[0][0]))
+    assert not any(kept.glob("closure-*"))
+    assert f._cache_size() == 1  # the jit's own program
+
+
+def test_the_command_line_keeps_programs_beside_its_compilation_cache(tmp_path, monkeypatch):
+    from jadrc.cli.main import compilation_cache
+
+    old = programs.directory()
+    old_dir = jax.config.jax_compilation_cache_dir
+    monkeypatch.setenv("JADRC_CACHE_DIR", str(tmp_path / "c"))
+    try:
+        assert compilation_cache() == tmp_path / "c"
+        assert programs.directory() == tmp_path / "c" / "programs"
+        programs.enable(None)
+        monkeypatch.setenv("JADRC_NO_CACHE", "1")
+        assert compilation_cache() is None and programs.directory() is None
+    finally:
+        programs.enable(old)
+        jax.config.update("jax_compilation_cache_dir", old_dir)
