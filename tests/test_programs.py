@@ -167,3 +167,32 @@ def test_the_command_line_keeps_programs_beside_its_compilation_cache(tmp_path, 
     finally:
         programs.enable(old)
         jax.config.update("jax_compilation_cache_dir", old_dir)
+
+
+def test_a_sweep_sharded_over_devices_loads_its_programs_per_device_count(kept, monkeypatch):
+    from jadrc import sweep as sw
+    from test_sweep import EQ37, SWEEP, spec_of
+
+    assert jax.local_device_count() >= 2
+    spec = spec_of(EQ37.replace("t_final = 2.0", "t_final = 0.3")
+                   + SWEEP.replace("trajectories = 2", "trajectories = 0"))
+    programs.enable(None)
+    plain = {d: sw.run_sweep(spec, devices=d, chunk=12) for d in (1, 2)}
+    programs.enable(kept)
+    first = {d: sw.run_sweep(spec, devices=d, chunk=12) for d in (1, 2)}
+    files = sorted(kept.iterdir())
+    assert len(files) == 2 and all(f.name.startswith("sweep_chunk_fast-") for f in files)
+
+    def no_export(*a, **k):
+        raise AssertionError("traced again although the program was kept")
+
+    monkeypatch.setattr(export, "export", no_export)
+    again = {d: sw.run_sweep(spec, devices=d, chunk=12) for d in (1, 2)}
+    assert sorted(kept.iterdir()) == files
+    for d in (1, 2):
+        assert again[d].devices == d
+        for r in (first[d], again[d]):
+            for name, v in plain[d].metrics.items():
+                np.testing.assert_array_equal(r.metrics[name], v, err_msg=name)
+            np.testing.assert_array_equal(r.diverged, plain[d].diverged)
+            np.testing.assert_array_equal(r.settled, plain[d].settled)

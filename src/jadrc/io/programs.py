@@ -18,9 +18,12 @@ What the digest covers, and why a stale program cannot be served:
 * the source of the installed jadrc package (every ``.py`` and ``.toml`` file), the versions of
   Python, jax, jaxlib, equinox, optax, diffrax and numpy, the backend and its devices;
 * JAX's whole configuration at the call (``jax_enable_x64`` among it), the program's name and
-  its arguments' shapes, dtypes and weak types.
+  its arguments' shapes, dtypes, weak types and shardings (a program sharded over devices
+  is kept per device count; one of several processes is traced as usual).
 
-A file that cannot be read or does not match the call (other argument types, platform or
+A function whose outputs are not plain containers (dicts, tuples, lists of arrays: a module
+such as a ``SimResult`` is not serializable) or that holds a host callback cannot be exported:
+it is traced as usual.  A file that cannot be read or does not match the call (other argument types, platform or
 device count) is exported again and replaced.  Files are written atomically (temporary file and
 rename), so concurrent runs share the directory; nothing is evicted (delete the directory to
 reclaim space; each program is 40-60 KB).  Without :func:`enable` (the Python API's default),
@@ -184,9 +187,29 @@ def _config() -> str:
                           .encode()).hexdigest()
 
 
+def _sharding(a):
+    """A sharding over several devices of ``a`` (an array or a ShapeDtypeStruct), or None."""
+    from jax.sharding import NamedSharding
+
+    try:
+        s = a.sharding
+    except Exception:  # a tracer, a numpy array
+        s = None
+    return s if isinstance(s, NamedSharding) and s.num_devices > 1 else None
+
+
 def _struct(a):
-    t = jax.typeof(a)
-    return jax.ShapeDtypeStruct(t.shape, t.dtype, weak_type=t.weak_type)
+    t = a if isinstance(a, jax.ShapeDtypeStruct) else jax.typeof(a)
+    s = _sharding(a)
+    return jax.ShapeDtypeStruct(t.shape, t.dtype, weak_type=bool(getattr(t, "weak_type", False)),
+                                **({} if s is None else {"sharding": s}))
+
+
+def _signature(a):
+    t = _struct(a)
+    s = _sharding(t)
+    return (t.shape, str(t.dtype), t.weak_type,
+            None if s is None else (tuple(s.mesh.shape.items()), str(s.spec)))
 
 
 class Program:
@@ -214,8 +237,9 @@ class Program:
             ).hexdigest()
         if self._digest is None:
             return None
-        avals = tuple((a.shape, str(a.dtype), bool(getattr(a, "weak_type", False)))
-                      for a in map(jax.typeof, jax.tree.leaves(args)))
+        if jax.process_count() > 1:  # global arrays of several processes: traced as usual
+            return None
+        avals = tuple(map(_signature, jax.tree.leaves(args)))
         k = (str(d), _config(), str(jax.tree.structure(args)), avals)
         if k not in self._calls:
             self._calls[k] = self._load_or_export(d, hashlib.sha256(repr(k).encode()).hexdigest(),
@@ -226,11 +250,12 @@ class Program:
         from jax import export
 
         path = d / f"{self.name}-{self._digest[:16]}-{key[:32]}.jaxexport"
-        want = [jax.typeof(a) for a in jax.tree.leaves(args)]
+        want = [_struct(a) for a in jax.tree.leaves(args)]
+        n_dev = max([1] + [s.num_devices for s in map(_sharding, want) if s is not None])
         try:
             exp = export.deserialize(bytearray(path.read_bytes()))
             if ([(a.shape, a.dtype) for a in exp.in_avals] != [(a.shape, a.dtype) for a in want]
-                    or exp.nr_devices != 1 or jax.default_backend() not in exp.platforms):
+                    or exp.nr_devices != n_dev or jax.default_backend() not in exp.platforms):
                 raise ValueError("a program for another call")
         except Exception:  # absent, unreadable, another call, flatbuffers missing
             try:  # traced from the argument types alone (a call from inside a trace works)
@@ -251,6 +276,12 @@ class Program:
     def __call__(self, *args):
         got = self._exported(args)
         return self.fn(*args) if got is None else got[1](*args)
+
+    def lower(self, *args):
+        """Ahead-of-time lowering (arrays or ShapeDtypeStructs), of the kept program where
+        there is one."""
+        got = self._exported(args)
+        return (self.fn if got is None else got[1]).lower(*args)
 
     def eval_shape(self, *args):
         """The output's shapes and dtypes (from the kept program where there is one)."""

@@ -33,6 +33,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .._resources import check_fits
+from ..io.programs import Program
 from ..sim.closed_loop import check_steps, simulate
 from .config import METRICS, SweepConfig
 from .fast import REQUIRED_METRICS, fast_batch_fn, sim_options, variation_outputs
@@ -139,7 +140,10 @@ def _chunk_fn(spec, cfg, n_dev, engine=None):
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
     make = fast_batch_fn if engine == "fast" else _batch_fn
-    return jax.jit(make(spec, cfg, cfg.names, metric_names(spec, cfg))), shard
+    metrics = metric_names(spec, cfg)
+    # kept across runs where the command line keeps programs (jadrc.io.programs)
+    return Program(jax.jit(make(spec, cfg, cfg.names, metrics)), f"sweep_chunk_{engine}",
+                   (make, spec, cfg, cfg.names, metrics)), shard
 
 
 def chunk_memory(spec, cfg: SweepConfig, chunk: int, engine=None):
@@ -276,9 +280,7 @@ def run_sweep(spec, cfg: SweepConfig | None = None, *, chunk: int | None = None,
 
     leaves = [np.concatenate(parts) for parts in zip(*(jax.tree.leaves(h) for h in host))] \
         if host else None
-    key = jax.random.PRNGKey(0)
-    out_shapes = jax.eval_shape(fn, jax.ShapeDtypeStruct((chunk, len(names)), dtype),
-                                jax.ShapeDtypeStruct((chunk,) + key.shape, key.dtype))
+    out_shapes = compiled.out_info  # the outputs of one chunk (no second trace)
     treedef = jax.tree.structure(out_shapes)
     if P_ > 1:
         from jax.experimental import multihost_utils
