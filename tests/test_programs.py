@@ -64,6 +64,10 @@ def test_fingerprint_is_by_value_and_refuses_what_it_cannot_encode():
     weak = jnp.asarray(2.0)
     assert weak.weak_type and fingerprint(weak) != fingerprint(jnp.asarray(weak, weak.dtype))
     assert fingerprint(0.0) != fingerprint(-0.0)
+    assert fingerprint(np.float64(1.0)) != fingerprint(1.0)  # strong vs weak in a trace
+    extra = dataclasses.replace(spec)
+    object.__setattr__(extra, "_set_later", 1.0)  # an attribute beside the fields
+    assert fingerprint(extra) != fingerprint(spec)
     assert fingerprint(1) != fingerprint(1.0) != fingerprint(True)
     assert fingerprint({"x": 1, "y": 2}) == fingerprint({"y": 2, "x": 1})
     assert fingerprint((1, 2)) != fingerprint([1, 2])
@@ -145,7 +149,7 @@ def test_a_corrupt_or_foreign_file_is_replaced(kept):
 
 def test_a_context_it_cannot_encode_is_traced_as_usual(kept):
     p = Problem(parse_spec(_data()))
-    f = programs.Program(p._grad.fn, "closure", (p.spec, lambda: None))
+    f = programs.Program(p._grad.fn, "closure", lambda: (p.spec, lambda: None))
     z = jnp.asarray(Z)
     np.testing.assert_array_equal(np.asarray(f(z)[0][0]), np.asarray(p._grad.fn(z)[0][0]))
     assert not any(kept.glob("closure-*"))
@@ -170,8 +174,9 @@ def test_the_command_line_keeps_programs_beside_its_compilation_cache(tmp_path, 
 
 
 def test_a_sweep_sharded_over_devices_loads_its_programs_per_device_count(kept, monkeypatch):
-    from jadrc import sweep as sw
     from test_sweep import EQ37, SWEEP, spec_of
+
+    from jadrc import sweep as sw
 
     assert jax.local_device_count() >= 2
     spec = spec_of(EQ37.replace("t_final = 2.0", "t_final = 0.3")
@@ -196,3 +201,16 @@ def test_a_sweep_sharded_over_devices_loads_its_programs_per_device_count(kept, 
                 np.testing.assert_array_equal(r.metrics[name], v, err_msg=name)
             np.testing.assert_array_equal(r.diverged, plain[d].diverged)
             np.testing.assert_array_equal(r.settled, plain[d].settled)
+
+
+def test_the_context_is_read_at_the_first_call(kept, monkeypatch):
+    state = {"scale": np.asarray(2.0)}
+    f = jax.jit(lambda x: x * state["scale"])
+    a = programs.Program(f, "scaled", lambda: state["scale"])
+    state["scale"] = np.asarray(3.0)  # changed before the first call (the trace sees 3)
+    np.testing.assert_array_equal(np.asarray(a(jnp.ones(2))), [3.0, 3.0])
+    monkeypatch.setattr(export, "export", lambda *a, **k: (_ for _ in ()).throw(
+        AssertionError("traced again")))
+    b = programs.Program(jax.jit(lambda x: x * state["scale"]), "scaled", lambda: state["scale"])
+    np.testing.assert_array_equal(np.asarray(b(jnp.ones(2))), [3.0, 3.0])  # loaded: same key
+    assert len(list(kept.iterdir())) == 1

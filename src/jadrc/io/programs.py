@@ -23,11 +23,11 @@ What the digest covers, and why a stale program cannot be served:
 
 A function whose outputs are not plain containers (dicts, tuples, lists of arrays: a module
 such as a ``SimResult`` is not serializable) or that holds a host callback cannot be exported:
-it is traced as usual.  A file that cannot be read or does not match the call (other argument types, platform or
-device count) is exported again and replaced.  Files are written atomically (temporary file and
-rename), so concurrent runs share the directory; nothing is evicted (delete the directory to
-reclaim space; each program is 40-60 KB).  Without :func:`enable` (the Python API's default),
-a :class:`Program` is its jitted function.
+it is traced as usual. A file that cannot be read or does not match the call (other argument
+types, platform or device count) is exported again and replaced. Files are written atomically
+(temporary file and rename), so concurrent runs share the directory; nothing is evicted (delete
+the directory to reclaim space; each program is 40-60 KB). Without :func:`enable` (the Python
+API's default), a :class:`Program` is its jitted function.
 """
 
 from __future__ import annotations
@@ -97,7 +97,13 @@ def _name(obj) -> str:
 
 def _feed(h, obj, seen: set) -> None:
     u = h.update
-    if obj is None or isinstance(obj, (bool, int, str, bytes)):
+    if isinstance(obj, (np.ndarray, np.generic)):  # before float: np.float64 is a float
+        a = np.asarray(obj)
+        if a.dtype.hasobject:
+            raise _Refused(obj)
+        u(f"np:{type(obj).__name__}:{a.dtype.str}:{a.shape};".encode())
+        u(np.ascontiguousarray(a).tobytes())
+    elif obj is None or isinstance(obj, (bool, int, str, bytes)):
         u(f"{type(obj).__name__}:{obj!r};".encode())
     elif isinstance(obj, float):
         u(f"float:{obj.hex()};".encode())
@@ -117,12 +123,6 @@ def _feed(h, obj, seen: set) -> None:
         a = np.asarray(obj)
         u(f"jax:{impl}:{a.dtype.str}:{a.shape}:{obj.weak_type};".encode())
         u(np.ascontiguousarray(a).tobytes())
-    elif isinstance(obj, (np.ndarray, np.generic)):
-        a = np.asarray(obj)
-        if a.dtype.hasobject:
-            raise _Refused(obj)
-        u(f"np:{type(obj).__name__}:{a.dtype.str}:{a.shape};".encode())
-        u(np.ascontiguousarray(a).tobytes())
     elif isinstance(obj, (types.FunctionType, types.BuiltinFunctionType, type)):
         if getattr(obj, "__closure__", None):
             raise _Refused(obj)
@@ -133,9 +133,13 @@ def _feed(h, obj, seen: set) -> None:
         seen = seen | {id(obj)}
         if dataclasses.is_dataclass(obj):
             u(f"dc:{_name(type(obj))}{{".encode())
-            for f in dataclasses.fields(obj):
-                u(f"{f.name}=".encode())
-                _feed(h, getattr(obj, f.name), seen)
+            names = [f.name for f in dataclasses.fields(obj)]
+            # and any attribute set beside the fields (dunder names are the class's own)
+            names += sorted(k for k in getattr(obj, "__dict__", {})
+                            if k not in names and not k.startswith("__"))
+            for n in names:
+                u(f"{n}=".encode())
+                _feed(h, getattr(obj, n), seen)
             u(b"}")
         elif isinstance(obj, (tuple, list)):
             kind = _name(type(obj)) if type(obj) not in (tuple, list) else type(obj).__name__
@@ -213,10 +217,11 @@ def _signature(a):
 
 
 class Program:
-    """``fn`` (a jitted function of arrays, closing over ``context``) kept across runs where
-    the cache is on (see the module); otherwise ``fn`` itself.  ``name`` tells the programs of
-    one context apart.  The jitted function's own methods (``lower``, ``trace``, ...) pass
-    through to ``fn``."""
+    """``fn`` (a jitted function of arrays) kept across runs where the cache is on (see the
+    module); otherwise ``fn`` itself.  ``context()`` returns every object ``fn`` closes over;
+    it is read at the first call, when ``fn`` is traced too (a jit's trace also sees the
+    values of its first call).  ``name`` tells the programs of one context apart.  The jitted
+    function's own methods (``trace``, ``_cache_size``, ...) pass through to ``fn``."""
 
     def __init__(self, fn, name: str, context):
         self.fn, self.name, self.context = fn, name, context
@@ -231,7 +236,7 @@ class Program:
         if d is None:
             return None
         if self._digest is False:
-            ctx = fingerprint(self.context)
+            ctx = fingerprint(self.context())
             self._digest = None if ctx is None else hashlib.sha256(
                 f"{environment()}:{type(self).__qualname__}:{self.name}:{ctx}".encode()
             ).hexdigest()

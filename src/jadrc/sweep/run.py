@@ -143,7 +143,7 @@ def _chunk_fn(spec, cfg, n_dev, engine=None):
     metrics = metric_names(spec, cfg)
     # kept across runs where the command line keeps programs (jadrc.io.programs)
     return Program(jax.jit(make(spec, cfg, cfg.names, metrics)), f"sweep_chunk_{engine}",
-                   (make, spec, cfg, cfg.names, metrics)), shard
+                   lambda: (make, spec, cfg, cfg.names, metrics)), shard
 
 
 def chunk_memory(spec, cfg: SweepConfig, chunk: int, engine=None):

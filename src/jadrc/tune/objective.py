@@ -122,7 +122,10 @@ class Problem:
             self.robustness = RobustnessConstraints(self)
         # kept across runs where the command line keeps programs (jadrc.io.programs), by the
         # value of everything they are traced from: every attribute _objective reads is here
-        context = (type(self), spec, cfg, self.names, self.S, self.plants, self.scenarios)
+        def context():
+            return (type(self), self.spec, self.cfg, self.names, self.S, self.plants,
+                    self.scenarios)
+
         self._value_batch = Program(jax.jit(jax.vmap(self._objective)), "value_batch", context)
         #: rows per batched evaluation (one compiled program for every batch size)
         self.block = max(1, cfg.baselines.rule_grid)

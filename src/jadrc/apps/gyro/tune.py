@@ -228,7 +228,10 @@ class RateProblem:
         self.noise = None if spec.noise is None else gyro.GyroNoise(**spec.noise)
         self.keys = jax.random.split(jax.random.PRNGKey(spec.seed), len(plants))
         # kept across runs where the command line keeps programs (jadrc.io.programs)
-        context = (type(self), spec, self.names, self.steps, self.plants, self.noise, self.keys)
+        def context():
+            return (type(self), self.spec, self.names, self.steps, self.plants, self.noise,
+                    self.keys)
+
         self._vg = Program(jax.jit(self._value_and_grad_fwd), "rate_value_and_grad_forward",
                            context)
         self._vg_rev = Program(jax.jit(jax.value_and_grad(self._objective, has_aux=True)),
