@@ -1,6 +1,7 @@
 """Traced programs kept across runs (jadrc.io.programs): loaded, not traced, where everything
 they were traced from is the same; traced again where anything differs; never stale."""
 
+import copy
 import dataclasses
 
 import jax
@@ -154,6 +155,8 @@ def test_a_context_it_cannot_encode_is_traced_as_usual(kept):
     np.testing.assert_array_equal(np.asarray(f(z)[0][0]), np.asarray(p._grad.fn(z)[0][0]))
     assert not any(kept.glob("closure-*"))
     assert f._cache_size() == 1  # the jit's own program
+    g = copy.copy(f)  # a copy is the same program (its attribute lookups do not recurse)
+    assert g.fn is f.fn and g.name == "closure"
 
 
 def test_the_command_line_keeps_programs_beside_its_compilation_cache(tmp_path, monkeypatch):

@@ -228,7 +228,9 @@ class Program:
         self._digest = False  # not computed yet
         self._calls = {}  # (dir, config, argument types) -> (exported, jitted call)
 
-    def __getattr__(self, attr):
+    def __getattr__(self, attr):  # only for attributes the Program lacks
+        if attr.startswith("__") or attr in ("fn", "name", "context", "_digest", "_calls"):
+            raise AttributeError(attr)  # (copy and pickle look these up before __init__)
         return getattr(self.fn, attr)
 
     def _exported(self, args):
