@@ -231,9 +231,9 @@ def compilation_cache(*, disabled: bool = False):
     and rename), so concurrent runs share it safely; no size cap is set (JAX's LRU eviction is
     off), so delete the directory to reclaim space.  Only programs that took at least
     ``$JADRC_CACHE_MIN_COMPILE_S`` seconds to compile (default 0.5) are kept: the many tiny
-    ones load no faster than they compile.  The tuning objective's traced programs are kept
-    beside them, in ``programs/`` (:mod:`jadrc.io.programs`: a run again skips tracing and
-    lowering them)."""
+    ones load no faster than they compile.  The traced programs of the tuning objective, the
+    gyro rate tuner and the sweep's chunks are kept beside them, in ``programs/``
+    (:mod:`jadrc.io.programs`: a run again skips tracing and lowering them)."""
     if disabled or os.environ.get("JADRC_NO_CACHE", "") not in ("", "0"):
         return None
     path = cache_dir()

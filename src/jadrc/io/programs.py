@@ -26,7 +26,7 @@ such as a ``SimResult`` is not serializable) or that holds a host callback canno
 it is traced as usual. A file that cannot be read or does not match the call (other argument
 types, platform or device count) is exported again and replaced. Files are written atomically
 (temporary file and rename), so concurrent runs share the directory; nothing is evicted (delete
-the directory to reclaim space; each program is 40-60 KB). Without :func:`enable` (the Python
+the directory to reclaim space; each program is 20-60 KB). Without :func:`enable` (the Python
 API's default), a :class:`Program` is its jitted function.
 """
 
