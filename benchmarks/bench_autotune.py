@@ -89,7 +89,7 @@ def child(out):
     spec = load_spec()
     res = autotune(spec)
     t1 = time.perf_counter()
-    write_tuning(out, spec, res, Problem(spec))  # as `jadrc autotune` does
+    write_tuning(out, spec, res, res.problem)  # as `jadrc autotune` does
     t_out = time.perf_counter() - t1
     print(json.dumps({"import_s": t_import, **getattr(res, "timings", {}), "outputs_s": t_out,
                       "compile_s": COMPILE[0], "wall_s": time.perf_counter() - T0,

@@ -59,7 +59,7 @@ def _flat(v):
 
 def run(args) -> int:
     from ..config.spec import load_spec
-    from ..tune import Problem, autotune
+    from ..tune import autotune
     from ..tune.config import TUNE_KEYS
     from ..tune.outputs import write_tuning
 
@@ -86,7 +86,7 @@ def run(args) -> int:
               f"({spec.tune.optimizer}, {spec.tune.iterations} iterations); Ctrl-C stops and "
               "keeps the best so far", file=sys.stderr, flush=True)
     res = autotune(spec, progress=not args.quiet, baselines=not args.no_baselines)
-    problem = Problem(spec)
+    problem = res.problem  # the tuned problem (built once: 0.7-1.6 s warm)
     tag = _tag(args, out, res.interrupted)
     write_tuning(out.path, spec, res, problem, figures=not args.no_figures, tag=tag)
     if not tag:

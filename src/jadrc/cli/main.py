@@ -229,11 +229,12 @@ def compilation_cache(*, disabled: bool = False):
     ``--no-cache`` or ``JADRC_NO_CACHE=1``; a cache directory that cannot be created is
     skipped silently (the run is only slower).  JAX writes entries atomically (temporary file
     and rename), so concurrent runs share it safely; no size cap is set (JAX's LRU eviction is
-    off), so delete the directory to reclaim space.  Only programs that took at least
-    ``$JADRC_CACHE_MIN_COMPILE_S`` seconds to compile (default 0.5) are kept: the many tiny
-    ones load no faster than they compile.  The traced programs of the tuning objective, the
-    gyro rate tuner and the sweep's chunks are kept beside them, in ``programs/``
-    (:mod:`jadrc.io.programs`: a run again skips tracing and lowering them)."""
+    off), so delete the directory to reclaim space.  Every compiled program is kept by default
+    (``$JADRC_CACHE_MIN_COMPILE_S``, the least compile time in seconds that JAX keeps, is 0):
+    a warm ``jadrc autotune`` still compiled about 50 small programs (1.5-2 s in all) at JAX's
+    threshold of 0.5 s, and loads them in milliseconds.  The traced programs of the tuning
+    objective, the gyro rate tuner and the sweep's chunks are kept beside them, in
+    ``programs/`` (:mod:`jadrc.io.programs`: a run again skips tracing and lowering them)."""
     if disabled or os.environ.get("JADRC_NO_CACHE", "") not in ("", "0"):
         return None
     path = cache_dir()
@@ -248,7 +249,7 @@ def compilation_cache(*, disabled: bool = False):
     jax.config.update("jax_compilation_cache_dir", str(path))
     raw = os.environ.get("JADRC_CACHE_MIN_COMPILE_S", "")
     try:
-        min_s = float(raw) if raw else 0.5
+        min_s = float(raw) if raw else 0.0
     except ValueError:
         min_s = math.nan
     if not 0.0 <= min_s < math.inf:

@@ -102,6 +102,6 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
                       wall_s=time.perf_counter() - t_start, interrupted=interrupted,
                       starts=start_info, evaluated=tr.evaluated, mode=cfg.mode,
                       references=refs, references_skipped=skipped,
-                      reference_problem=pid_problem, timings=timings)
+                      reference_problem=pid_problem, problem=problem, timings=timings)
 
 

@@ -230,15 +230,22 @@ class Problem:
         J, aux, g, z_new, state, n_ls, n_sim = self._lbfgs(z, state, stall_at)
         return J, summarize_aux(aux), g, z_new, state, n_ls, n_sim
 
-    def _penalized(self, z, J, aux, g=None):
-        """Add the ``[tune.robustness]`` exact penalty (host, float64: jadrc.tune.robustness)
-        to the simulated ``J`` (and its gradient ``g``) at the point ``z``; ``aux`` gains the
+    def _penalty(self, z, grad=False):
+        """The ``[tune.robustness]`` exact penalty at ``z``: ``(penalty, violations, gradient
+        or None)`` (host, float64: jadrc.tune.robustness), None without constraints.  It
+        depends on ``z`` alone, so the callers compute it while the simulation of the same
+        point runs (JAX dispatches asynchronously)."""
+        rc = self.robustness
+        return None if rc is None else rc.penalty(np.asarray(z, dtype=np.float64), grad=grad)
+
+    def _penalized(self, z, J, aux, g=None, penalty=None):
+        """Add the exact penalty (``penalty``, from :meth:`_penalty`, or computed here) to the
+        simulated ``J`` (and its gradient ``g``) at the point ``z``; ``aux`` gains the
         violations ``robust_g``.  Outside the compiled programs, which hold no host callback
         and so can be kept by JAX's persistent compilation cache."""
-        rc = self.robustness
-        if rc is None:
+        if self.robustness is None:
             return J, aux, g
-        pen, viol, dpen = rc.penalty(np.asarray(z, dtype=np.float64), grad=g is not None)
+        pen, viol, dpen = penalty if penalty is not None else self._penalty(z, g is not None)
         J = np.asarray(J) + np.asarray(pen, np.asarray(J).dtype)
         aux = dict(aux, robust_g=viol.astype(np.asarray(J).dtype))
         if g is not None:
@@ -248,17 +255,21 @@ class Problem:
     def _values(self, Z, n=None):
         """``(J, aux)`` of the first ``n`` rows (default all) of ``Z`` (one block) as numpy,
         penalty included (padding rows past ``n`` are simulated but not analysed)."""
-        J, aux = jax.tree.map(lambda a: np.asarray(a)[:n], self._value_batch(jnp.asarray(Z)))
+        out = self._value_batch(jnp.asarray(Z))  # dispatched: it runs during the analysis
         if self.robustness is None:
-            return J, aux
-        rows = [self._penalized(z, J[i], jax.tree.map(lambda a, i=i: a[i], aux))
-                for i, z in enumerate(np.asarray(Z)[:n])]
+            return jax.tree.map(lambda a: np.asarray(a)[:n], out)
+        pens = [self._penalty(z) for z in np.asarray(Z)[:n]]
+        J, aux = jax.tree.map(lambda a: np.asarray(a)[:n], out)
+        rows = [self._penalized(z, J[i], jax.tree.map(lambda a, i=i: a[i], aux),
+                                penalty=pens[i]) for i, z in enumerate(np.asarray(Z)[:n])]
         return (np.stack([r[0] for r in rows]),
                 jax.tree.map(lambda *a: np.stack(a), *[r[1] for r in rows]))
 
     def _value_and_grad(self, z):
-        (J, aux), g = jax.tree.map(np.asarray, self._grad(jnp.asarray(z)))
-        return self._penalized(z, J, aux, g)
+        out = self._grad(jnp.asarray(z))  # dispatched: it runs during the analysis
+        pen = self._penalty(z, grad=True)
+        (J, aux), g = jax.tree.map(np.asarray, out)
+        return self._penalized(z, J, aux, g, penalty=pen)
 
     # -- public
     def project(self, z):

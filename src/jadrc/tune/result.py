@@ -28,6 +28,9 @@ class TuneResult:
     references: dict = field(default_factory=dict)
     references_skipped: dict = field(default_factory=dict)
     reference_problem: object = field(default=None, repr=False)
+    #: the :class:`~jadrc.tune.Problem` that was tuned (to simulate and analyse its points
+    #: again, e.g. for the outputs, without building it twice; not serialized)
+    problem: object = field(default=None, repr=False)
     #: wall time of each phase, s: gradient_s (problem, compilation and the gradient run),
     #: baselines_s, pid_references_s, robustness_s (the exact analysis of every point)
     timings: dict = field(default_factory=dict)
