@@ -106,7 +106,12 @@ def freeze(keep, new, old, limit):
 
     def one(a, b):
         if jnp.issubdtype(a.dtype, jnp.floating):
-            a = jnp.clip(jnp.nan_to_num(a), -limit, limit)
+            if isinstance(limit, (int, float)) and limit < float(jnp.finfo(a.dtype).max):
+                # the same values as nan_to_num then clip (the clip takes +-inf to +-limit),
+                # with one select instead of three per element
+                a = jnp.clip(jnp.where(jnp.isnan(a), jnp.zeros((), a.dtype), a), -limit, limit)
+            else:
+                a = jnp.clip(jnp.nan_to_num(a), -limit, limit)
         return jnp.where(keep, a, b)
 
     return jax.tree.map(one, new, old)

@@ -299,7 +299,10 @@ def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window
                   & tree_ok((cs_new, u)))
             return y_meas, u, x_new, cs_new, xhat, ok
 
-        x, cs, twin, acc, diverged, t_div = carry
+        # the divergence time is the divergence flag too (NaN: not diverged): one carried value
+        # and one test per step instead of two (each a loop fusion that redoes the test)
+        x, cs, twin, acc, t_div = carry
+        diverged = ~jnp.isnan(t_div)
         t = k.astype(dtype) * dt
         valid = k < steps
         y_true = plant.output(x)
@@ -330,7 +333,6 @@ def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window
         newly = active & ~ok
         x_next = freeze(active, x_new, x, bound)
         cs_next = freeze(active, cs_new, cs, big)
-        diverged_next = diverged | newly
         t_div_next = jnp.where(newly, t, t_div)
         saturated = (u >= umax) | (u <= umin)
         acc = _metrics.update_acc(acc, t=t, dt=dt, y=y_true, r=rk[:, 0], u=u,
@@ -350,15 +352,16 @@ def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window
             ext = controller.true_extended_state(ydn, u)
             out = dict(t=t, y=y_true, y_meas=y_meas, u=u, r=rk[:, 0], x=x, xhat=xhat, f=f,
                        ext=ext, w=wk)
-        return (x_next, cs_next, twin, acc, diverged_next, t_div_next), out
+        return (x_next, cs_next, twin, acc, t_div_next), out
 
     acc0 = _metrics.init_acc(m, p, _initial_u(cstate0, p, dtype), dtype)
     twin0 = (x0, cstate0, _metrics.init_noise_acc(p, dtype)) if noise_twin else None
-    carry0 = (x0, cstate0, twin0, acc0, jnp.array(False), jnp.asarray(jnp.nan, dtype))
+    carry0 = (x0, cstate0, twin0, acc0, jnp.asarray(jnp.nan, dtype))
 
     def finish(carry):
-        _, _, twinT, accT, divT, tdivT = carry
-        return _metrics.finalize(accT, r_end=r_end, y0=y0, diverged=divT, t_diverged=tdivT,
+        _, _, twinT, accT, tdivT = carry
+        return _metrics.finalize(accT, r_end=r_end, y0=y0, diverged=~jnp.isnan(tdivT),
+                                 t_diverged=tdivT,
                                  t_final=steps * dt, bound=bound,
                                  noise_acc=None if twinT is None else twinT[2])
 
