@@ -218,7 +218,8 @@ def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window
     ``metrics = finish(carry)``.  :func:`_simulate` scans it; :mod:`jadrc.sweep` vmaps it.
 
     ``materialize`` (the sweeps' structure-of-arrays path): the plant's new state is stored
-    once per step before the divergence test and the freeze read it (see :func:`_stored`)."""
+    once per step before the divergence test and the freeze read it (see :func:`_stored`), and
+    every step is taken as real: the caller scans exactly ``steps`` steps (no padding)."""
     dtype = jnp.result_type(float)
     m, p, q = plant.n_outputs, plant.n_inputs, plant.n_disturbances
     R = controller.reference_order
@@ -304,7 +305,9 @@ def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window
         x, cs, twin, acc, t_div = carry
         diverged = ~jnp.isnan(t_div)
         t = k.astype(dtype) * dt
-        valid = k < steps
+        # every step is real where the caller scans exactly ``steps`` of them (the sweeps'
+        # structure-of-arrays loop): one test less in each of the step's loop fusions
+        valid = jnp.array(True) if materialize else k < steps
         y_true = plant.output(x)
         v = jnp.zeros((m,), dtype)
         if v_drawn is not None:
