@@ -196,3 +196,35 @@ def test_reverse_gradient_keeps_one_state_per_step():
 
     per_sample = (temp(2.0) - temp(1.0)) / 1000
     assert 0 < per_sample <= 12 * 8  # float64 (the tests' precision)
+
+
+def test_freeze_clips_as_nan_to_num_then_clip_with_fewer_selects():
+    """freeze's single NaN select gives nan_to_num-then-clip's values (and gradient) for every
+    float, +-inf and NaN included, and keeps the old rule where the limit is not finite."""
+    import jax.numpy as jnp
+
+    from jadrc.sim._loop import freeze
+
+    a = jnp.array([0.5, -3.0, 7.0, jnp.inf, -jnp.inf, jnp.nan, 1e300, -0.0])
+    old = jnp.full_like(a, 9.0)
+    keep = jnp.array([True] * 7 + [False])
+    for limit in (2.0, 1e308, math.inf):
+        got = freeze(keep, a, old, limit)
+        want = jnp.where(keep, jnp.clip(jnp.nan_to_num(a), -limit, limit), old)
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+        g = jax.grad(lambda x, lim=limit: jnp.sum(freeze(keep, x, old, lim)))(a)
+        gw = jax.grad(lambda x, lim=limit: jnp.sum(
+            jnp.where(keep, jnp.clip(jnp.nan_to_num(x), -lim, lim), old)))(a)
+        np.testing.assert_array_equal(np.asarray(g), np.asarray(gw))
+
+
+def test_the_divergence_flag_is_the_divergence_time():
+    """A diverging run reports diverged with the time it left the bound, a healthy one neither
+    (the loop carries the time alone: NaN until the run diverges)."""
+    plant = Nonlinear37()
+    bad = jadrc.LADRC(order=2, b0=-1.0, wc=4.5, wo=20.0, dt=0.001)  # the wrong sign: diverges
+    good = jadrc.LADRC(order=2, b0=1.0, wc=4.5, wo=20.0, dt=0.001)
+    r = jadrc.simulate(plant, bad, reference=Step(t0=0.1), t_final=3.0, save="metrics")
+    assert bool(r.metrics.diverged) and 0.1 < float(r.metrics.t_diverged) < 3.0
+    r = jadrc.simulate(plant, good, reference=Step(t0=0.1), t_final=3.0, save="metrics")
+    assert not bool(r.metrics.diverged) and math.isnan(float(r.metrics.t_diverged))

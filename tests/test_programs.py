@@ -164,16 +164,24 @@ def test_the_command_line_keeps_programs_beside_its_compilation_cache(tmp_path, 
 
     old = programs.directory()
     old_dir = jax.config.jax_compilation_cache_dir
+    old_min = jax.config.jax_persistent_cache_min_compile_time_secs
     monkeypatch.setenv("JADRC_CACHE_DIR", str(tmp_path / "c"))
+    monkeypatch.delenv("JADRC_CACHE_MIN_COMPILE_S", raising=False)
     try:
         assert compilation_cache() == tmp_path / "c"
         assert programs.directory() == tmp_path / "c" / "programs"
+        # every compiled program is kept by default (a warm run compiled ~50 small ones)
+        assert jax.config.jax_persistent_cache_min_compile_time_secs == 0.0
+        monkeypatch.setenv("JADRC_CACHE_MIN_COMPILE_S", "0.5")
+        compilation_cache()
+        assert jax.config.jax_persistent_cache_min_compile_time_secs == 0.5
         programs.enable(None)
         monkeypatch.setenv("JADRC_NO_CACHE", "1")
         assert compilation_cache() is None and programs.directory() is None
     finally:
         programs.enable(old)
         jax.config.update("jax_compilation_cache_dir", old_dir)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", old_min)
 
 
 def test_a_sweep_sharded_over_devices_loads_its_programs_per_device_count(kept, monkeypatch):
