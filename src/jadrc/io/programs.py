@@ -38,6 +38,7 @@ import functools
 import hashlib
 import importlib.metadata
 import sys
+import threading
 import types
 from pathlib import Path, PurePath
 
@@ -227,9 +228,13 @@ class Program:
         self.fn, self.name, self.context = fn, name, context
         self._digest = False  # not computed yet
         self._calls = {}  # (dir, config, argument types) -> (exported, jitted call)
+        # threads that call first with the same types (autotune's baselines beside its
+        # gradient run) load or export once
+        self._lock = threading.Lock()
 
     def __getattr__(self, attr):  # only for attributes the Program lacks
-        if attr.startswith("__") or attr in ("fn", "name", "context", "_digest", "_calls"):
+        if attr.startswith("__") or attr in ("fn", "name", "context", "_digest", "_calls",
+                                                 "_lock"):
             raise AttributeError(attr)  # (copy and pickle look these up before __init__)
         return getattr(self.fn, attr)
 
@@ -237,21 +242,24 @@ class Program:
         d = _STATE["dir"]
         if d is None:
             return None
-        if self._digest is False:
-            ctx = fingerprint(self.context())
-            self._digest = None if ctx is None else hashlib.sha256(
-                f"{environment()}:{type(self).__qualname__}:{self.name}:{ctx}".encode()
-            ).hexdigest()
-        if self._digest is None:
-            return None
-        if jax.process_count() > 1:  # global arrays of several processes: traced as usual
-            return None
+        if self._digest is None or jax.process_count() > 1:
+            return None  # a context that cannot be kept; arrays of several processes
         avals = tuple(map(_signature, jax.tree.leaves(args)))
         k = (str(d), _config(), str(jax.tree.structure(args)), avals)
-        if k not in self._calls:
-            self._calls[k] = self._load_or_export(d, hashlib.sha256(repr(k).encode()).hexdigest(),
-                                                  args)
-        return self._calls[k]
+        if k in self._calls:
+            return self._calls[k]
+        with self._lock:
+            if self._digest is False:
+                ctx = fingerprint(self.context())
+                self._digest = None if ctx is None else hashlib.sha256(
+                    f"{environment()}:{type(self).__qualname__}:{self.name}:{ctx}".encode()
+                ).hexdigest()
+            if self._digest is None:
+                return None
+            if k not in self._calls:
+                self._calls[k] = self._load_or_export(
+                    d, hashlib.sha256(repr(k).encode()).hexdigest(), args)
+            return self._calls[k]
 
     def _load_or_export(self, d: Path, key: str, args):
         from jax import export

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..io.progress import Progress
 from ..plants import ProcessPlant
-from .baselines import run_baselines
+from .baselines import Ahead, run_baselines
 from .config import TuneConfig
 from .objective import Problem
 from .optimize import Tracker, runner
@@ -35,12 +35,17 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
         starts.append(problem.project(rng.uniform(problem.lo, problem.hi)))
     total = cfg.iterations * len(starts)
     tr = Tracker(problem, Progress("autotune", progress), total, len(starts) > 1)
+    if cfg.optimizer == "lbfgs":  # compiled while the start is simulated
+        problem.prepare_lbfgs(starts[0])
     J0, s0 = problem.value(starts[0])
     tr.sims += spe
     tr.offer(J0, starts[0], s0)
     initial = entry(problem, starts[0], J0, s0)
     run, own_gradient = runner(cfg)
     interrupted = False
+    # the baselines that need nothing from the gradient run, and a head start on those that
+    # do, computed meanwhile on the other core (jadrc.tune.baselines.Ahead: the same numbers)
+    ahead = Ahead(problem, rng, lambda: tr.sims // spe) if baselines else None
     start_info = []
     try:
         for si, z in enumerate(starts):
@@ -65,6 +70,12 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
             run(problem, tr, si, z, J, summ, g)
     except KeyboardInterrupt:
         interrupted = True
+        if ahead is not None:
+            ahead.join(abort=True)
+    except BaseException:
+        if ahead is not None:
+            ahead.join(abort=True)
+        raise
     last = tr.history[-1]["cost"] if tr.history else J0
     tr.bar.close(f"stopped after {tr.iteration} iterations: cost {last:.5g} best {tr.best[0]:.5g}")
     J, z, summ = tr.best
@@ -75,9 +86,10 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
     if baselines and not interrupted:
         try:
             base = run_baselines(problem, rng, n_evals=max(1, tr.sims // spe),
-                              evaluated=tr.evaluated)
+                                 evaluated=tr.evaluated, ahead=ahead)
         except KeyboardInterrupt:
             interrupted = True
+            ahead.join(abort=True)
     timings["baselines_s"] = time.perf_counter() - t_phase
     t_phase = time.perf_counter()
     refs, skipped, pid_problem = {}, {}, None

@@ -1,11 +1,32 @@
 """Baselines on the tuner's own objective, plant batch and noise keys: the initial point, the
 hand tuning (when the spec names it), the rule of thumb ``wo = k wc`` with the best ``wc`` on a
 grid for each ``k``, random search and Nelder-Mead (scipy) with the gradient run's simulation
-count."""
+count.
+
+**While the gradient run runs** (:class:`Ahead`).  The gradient run is sequential: one core
+computes it while the other (this machine has two) waits.  XLA releases Python's lock while a
+program runs, so a second thread computes the baselines meanwhile:
+
+* the initial point, the hand tuning and the rules do not depend on the gradient run: they are
+  computed there whole;
+* random search and Nelder-Mead get the gradient run's simulation count, known only when it
+  ends; the thread gives both a head start.  Random search's points are drawn from a copy of
+  the tuner's generator as the baselines will find it, and its full blocks up to the count so
+  far (a lower bound of the final one) are simulated and kept by their bytes.  Nelder-Mead
+  runs with no evaluation cap until the gradient run ends, keeping every point's value: the
+  real run (the cap now known) takes the same path up to its cap and finds its points there.
+
+Nothing changes in the numbers: every kept value is the one the same compiled program gives the
+same input, and a point or block not kept (a rescue drew from the generator, the head start was
+cut short) is simulated as before.
+"""
 
 from __future__ import annotations
 
+import copy
 import math
+import os
+import threading
 
 import jax
 import numpy as np
@@ -13,18 +34,28 @@ import numpy as np
 from .objective import Problem, summarize_aux
 from .result import entry
 
-__all__ = ["run_baselines"]
+__all__ = ["run_baselines", "Ahead"]
 
 
-def run_baselines(problem: Problem, rng, *, n_evals, evaluated):
-    """Every baseline of ``problem.cfg.baselines`` on the same objective (see module)."""
-    cfg = problem.cfg
-    bl = cfg.baselines
+class _Stopped(Exception):
+    """The head start ends (the gradient run ended, or Ctrl-C)."""
+
+
+def fixed_baselines(problem: Problem, stop=None):
+    """``(out, evaluated)``: the baselines that do not depend on the gradient run (initial, hand,
+    rules), and their evaluated points.  ``stop`` (a threading.Event): abandon (Ctrl-C)."""
+    bl = problem.cfg.baselines
     spe = problem.sims_per_eval
-    out = {}
+    out, evaluated = {}, []
+
+    def check():
+        if stop is not None and stop.is_set():
+            raise _Stopped
+
     J0, s0 = problem.value(problem.project(problem.z0))
     out["initial"] = entry(problem, problem.project(problem.z0), J0, s0, sims=spe)
     if bl.hand:
+        check()
         z = problem.z_of(bl.hand)  # hand values are taken as given (not projected)
         J, s = problem.value(z)
         out["hand_tuned"] = entry(problem, z, J, s, sims=spe)
@@ -32,6 +63,7 @@ def run_baselines(problem: Problem, rng, *, n_evals, evaluated):
     if "wc" in problem.names and "wo" in problem.names and bl.rule_k:
         iwc, iwo = problem.names.index("wc"), problem.names.index("wo")
         for k in bl.rule_k:
+            check()
             wcs = np.linspace(problem.lo[iwc], problem.hi[iwc], bl.rule_grid)
             Z = np.tile(problem.project(problem.z0), (bl.rule_grid, 1))
             Z[:, iwc] = wcs
@@ -45,10 +77,103 @@ def run_baselines(problem: Problem, rng, *, n_evals, evaluated):
                 evaluated.append(("rule", problem.params(Z[j]), float(Js[j]),
                                   float(np.mean(aux["tracking"][j])),
                                   float(np.mean(aux["noise"][j]))))
+    return out, evaluated
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on every platform
+        return os.cpu_count() or 1
+
+
+def _random_points(problem, rng, n):
+    return np.stack([problem.project(rng.uniform(problem.lo, problem.hi)) for _ in range(n)])
+
+
+def _nelder_mead(problem, f, n_evals):
+    from scipy.optimize import minimize  # a core dependency: never skipped
+
+    return minimize(f, problem.project(problem.z0), method="Nelder-Mead",
+                    options={"maxfev": n_evals, "xatol": 1e-6, "fatol": 1e-9})
+
+
+class Ahead:
+    """The baselines computed in a second thread while the gradient run runs (see the module).
+    ``count()`` is the gradient run's evaluation count so far; ``rng`` the tuner's generator
+    as the baselines will use it (copied here)."""
+
+    def __init__(self, problem: Problem, rng, count):
+        self.problem, self.count = problem, count
+        self.rng = copy.deepcopy(rng)
+        self.done = threading.Event()  # the gradient run ended: no more head start
+        self.abort = threading.Event()  # Ctrl-C: stop everything
+        self.fixed = None  # (out, evaluated) of fixed_baselines
+        self.blocks = {}  # random search's full blocks: bytes -> (J, aux)
+        self.points = {}  # Nelder-Mead's points: bytes -> (J, summary)
+        self.error = None
+        self.thread = threading.Thread(target=self._run, name="jadrc-baselines", daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        try:
+            self.fixed = fixed_baselines(self.problem, self.abort)
+            bl = self.problem.cfg.baselines
+            if _cores() < 2:  # no idle core: a head start would slow the gradient run
+                return
+            if bl.random_search:
+                self._random_blocks()
+            if bl.nelder_mead and not self.done.is_set():
+                def f(z):
+                    if bl.random_search:
+                        self._random_blocks()  # the blocks the count has reached since
+                    if self.done.is_set() or self.abort.is_set():
+                        raise _Stopped
+                    return self._value(self.problem.project(z))[0]
+
+                _nelder_mead(self.problem, f, 10**9)
+        except _Stopped:
+            pass
+        except BaseException as e:  # re-raised by join
+            self.error = e
+
+    def _random_blocks(self):
+        """Simulate random search's full blocks below the count so far."""
+        p, B = self.problem, self.problem.block
+        while not (self.done.is_set() or self.abort.is_set()):
+            have = len(self.blocks) * B
+            if have + B > max(1, self.count()):
+                return
+            p.value_batch(_random_points(p, self.rng, B), memo=self.blocks)
+
+    def _value(self, z):
+        """``problem.value(z)``, kept (Nelder-Mead's points)."""
+        k = np.asarray(z).tobytes()
+        if k not in self.points:
+            self.points[k] = self.problem.value(z)
+        return self.points[k]
+
+    def join(self, abort=False):
+        """Wait for the thread (the fixed baselines finish unless ``abort``)."""
+        (self.abort if abort else self.done).set()
+        self.thread.join()
+        if self.error is not None:
+            raise self.error
+
+
+def run_baselines(problem: Problem, rng, *, n_evals, evaluated, ahead: Ahead | None = None):
+    """Every baseline of ``problem.cfg.baselines`` on the same objective (see module), with
+    what ``ahead`` (an :class:`Ahead`, joined here) computed already."""
+    cfg = problem.cfg
+    bl = cfg.baselines
+    spe = problem.sims_per_eval
+    if ahead is not None:
+        ahead.join()
+    out, ev = ahead.fixed if ahead is not None else fixed_baselines(problem)
+    evaluated.extend(ev)
     if bl.random_search:
-        Z = np.stack([problem.project(rng.uniform(problem.lo, problem.hi))
-                      for _ in range(n_evals)])
-        Js, aux = problem.value_batch(Z)
+        Z = _random_points(problem, rng, n_evals)
+        Js, aux = problem.value_batch(Z, memo=None if ahead is None else ahead.blocks)
         i = int(np.argmin(Js))
         s = summarize_aux(jax.tree.map(lambda a, i=i: a[i], aux))
         out["random_search"] = entry(problem, Z[i], float(Js[i]), s, sims=spe * n_evals)
@@ -56,18 +181,16 @@ def run_baselines(problem: Problem, rng, *, n_evals, evaluated):
             evaluated.append(("random", problem.params(Z[j]), float(Js[j]),
                               float(np.mean(aux["tracking"][j])), float(np.mean(aux["noise"][j]))))
     if bl.nelder_mead:
-        from scipy.optimize import minimize  # a core dependency: never skipped
-
         count = [0]
+        value = problem.value if ahead is None else ahead._value
 
         def f(z):
             count[0] += 1
-            return problem.value(problem.project(z))[0]
+            return value(problem.project(z))[0]
 
-        r = minimize(f, problem.project(problem.z0), method="Nelder-Mead",
-                     options={"maxfev": n_evals, "xatol": 1e-6, "fatol": 1e-9})
+        r = _nelder_mead(problem, f, n_evals)
         z = problem.project(r.x)
-        J, s = problem.value(z)
+        J, s = value(z)
         out["nelder_mead"] = entry(problem, z, J, s, sims=spe * count[0])
         evaluated.append(("nelder_mead", problem.params(z), J, s["tracking"], s["noise"]))
     return out

@@ -14,11 +14,15 @@ its trial gradients are taken in the configured mode too).
   points, the others :data:`LBFGS_LINESEARCH_STEPS`.  Such a search that finds no decrease ends
   the run; at the noise floor it would otherwise try all its points for nothing.  The cap is a
   value the first callback returns into the step (optax only compares it): one compilation.
+* The step holds host callbacks, so JAX's persistent cache cannot keep it: every run compiles
+  it (0.5-0.9 s).  :meth:`LbfgsStep.prepare` compiles it in a thread while the caller goes on
+  (autotune: while the start point is simulated); XLA releases Python's lock while it compiles.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 
 import jax
 import jax.numpy as jnp
@@ -55,17 +59,47 @@ class LbfgsStep:
         self.step = jax.jit(self._update)
         self.memo = {}
         self.stall_at, self.n_sim = math.inf, 0
+        self._compiled = None  # prepare's executable (or the exception it met)
+        self._compiling = None  # prepare's thread
+
+    def _fresh(self, z):
+        # optax's initial state has weak-typed scalars, the state the step returns has none:
+        # strong types from the start, or the step would compile a second time
+        return jax.tree.map(lambda a: jnp.asarray(np.asarray(a)), self.opt.init(jnp.asarray(z)))
+
+    def prepare(self, z):
+        """Compile the step for points like ``z`` in a thread (see the module); the first call
+        waits for it.  Where that fails, the step compiles as usual at its first call."""
+        z = jnp.asarray(z)
+
+        def compile_step():
+            try:
+                self._compiled = self.step.lower(z, self._fresh(z)).compile()
+            except Exception as e:  # e.g. a trace that needs the caller's context
+                self._compiled = e
+
+        self._compiling = threading.Thread(target=compile_step, name="jadrc-lbfgs-compile",
+                                           daemon=True)
+        self._compiling.start()
+
+    def _run(self, z, state):
+        if self._compiling is not None:
+            self._compiling.join()
+            self._compiling = None
+        if isinstance(self._compiled, jax.stages.Compiled):
+            try:
+                return self._compiled(z, state)
+            except TypeError:  # other argument types than prepared: the jit's own
+                pass
+        return self.step(z, state)
 
     def __call__(self, z, state, stall_at=math.inf):
         if state is None:
-            # optax's initial state has weak-typed scalars, the state the step returns has
-            # none: strong types from the start, or the step would compile a second time
-            state = jax.tree.map(lambda a: jnp.asarray(np.asarray(a)),
-                                 self.opt.init(jnp.asarray(z)))
+            state = self._fresh(z)
         # the threshold stays on the host (float64: the comparison run_lbfgs makes), read by
         # the step's first callback
         self.stall_at, self.n_sim = float(stall_at), 0
-        J, aux, g, z_new, state, n_ls = self.step(jnp.asarray(z), state)
+        J, aux, g, z_new, state, n_ls = self._run(jnp.asarray(z), state)
         return (float(J), aux, np.asarray(g), np.asarray(z_new), state, int(n_ls),
                 self.n_sim)
 

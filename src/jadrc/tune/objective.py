@@ -221,6 +221,13 @@ class Problem:
         g, (J, aux) = jax.jacfwd(f, has_aux=True)(z)
         return (J, aux), g
 
+    def prepare_lbfgs(self, z):
+        """Start compiling the L-BFGS step for points like ``z`` in a thread (see
+        :meth:`jadrc.tune.lbfgs.LbfgsStep.prepare`)."""
+        if not hasattr(self, "_lbfgs"):
+            self._lbfgs = LbfgsStep(self)
+        self._lbfgs.prepare(z)
+
     def lbfgs_step(self, z, state, stall_at=math.inf):
         """One optax L-BFGS iteration from ``z`` (value, gradient and line search, jitted once):
         ``(J, summary, g, z_new, state, n_ls, n_sim)``; see :class:`jadrc.tune.lbfgs.LbfgsStep`
@@ -286,10 +293,12 @@ class Problem:
         J, aux = self._values(np.asarray(z)[None])
         return float(J[0]), summarize_aux(jax.tree.map(lambda a: a[0], aux))
 
-    def value_batch(self, Z):
+    def value_batch(self, Z, memo=None):
         """Objective values of the rows of ``Z`` and their aux (numpy).  Evaluated in blocks of
         :attr:`block` rows (the last padded with copies of its final row), so that every batch
-        (the rules' grids, random search, a rescue) runs through one compiled program."""
+        (the rules' grids, random search, a rescue) runs through one compiled program.  With
+        ``memo`` (a dict), a full block found there (by its bytes) is not simulated again, and
+        each full block simulated is stored there: the same numbers, from the same program."""
         Z = np.asarray(Z, dtype=float)
         n, B = Z.shape[0], self.block
         Js, auxs = [], []
@@ -298,7 +307,11 @@ class Problem:
             m = blk.shape[0]
             if m < B:
                 blk = np.concatenate([blk, np.repeat(blk[-1:], B - m, axis=0)])
-            J, aux = self._values(blk, m)
+            k = blk.tobytes() if memo is not None and m == B else None
+            hit = None if k is None else memo.get(k)
+            J, aux = hit if hit is not None else self._values(blk, m)
+            if k is not None:
+                memo[k] = (J, aux)
             Js.append(J)
             auxs.append(aux)
         aux = jax.tree.map(lambda *a: np.concatenate(a), *auxs)

@@ -134,11 +134,13 @@ class RobustnessConstraints:
         point: the penalty of a simulated point and SLSQP's constraint ask for the same ones."""
         z = np.asarray(z, dtype=np.float64)
         k = z.tobytes()
-        if k not in self._memo:
+        g = self._memo.get(k)  # (a baseline thread may clear the memo meanwhile)
+        if g is None:
+            g = self._violations(z)
             if len(self._memo) >= 256:
                 self._memo.clear()
-            self._memo[k] = self._violations(z)
-        return self._memo[k].copy()
+            self._memo[k] = g
+        return g.copy()
 
     def _violations(self, z) -> np.ndarray:
         bad = np.full(len(self.names), self.UNUSABLE)
