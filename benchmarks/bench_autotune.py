@@ -82,12 +82,14 @@ def measure(label, spec):
 def child(out):
     """The default main job (`jadrc autotune`'s steps) in this process; prints a JSON line."""
     compilation_cache()  # as the command line does ($JADRC_CACHE_DIR set by the parent)
+    from functools import partial
+
     from jadrc.tune import autotune
-    from jadrc.tune.outputs import write_tuning
+    from jadrc.tune.outputs import warm_up, write_tuning
 
     t_import = time.perf_counter() - T0
     spec = load_spec()
-    res = autotune(spec)
+    res = autotune(spec, background=partial(warm_up, spec))  # as `jadrc autotune` calls it
     t1 = time.perf_counter()
     write_tuning(out, spec, res, res.problem)  # as `jadrc autotune` does
     t_out = time.perf_counter() - t1

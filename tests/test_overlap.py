@@ -5,6 +5,7 @@ errors and Ctrl-C), the L-BFGS step compiled ahead, kept programs loaded once.""
 import importlib
 import threading
 import time
+from functools import partial
 
 import jax
 import numpy as np
@@ -163,3 +164,39 @@ def test_lbfgs_step_prepared_in_a_thread_is_compiled_once_with_the_same_steps():
     assert a == b
     assert isinstance(p1._lbfgs._compiled, jax.stages.Compiled)
     assert p1._lbfgs.step._cache_size() == 0 and p0._lbfgs.step._cache_size() == 1
+
+
+def test_background_runs_once_in_the_baselines_thread_with_the_problem():
+    seen = []
+    res = autotune(parse_spec(_data()),
+                   background=lambda p: seen.append((p, threading.current_thread().name)))
+    assert seen == [(res.problem, "jadrc-baselines")]
+    seen.clear()
+    autotune(parse_spec(_data()), baselines=False, background=lambda p: seen.append(p))
+    assert seen == []  # no baselines thread, nothing run in the background
+
+
+_COMPILES = {"on": False, "n": 0}
+jax.monitoring.register_event_duration_secs_listener(
+    lambda ev, d, **kw: _COMPILES.__setitem__("n", _COMPILES["n"] + 1)
+    if _COMPILES["on"] and ev == "/jax/core/compile/backend_compile_duration" else None)
+
+
+def test_warm_up_compiles_the_figures_simulation_and_leaves_them_unchanged(tmp_path):
+    """After warm_up, write_tuning's response runs (other parameter values) compile nothing,
+    and the files it writes are those of a run without it."""
+    from jadrc.tune.outputs import warm_up, write_tuning
+
+    spec = parse_spec(_data())
+    res = autotune(spec, background=partial(warm_up, spec))
+    _COMPILES.update(on=True, n=0)
+    try:
+        write_tuning(tmp_path / "a", spec, res, res.problem)
+    finally:
+        _COMPILES["on"] = False
+    assert _COMPILES["n"] == 0
+    write_tuning(tmp_path / "b", spec, res, res.problem)
+    names = sorted(p.name for p in (tmp_path / "a").iterdir())
+    assert {"responses.png", "loss.png", "result.json"} <= set(names)
+    for n in names:
+        assert (tmp_path / "a" / n).read_bytes() == (tmp_path / "b" / n).read_bytes(), n

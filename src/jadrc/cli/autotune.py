@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 import tomllib
+from functools import partial
 from pathlib import Path
 
 from ._common import EXIT_FAILED, OutDir
@@ -85,7 +86,10 @@ def run(args) -> int:
         print(f"jadrc autotune: {spec.source}: tuning {', '.join(spec.tune.params)} "
               f"({spec.tune.optimizer}, {spec.tune.iterations} iterations); Ctrl-C stops and "
               "keeps the best so far", file=sys.stderr, flush=True)
-    res = autotune(spec, progress=not args.quiet, baselines=not args.no_baselines)
+    from ..tune.outputs import warm_up
+
+    res = autotune(spec, progress=not args.quiet, baselines=not args.no_baselines,
+                   background=None if args.no_figures else partial(warm_up, spec))
     problem = res.problem  # the tuned problem (built once: 0.7-1.6 s warm)
     tag = _tag(args, out, res.interrupted)
     write_tuning(out.path, spec, res, problem, figures=not args.no_figures, tag=tag)

@@ -19,11 +19,13 @@ __all__ = ["autotune"]
 
 
 def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
-             baselines: bool = True) -> TuneResult:
+             baselines: bool = True, background=None) -> TuneResult:
     """Tune the controller of ``spec`` (a :class:`jadrc.config.spec.Spec` with a ``[tune]`` table).
 
     Returns a :class:`TuneResult`.  Ctrl-C (KeyboardInterrupt) during the gradient run stops it
-    and keeps the best result so far (``interrupted=True``).
+    and keeps the best result so far (``interrupted=True``).  ``background(problem)``, if given,
+    runs in the baselines' thread while the gradient run runs (after the baselines that need
+    nothing from it), e.g. :func:`jadrc.tune.outputs.warm_up`.
     """
     t_start = time.perf_counter()
     problem = Problem(spec, cfg)
@@ -45,7 +47,7 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
     interrupted = False
     # the baselines that need nothing from the gradient run, and a head start on those that
     # do, computed meanwhile on the other core (jadrc.tune.baselines.Ahead: the same numbers)
-    ahead = Ahead(problem, rng, lambda: tr.sims // spe) if baselines else None
+    ahead = Ahead(problem, rng, lambda: tr.sims // spe, background) if baselines else None
     start_info = []
     try:
         for si, z in enumerate(starts):

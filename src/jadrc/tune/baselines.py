@@ -101,10 +101,11 @@ def _nelder_mead(problem, f, n_evals):
 class Ahead:
     """The baselines computed in a second thread while the gradient run runs (see the module).
     ``count()`` is the gradient run's evaluation count so far; ``rng`` the tuner's generator
-    as the baselines will use it (copied here)."""
+    as the baselines will use it (copied here); ``also(problem)`` runs after the fixed
+    baselines, before the head start (e.g. compiling what the outputs will run)."""
 
-    def __init__(self, problem: Problem, rng, count):
-        self.problem, self.count = problem, count
+    def __init__(self, problem: Problem, rng, count, also=None):
+        self.problem, self.count, self.also = problem, count, also
         self.rng = copy.deepcopy(rng)
         self.done = threading.Event()  # the gradient run ended: no more head start
         self.abort = threading.Event()  # Ctrl-C: stop everything
@@ -118,6 +119,8 @@ class Ahead:
     def _run(self):
         try:
             self.fixed = fixed_baselines(self.problem, self.abort)
+            if self.also is not None and not self.abort.is_set():
+                self.also(self.problem)
             bl = self.problem.cfg.baselines
             if _cores() < 2:  # no idle core: a head start would slow the gradient run
                 return

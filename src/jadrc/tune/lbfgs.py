@@ -16,7 +16,9 @@ its trial gradients are taken in the configured mode too).
   value the first callback returns into the step (optax only compares it): one compilation.
 * The step holds host callbacks, so JAX's persistent cache cannot keep it: every run compiles
   it (0.5-0.9 s).  :meth:`LbfgsStep.prepare` compiles it in a thread while the caller goes on
-  (autotune: while the start point is simulated); XLA releases Python's lock while it compiles.
+  (autotune: while the start point is simulated; XLA releases Python's lock while it
+  compiles); the first call simulates its start's value and gradient before it waits for the
+  thread (the step's first callback then finds them).
 """
 
 from __future__ import annotations
@@ -84,6 +86,7 @@ class LbfgsStep:
 
     def _run(self, z, state):
         if self._compiling is not None:
+            self.value_and_grad(np.asarray(z))  # the start's, while the step compiles
             self._compiling.join()
             self._compiling = None
         if isinstance(self._compiled, jax.stages.Compiled):

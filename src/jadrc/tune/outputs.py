@@ -10,7 +10,31 @@ from ..io import files
 from ..io.reports import tune_report_md
 from ..sim.closed_loop import simulate
 
-__all__ = ["write_tuning"]
+__all__ = ["write_tuning", "warm_up"]
+
+
+def warm_up(spec, problem):
+    """Do ahead what :func:`write_tuning` pays for at its start (``autotune(background=...)``
+    runs it while the gradient run runs): matplotlib imported and its fonts and math-text
+    parser loaded (a small log-axis figure drawn to memory), the response simulation compiled
+    (the tuner's controller structure at its initial values; the figures' runs differ in values
+    only)."""
+    import io
+
+    import jax
+
+    from ..io import plotting
+
+    fig, ax = plotting._subplots(figsize=(2, 2))
+    ax.loglog([1e-3, 1e3], [1e-2, 1e2], label="w")
+    ax.set_xlabel("frequency (rad/s)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(io.BytesIO(), format="png", dpi=30)
+    ctrl = problem.controller(np.exp(np.asarray(problem.z_of({}))))
+    for sc in spec.scenarios or (None,):
+        kw = spec.sim_kwargs if sc is None else sc.sim_kwargs
+        jax.block_until_ready(simulate(spec.plant, ctrl, **kw))
 
 
 def write_tuning(out, spec, res, problem, *, figures: bool = True, tag: str = ""):
