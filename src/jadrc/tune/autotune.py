@@ -28,7 +28,7 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
     nothing from it), e.g. :func:`jadrc.tune.outputs.warm_up`.
     """
     t_start = time.perf_counter()
-    problem = Problem(spec, cfg)
+    problem = Problem(spec, cfg, lbfgs_ahead=True)  # its L-BFGS step compiles meanwhile
     cfg = problem.cfg
     rng = np.random.default_rng(cfg.seed)
     spe = problem.sims_per_eval
@@ -37,8 +37,6 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
         starts.append(problem.project(rng.uniform(problem.lo, problem.hi)))
     total = cfg.iterations * len(starts)
     tr = Tracker(problem, Progress("autotune", progress), total, len(starts) > 1)
-    if cfg.optimizer == "lbfgs":  # compiled while the start is simulated
-        problem.prepare_lbfgs(starts[0])
     J0, s0 = problem.value(starts[0])
     tr.sims += spe
     tr.offer(J0, starts[0], s0)

@@ -121,8 +121,8 @@ class LbfgsStep:
     def _update(self, z, state):
         p = self.problem
         shapes = p._grad.eval_shape(z)  # ((J, aux), g): the jit's own trace or the kept program
-        if p.robustness is not None:
-            k = len(p.robustness.names)
+        if p.cfg.robustness.active:  # (the problem may still be building its constraints)
+            k = len(p.cfg.robustness.active)
             shapes = ((shapes[0][0], {**shapes[0][1],
                                       "robust_g": jax.ShapeDtypeStruct((k,), z.dtype)}),
                       shapes[1])

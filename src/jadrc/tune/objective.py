@@ -71,7 +71,9 @@ def sample_variations(cfg: TuneConfig):
 class Problem:
     """The tuning objective of a spec: plant batch, noise keys, cost and constraints."""
 
-    def __init__(self, spec, cfg: TuneConfig | None = None):
+    def __init__(self, spec, cfg: TuneConfig | None = None, *, lbfgs_ahead: bool = False):
+        """``lbfgs_ahead``: start compiling the L-BFGS step for the start point now, in a thread
+        (:meth:`prepare_lbfgs`; autotune does), if the optimizer is L-BFGS."""
         cfg = cfg if cfg is not None else spec.tune
         if cfg is None:
             raise ValueError("the spec has no [tune] table")
@@ -116,10 +118,6 @@ class Problem:
         self.sims_per_eval = self.S * sum(2 * cfg.cost.noise_keys if sc.twin else 1
                                           for sc in self.scenarios)
         self.robustness = None
-        if cfg.robustness.active:
-            from .robustness import RobustnessConstraints
-
-            self.robustness = RobustnessConstraints(self)
         # kept across runs where the command line keeps programs (jadrc.io.programs), by the
         # value of everything they are traced from: every attribute _objective reads is here
         def context():
@@ -134,6 +132,12 @@ class Problem:
         else:
             self._grad_fn = jax.value_and_grad(self._objective, has_aux=True)
         self._grad = Program(jax.jit(self._grad_fn), f"value_and_grad_{cfg.mode}", context)
+        if lbfgs_ahead and cfg.optimizer == "lbfgs":  # compiled while the rest is set up
+            self.prepare_lbfgs(self.project(self.z0))
+        if cfg.robustness.active:
+            from .robustness import RobustnessConstraints
+
+            self.robustness = RobustnessConstraints(self)
 
     # -- pieces
     def controller(self, theta):
