@@ -200,3 +200,20 @@ def test_warm_up_compiles_the_figures_simulation_and_leaves_them_unchanged(tmp_p
     assert {"responses.png", "loss.png", "result.json"} <= set(names)
     for n in names:
         assert (tmp_path / "a" / n).read_bytes() == (tmp_path / "b" / n).read_bytes(), n
+
+
+def test_an_error_in_the_outputs_thread_reaches_the_caller(tmp_path, monkeypatch):
+    """write_tuning simulates the figures' runs in a thread while it draws: a failure there is
+    raised by write_tuning itself (nothing is drawn from missing runs)."""
+    from jadrc.tune import outputs
+
+    spec = parse_spec(_data())
+    res = autotune(spec, baselines=False)
+
+    def broken(*a, **kw):
+        raise RuntimeError("simulation failed")
+
+    monkeypatch.setattr(outputs, "simulate", broken)
+    with pytest.raises(RuntimeError, match="simulation failed"):
+        outputs.write_tuning(tmp_path, spec, res, res.problem)
+    assert (tmp_path / "result.json").exists() and not (tmp_path / "responses.png").exists()

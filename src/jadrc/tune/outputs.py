@@ -55,25 +55,16 @@ def write_tuning(out, spec, res, problem, *, figures: bool = True, tag: str = ""
     if figures:
         from ..io import plotting
 
+        # the response runs and the loop analysis (JAX and numpy, which release Python's lock)
+        # computed in a thread while the first two figures are drawn (matplotlib: this thread)
+        scenarios = spec.scenarios or (None,)
+        work = _Thread(lambda: (_responses(spec, res, problem, scenarios),
+                                _loops(spec, res, problem)))
         files.atomic_savefig(plotting.plot_loss(res), out / named("loss.png"), dpi=110)
         fig = plotting.plot_tradeoff(res, skip_cost=problem.cfg.cost.diverged_penalty)
         files.atomic_savefig(fig, out / named("tradeoff.png"), dpi=110)
-        runs = {"initial": res.initial["params"], "final": res.final["params"]}
-        for k, v in res.baselines.items():
-            if k != "initial" and v["diverged_runs"] == 0 and (
-                    k == "hand_tuned" or k.startswith("rule") or k == "nelder_mead"):
-                runs[k] = v["params"]
-        ctrls = {name: problem.controller(np.exp(np.asarray(problem.z_of(params))))
-                 for name, params in runs.items()}
-        pp = res.reference_problem
-        for name, e in res.references.items():  # the PID references, before the final run
-            if e["diverged_runs"] == 0 and pp is not None:
-                ctrls[name] = pp.controller(np.exp(np.asarray(pp.z_of(e["params"]))))
-        ctrls["final"] = ctrls.pop("final")  # drawn last: on top
-        scenarios = spec.scenarios or (None,)
-        for j, sc in enumerate(scenarios):  # one figure per scenario
-            kw = spec.sim_kwargs if sc is None else sc.sim_kwargs
-            sims = {name: simulate(spec.plant, ctrl, **kw) for name, ctrl in ctrls.items()}
+        runs, loops = work.result()
+        for j, (sc, sims) in enumerate(zip(scenarios, runs)):  # one figure per scenario
             title = "nominal plant, scenario noise on"
             fname = "responses.png"
             if len(scenarios) > 1:
@@ -81,7 +72,6 @@ def write_tuning(out, spec, res, problem, *, figures: bool = True, tag: str = ""
                 fname = "responses.png" if j == 0 else f"responses.{sc.name}.png"
             fig = plotting.plot_response(sims, title=title)
             files.atomic_savefig(fig, out / named(fname), dpi=110)
-        loops = _loops(spec, res, problem)
         if loops:
             fig = plotting.plot_robustness(loops, title="robustness (nominal plant"
                                            + (", linearized)" if res.final["robustness"]
@@ -92,6 +82,53 @@ def write_tuning(out, spec, res, problem, *, figures: bool = True, tag: str = ""
                                            "usual upper limit")
             files.atomic_savefig(fig, out / named("robustness.png"), dpi=110)
     files.atomic_write_text(out / named("report.md"), tune_report_md(spec, res, problem))
+
+
+class _Thread:
+    """``fn()`` in a thread; :meth:`result` waits for it and returns its value or raises."""
+
+    def __init__(self, fn):
+        import threading
+
+        self._out = None
+
+        def run():
+            try:
+                self._out = (True, fn())
+            except BaseException as e:
+                self._out = (False, e)
+
+        self._t = threading.Thread(target=run, name="jadrc-outputs", daemon=True)
+        self._t.start()
+
+    def result(self):
+        self._t.join()
+        ok, v = self._out
+        if not ok:
+            raise v
+        return v
+
+
+def _responses(spec, res, problem, scenarios) -> list:
+    """Per scenario, ``{name: SimResult}`` of the initial, final and baseline points (and the
+    PID references), the final one last (drawn on top)."""
+    runs = {"initial": res.initial["params"], "final": res.final["params"]}
+    for k, v in res.baselines.items():
+        if k != "initial" and v["diverged_runs"] == 0 and (
+                k == "hand_tuned" or k.startswith("rule") or k == "nelder_mead"):
+            runs[k] = v["params"]
+    ctrls = {name: problem.controller(np.exp(np.asarray(problem.z_of(params))))
+             for name, params in runs.items()}
+    pp = res.reference_problem
+    for name, e in res.references.items():  # the PID references, before the final run
+        if e["diverged_runs"] == 0 and pp is not None:
+            ctrls[name] = pp.controller(np.exp(np.asarray(pp.z_of(e["params"]))))
+    ctrls["final"] = ctrls.pop("final")  # drawn last: on top
+    out = []
+    for sc in scenarios:
+        kw = spec.sim_kwargs if sc is None else sc.sim_kwargs
+        out.append({name: simulate(spec.plant, ctrl, **kw) for name, ctrl in ctrls.items()})
+    return out
 
 
 def _loops(spec, res, problem) -> dict:
