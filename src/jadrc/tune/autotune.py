@@ -68,14 +68,12 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
                 g = None
             start_info.append({"start": problem.params(z), "cost": J})
             run(problem, tr, si, z, J, summ, g)
-    except KeyboardInterrupt:
+    except BaseException as e:  # the baselines' thread stops too
+        if ahead is not None:
+            ahead.join(abort=True)
+        if not isinstance(e, KeyboardInterrupt):
+            raise
         interrupted = True
-        if ahead is not None:
-            ahead.join(abort=True)
-    except BaseException:
-        if ahead is not None:
-            ahead.join(abort=True)
-        raise
     last = tr.history[-1]["cost"] if tr.history else J0
     tr.bar.close(f"stopped after {tr.iteration} iterations: cost {last:.5g} best {tr.best[0]:.5g}")
     J, z, summ = tr.best

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -58,12 +59,13 @@ def write_tuning(out, spec, res, problem, *, figures: bool = True, tag: str = ""
         # the response runs and the loop analysis (JAX and numpy, which release Python's lock)
         # computed in a thread while the first two figures are drawn (matplotlib: this thread)
         scenarios = spec.scenarios or (None,)
-        work = _Thread(lambda: (_responses(spec, res, problem, scenarios),
-                                _loops(spec, res, problem)))
-        files.atomic_savefig(plotting.plot_loss(res), out / named("loss.png"), dpi=110)
-        fig = plotting.plot_tradeoff(res, skip_cost=problem.cfg.cost.diverged_penalty)
-        files.atomic_savefig(fig, out / named("tradeoff.png"), dpi=110)
-        runs, loops = work.result()
+        with ThreadPoolExecutor(1, thread_name_prefix="jadrc-outputs") as pool:
+            work = pool.submit(lambda: (_responses(spec, res, problem, scenarios),
+                                        _loops(spec, res, problem)))
+            files.atomic_savefig(plotting.plot_loss(res), out / named("loss.png"), dpi=110)
+            fig = plotting.plot_tradeoff(res, skip_cost=problem.cfg.cost.diverged_penalty)
+            files.atomic_savefig(fig, out / named("tradeoff.png"), dpi=110)
+            runs, loops = work.result()  # its exception, if any, raised here
         for j, (sc, sims) in enumerate(zip(scenarios, runs)):  # one figure per scenario
             title = "nominal plant, scenario noise on"
             fname = "responses.png"
@@ -82,31 +84,6 @@ def write_tuning(out, spec, res, problem, *, figures: bool = True, tag: str = ""
                                            "usual upper limit")
             files.atomic_savefig(fig, out / named("robustness.png"), dpi=110)
     files.atomic_write_text(out / named("report.md"), tune_report_md(spec, res, problem))
-
-
-class _Thread:
-    """``fn()`` in a thread; :meth:`result` waits for it and returns its value or raises."""
-
-    def __init__(self, fn):
-        import threading
-
-        self._out = None
-
-        def run():
-            try:
-                self._out = (True, fn())
-            except BaseException as e:
-                self._out = (False, e)
-
-        self._t = threading.Thread(target=run, name="jadrc-outputs", daemon=True)
-        self._t.start()
-
-    def result(self):
-        self._t.join()
-        ok, v = self._out
-        if not ok:
-            raise v
-        return v
 
 
 def _responses(spec, res, problem, scenarios) -> list:
