@@ -228,3 +228,37 @@ def test_the_divergence_flag_is_the_divergence_time():
     assert bool(r.metrics.diverged) and 0.1 < float(r.metrics.t_diverged) < 3.0
     r = jadrc.simulate(plant, good, reference=Step(t0=0.1), t_final=3.0, save="metrics")
     assert not bool(r.metrics.diverged) and math.isnan(float(r.metrics.t_diverged))
+
+
+@pytest.mark.parametrize("substeps", [1, 3])
+def test_rk4_stage_times_are_one_rounding_of_the_sample_grid(substeps):
+    from jadrc._rk4 import stage_times
+
+    dt = 1e-3
+    h = dt / substeps
+    k = np.array([0, 1, 999, 3999, 4199, 7999, 123456])
+    for i in range(substeps):
+        t0, tm, t1 = (np.asarray(a) for a in stage_times(k, i, substeps, dt, np.float64))
+        n = (k * substeps + i).astype(np.float64)
+        np.testing.assert_array_equal(t0, k * dt if i == 0 else n * h)
+        np.testing.assert_array_equal(tm, (n + 0.5) * h)
+        np.testing.assert_array_equal(t1, (k + 1) * dt if i == substeps - 1 else (n + 1) * h)
+    # the last stage of a sample ends at the next sample's time, the first starts at its own
+    assert np.array_equal(np.asarray(stage_times(k, substeps - 1, substeps, dt, np.float64)[2]),
+                          np.asarray(stage_times(k + 1, 0, substeps, dt, np.float64)[0]))
+
+
+def test_edges_on_the_sample_grid_do_not_depend_on_how_xla_fuses_the_step():
+    """The Figs. 1-2 pulse switches at t = 4.0 and 4.2 s, on the 1 ms grid.  RK4's stage time
+    ``t + h`` rounded twice, and XLA contracts it into a fused multiply-add or not depending on
+    what it folds: with the plant's constants traced or folded into the program the ISE
+    differed by 2e-5 (float64), and by 6e-3 under XLA's multi-output fusion.  The stage times
+    are now single roundings of the grid: the same result bit for bit."""
+    kw = dict(t_final=8.0, reference=Step(1.0, 1.0), disturbance=FIG1_DISTURBANCE,
+              save="metrics")
+    ctrl = jadrc.LADRC(2, b0=1.0, wc=4.5, wo=20.0, dt=1e-3)
+    traced = jadrc.simulate(Nonlinear37(), ctrl, **kw).metrics
+    folded = jax.jit(lambda: jadrc.simulate(Nonlinear37(), ctrl, **kw).metrics)()
+    for name in ("ise", "iae", "effort", "u_var"):
+        np.testing.assert_array_equal(np.asarray(getattr(traced, name)),
+                                      np.asarray(getattr(folded, name)), err_msg=name)

@@ -21,14 +21,12 @@ ROOT = Path(__file__).resolve().parents[1]
 def small(name, t_final, grid=3, samples=2):
     """A shipped sweep spec, shortened: ``grid`` points per grid axis, ``samples`` draws.
 
-    eq. 3.7's pulse is moved off the RK4 stage times by a quarter sample: an edge exactly at a
-    stage time ``k dt + h/2`` is decided by the last bit of that sum, which XLA may compute as
-    one fused multiply-add in one path and not in the other (the pulse then starts one stage
-    apart: 1e-4 in the measures; with the edge 0.25 ms away they agree to 1e-13)."""
+    eq. 3.7's pulse switches on the sample grid (4.0 s, 4.2 s): the RK4 stage that ends there
+    sees the edge in both paths (the stage times are single roundings, jadrc._rk4.stage_times;
+    before, the last bit of ``k dt + h``, one fused multiply-add in one path and two roundings
+    in the other, moved the edge by a stage: 1e-4 in the measures)."""
     raw = tomllib.loads((ROOT / "tuning" / name).read_text())
     raw["scenario"]["t_final"] = t_final
-    if name == "sweep_eq37.toml":
-        raw["scenario"]["disturbance"]["delay"] = 4.00025
     sw_ = raw["sweep"]
     for d in sw_["grid"].values():
         (kind, v), = d.items()

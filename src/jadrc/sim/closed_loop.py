@@ -24,7 +24,7 @@ import jax.numpy as jnp
 
 from .._guard import guard_tree
 from .._resources import check_fits
-from .._rk4 import rk4
+from .._rk4 import rk4, stage_times
 from .._validate import check_choice, check_dt, check_positive_int
 from ..control.base import AbstractController
 from ..plants.base import AbstractPlant
@@ -263,16 +263,16 @@ def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window
                 return z
             return jax.lax.fori_loop(0, substeps, body, z)
 
-        def plant_step(x, u, t):
+        def plant_step(x, u, k):
             x, u = plant.sample_input(x, u)  # a discrete part of the plant (e.g. a delay line)
 
             def body(i, xx):
-                ti = t + i * h
-                return rk4(lambda s, z: plant.dynamics(s, z, u, w_at(s)), xx, ti, h)
+                ti, tm, te = stage_times(k, i, substeps, dt, dtype)
+                return rk4(lambda s, z: plant.dynamics(s, z, u, w_at(s)), xx, ti, h, (tm, te))
 
             return substep_loop(body, x)
 
-        def advance(x, cs, v, t, rk):
+        def advance(x, cs, v, k, rk):
             """One sample of the loop from (x, cs) with measurement noise v."""
             y_meas = plant.output(x) + v
             if continuous:
@@ -286,13 +286,14 @@ def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window
                             controller.sim_derivative(cc, plant.output(xx) + v, uu, s, r_at(s)))
 
                 def body(i, z):
-                    return rk4(joint, z, t + i * h, h)
+                    ti, tm, te = stage_times(k, i, substeps, dt, dtype)
+                    return rk4(joint, z, ti, h, (tm, te))
 
                 x_new, cs_new = substep_loop(body, (x, cs))
                 xhat = controller.estimate(cs)
             else:
                 u, cs_new = controller.sim_step(cs, y_meas, rk)
-                x_new = plant_step(x, u, t)
+                x_new = plant_step(x, u, k)
                 xhat = controller.aligned_estimate(cs, cs_new)
             if materialize:
                 x_new = _stored(x_new, t)
@@ -323,16 +324,16 @@ def _make_loop(plant, controller, reference, disturbance, noise, key, x0, window
         xa, csa = benign(active, x, x0), benign(active, cs, cstate0)
         if noise_twin:
             # the main run is noise-free; the twin gets the noise: du = u_noisy - u_clean
-            y_meas, u, x_new, cs_new, xhat, ok = advance(xa, csa, jnp.zeros_like(v), t, rk)
+            y_meas, u, x_new, cs_new, xhat, ok = advance(xa, csa, jnp.zeros_like(v), k, rk)
             xn, csn, nacc = twin
             _, un, xn_new, csn_new, _, okn = advance(benign(active, xn, x0),
-                                                     benign(active, csn, cstate0), v, t, rk)
+                                                     benign(active, csn, cstate0), v, k, rk)
             ok = ok & okn
             twin = (freeze(active, xn_new, xn, bound), freeze(active, csn_new, csn, big),
                     _metrics.update_noise_acc(nacc, du=un - u, active=active,
                                               in_window=in_window))
         else:
-            y_meas, u, x_new, cs_new, xhat, ok = advance(xa, csa, v, t, rk)
+            y_meas, u, x_new, cs_new, xhat, ok = advance(xa, csa, v, k, rk)
         newly = active & ~ok
         x_next = freeze(active, x_new, x, bound)
         cs_next = freeze(active, cs_new, cs, big)
