@@ -269,3 +269,22 @@ def test_a_binding_constraint_is_recognised_for_the_cli_note():
     assert _binds({"value": 45.0, "bound": 45.0, "sense": "min"})
     assert not _binds({"value": 60.0, "bound": 45.0, "sense": "min"})
     assert not _binds({"value": None, "bound": 45.0, "sense": "min"})
+
+
+def test_robustness_figure_shows_the_peaks_and_the_bound_from_minus_60_db(tmp_path):
+    """|T| of this loop falls to ~1e-8 at the Nyquist frequency: the |S| and |T| axes start at
+    1e-3 (-60 dB) so that the peaks and the bound fill them, and each loop's Ms is labelled."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from jadrc.io import plotting
+
+    la = loop_analysis(jadrc.LADRC(2, 2.0, 5.0, 25.0, dt=1e-3), PLANT)
+    T = np.abs(np.asarray(la.L) / (1 + np.asarray(la.L)))
+    assert T.min() < 1e-5
+    fig = plotting.plot_robustness({"final": la}, ms_bound=2.0)
+    fig.savefig(tmp_path / "r.png")
+    for ax in fig.axes[:2]:
+        lo, hi = ax.get_ylim()
+        assert lo == pytest.approx(1e-3) and hi > 2.0
+    assert any(f"Ms {la.Ms:.2f}" in t.get_text() for t in fig.axes[0].get_legend().get_texts())

@@ -351,6 +351,10 @@ def plot_robustness(loops: dict, title: str = "", ms_bound: float = 2.0,
     for ax in axes[:2]:
         ax.axhline(ms_bound, color="k", ls="--", lw=1, label=f"{ms_bound:g} ({bound_label})")
         ax.set_xlabel("frequency (rad/s)")
+        # from -60 dB up: the peaks and the bound fill the axis (|T| falls to 1e-9 at the
+        # Nyquist frequency, which squeezed them into the top of nine decades)
+        lo, hi = ax.get_ylim()
+        ax.set_ylim(max(lo, 1e-3), hi)
     axes[0].set_ylabel("|S(jw)| (sensitivity, -)")
     axes[1].set_ylabel("|T(jw)| (complementary sensitivity, -)")
     th = np.linspace(0, 2 * np.pi, 200)
@@ -365,7 +369,8 @@ def plot_robustness(loops: dict, title: str = "", ms_bound: float = 2.0,
     axes[2].set_title("Nyquist (w >= 0 solid)")
     for ax in axes:
         ax.grid(alpha=0.3, which="both")
-    axes[0].legend(loc="best", fontsize=7)
+    # |S| is small far below the bandwidth (integral action): the upper left is empty
+    axes[0].legend(loc="upper left", fontsize=7)
     axes[2].legend(loc="lower left", fontsize=7)
     if title:
         fig.suptitle(title)
