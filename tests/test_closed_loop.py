@@ -243,6 +243,10 @@ def test_rk4_stage_times_are_one_rounding_of_the_sample_grid(substeps):
         np.testing.assert_array_equal(t0, k * dt if i == 0 else n * h)
         np.testing.assert_array_equal(tm, (n + 0.5) * h)
         np.testing.assert_array_equal(t1, (k + 1) * dt if i == substeps - 1 else (n + 1) * h)
+        # a fori_loop's traced index (more than 8 substeps) gives the same times
+        traced = jax.jit(lambda k, i: stage_times(k, i, substeps, dt, np.float64))(k, i)
+        for a, b in zip(traced, (t0, tm, t1)):
+            np.testing.assert_array_equal(np.asarray(a), b)
     # the last stage of a sample ends at the next sample's time, the first starts at its own
     assert np.array_equal(np.asarray(stage_times(k, substeps - 1, substeps, dt, np.float64)[2]),
                           np.asarray(stage_times(k + 1, 0, substeps, dt, np.float64)[0]))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 
 
 def rk4(fn, z, t, h, times=None):
@@ -31,13 +32,14 @@ def stage_times(k, i, substeps, dt, dtype):
     substep starts at the sample time ``k * dt`` and the last ends at ``(k + 1) * dt``: the
     sample times of the loop, so that an edge at a sample instant is seen the same way by the
     RK4 stage that ends there and by the sample that starts there."""
-    import jax.numpy as jnp
-
     h = dt / substeps
     kf = jnp.asarray(k).astype(dtype)
     n = kf * substeps + i  # exact: an integer below 2 ** 24 (float32) or 2 ** 53
-    t_start = kf * dt if (isinstance(i, int) and i == 0) else jnp.where(i == 0, kf * dt, n * h)
     t_mid = (n + 0.5) * h
-    last = isinstance(i, int) and i == substeps - 1
-    t_end = (kf + 1) * dt if last else jnp.where(i == substeps - 1, (kf + 1) * dt, (n + 1) * h)
+    if isinstance(i, int):  # an unrolled substep: chosen at trace time
+        t_start = kf * dt if i == 0 else n * h
+        t_end = (kf + 1) * dt if i == substeps - 1 else (n + 1) * h
+    else:  # a fori_loop's index
+        t_start = jnp.where(i == 0, kf * dt, n * h)
+        t_end = jnp.where(i == substeps - 1, (kf + 1) * dt, (n + 1) * h)
     return t_start, t_mid, t_end
