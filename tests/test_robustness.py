@@ -242,6 +242,75 @@ def test_constraint_gradients_match_central_differences():
         assert gz[j] == pytest.approx(fd, rel=1e-3), (j, gz, fd)
 
 
+@pytest.mark.parametrize("names", [("ms",), ("mt", "noise_gain"), ("gain_margin",),
+                                   ("phase_margin", "delay_margin", "ms")])
+def test_the_constraints_compute_only_their_measures_with_the_full_analysis_values(names):
+    """The constraints' host analysis computes only the quantities they bound (an Ms bound
+    skips the margins and |T|); each is the full loop analysis's value, bit for bit."""
+    from jadrc.analysis.linear import loop_quantities
+    from jadrc.analysis.margins import MEASURES
+    from jadrc.tune import Problem
+
+    bounds = {"ms": 1.5, "mt": 1.3, "noise_gain": 50.0, "gain_margin": 2.0,
+              "phase_margin": 50.0, "delay_margin": 0.01}
+    pr = Problem(_lti_spec({n: bounds[n] for n in names}))
+    z = np.log([8.0, 20.0])
+    (m,) = pr.robustness.measures(z)
+    assert set(m) == {*names, "stable", "radius"}
+    with jax.enable_x64(True):
+        la = loop_analysis(pr.controller(np.exp(z)), PLANT)
+    full = {"ms": la.Ms, "mt": la.Mt, "noise_gain": la.noise_to_control,
+            "gain_margin": la.gain_margin, "phase_margin": la.phase_margin,
+            "delay_margin": la.delay_margin}
+    for n in names:
+        assert m[n] == full[n], n
+    assert m["stable"] == la.stable
+    assert m["radius"] == float(np.max(np.abs(la.poles)))
+    # what is not asked for is not computed: no margins and no |T| for an Ms bound
+    (nc, dc), _ = jadrc.analysis.controller_polynomials(pr.controller(np.exp(z)))
+    npl, dpl = pr.robustness.plants[0]
+    q = loop_quantities(nc, dc, npl, dpl, 0.005, wc=8.0, wo=20.0, want=("Ms",))
+    assert set(q) == {"Ms", "stable", "poles"}
+    with pytest.raises(ValueError, match="unknown measures.*'margin'"):
+        loop_quantities(nc, dc, npl, dpl, 0.005, wc=8.0, wo=20.0, want=("margin",))
+    assert "margins" in MEASURES
+
+
+def test_the_grid_cache_serves_the_plant_response_with_the_same_values():
+    """The constraints keep each plant's response on recent grids: a point that differs in
+    wo alone (a central difference) reuses it, and every value is the uncached one."""
+    from jadrc.analysis.linear import _polyval, frequency_scale, loop_quantities
+    from jadrc.tune import Problem
+
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=7)
+    x = np.exp(1j * rng.uniform(0, np.pi, 500))
+    np.testing.assert_array_equal(_polyval(p, x), np.polyval(p, x))
+    pr = Problem(_lti_spec({"ms": 1.5, "mt": 1.3}))
+    rc = pr.robustness
+    grids = rc._grids[0]
+    for z in (np.log([8.0, 20.0]), np.log([8.0, 20.5]), np.log([8.0, 19.5])):
+        (m,) = rc.measures(z)
+        with jax.enable_x64(True):
+            la = loop_analysis(pr.controller(np.exp(z)), PLANT)
+        assert (m["ms"], m["mt"]) == (la.Ms, la.Mt)
+    assert len(grids) == 1  # the same wc: one grid (the sampled loop's ends at Nyquist)
+    (omega, zz, c, d), = grids.values()
+    assert not c.flags.writeable
+    npl, dpl = rc.plants[0]
+    with jax.enable_x64(True):
+        ctrl = pr.controller(np.exp(z))
+        (nc, dc), _ = jadrc.analysis.controller_polynomials(ctrl)
+        wc, wo = frequency_scale(ctrl)
+    cached = loop_quantities(nc, dc, npl, dpl, 0.005, wc=wc, wo=wo, cache=grids)
+    assert len(grids) == 1  # served from the cache
+    fresh = loop_quantities(nc, dc, npl, dpl, 0.005, wc=wc, wo=wo)
+    for k in ("Ms", "Mt", "gain_margin", "phase_margin", "delay_margin", "noise"):
+        assert cached[k] == fresh[k], k
+    rc.measures(np.log([8.5, 20.0]))  # another wc: another grid
+    assert len(grids) == 2
+
+
 def test_a_point_that_cannot_be_analysed_is_the_worst_not_a_crash():
     """An L-BFGS trial far outside the bounds (exp(z) overflows) crashed the host callback
     with LinAlgError ("Array must not contain infs or NaNs"); it now violates every constraint

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..control import _linear
 from ..control import gains as _gains
-from .margins import loop_measures
+from .margins import MEASURES, loop_measures
 
 if TYPE_CHECKING:
     from ..control.ladrc import LADRC
@@ -34,7 +34,7 @@ if TYPE_CHECKING:
 
 __all__ = ["noise_to_control_variance", "discrete_lyapunov", "controller_polynomials",
            "plant_polynomials", "equivalent_controller", "loop_analysis", "LoopAnalysis",
-           "loop_from_polynomials", "loop_measures"]
+           "loop_from_polynomials", "loop_quantities", "loop_measures"]
 
 
 def discrete_lyapunov(F, Q):
@@ -306,44 +306,99 @@ def frequency_scale(ctrl) -> tuple[float, float]:
 def loop_from_polynomials(nc, dc, npl, dpl, dt, *, wc, wo, omega=None) -> LoopAnalysis:
     """:func:`loop_analysis` from the coefficients of ``C = nc / dc`` and ``P = npl / dpl``
     (in ``z`` for ``dt`` set, else in ``s``); ``wc``, ``wo`` set the default frequency grid."""
+    m = loop_quantities(nc, dc, npl, dpl, dt, wc=wc, wo=wo, omega=omega)
+    return LoopAnalysis(stable=m["stable"], poles=m["poles"], gain_margin=m["gain_margin"],
+                        phase_margin=m["phase_margin"], delay_margin=m["delay_margin"],
+                        w_gain_crossover=m["wgc"], w_phase_crossover=m["wpc"], Ms=m["Ms"],
+                        Mt=m["Mt"], bandwidth=m["bandwidth"], noise_to_control=m["noise"],
+                        omega=m["omega"], L=m["L"])
+
+
+def loop_quantities(nc, dc, npl, dpl, dt, *, wc, wo, omega=None, want=MEASURES,
+                    cache=None) -> dict:
+    """The measures ``want`` (names of :data:`jadrc.analysis.margins.MEASURES`) of the loop of
+    :func:`loop_from_polynomials`, computing only what they need (the robustness constraints of
+    a tuning ask for one or two per evaluated point); always ``stable`` and ``poles``, with the
+    margins also ``omega`` and ``L`` on it.  Each value is the one the full analysis gives.
+
+    ``cache`` (a dict the caller keeps) remembers the default grid and the plant's response on
+    it for the last few grids (the grid's ends are set by ``wc``, and by ``wo`` for a
+    continuous loop): a tuner's central differences in ``wo`` or ``b0`` keep ``wc``, so the
+    plant is evaluated once for them (the same values)."""
+    want = tuple(want)
     nc, dc, npl, dpl = (_trim(p) for p in (nc, dc, npl, dpl))
+    key = grid = None  # grid: (omega, z, c, d) from the cache
     if omega is None:
-        hi = np.pi / dt if dt is not None else 1e4 * max(1.0, wo)
-        omega = np.geomspace(1e-4 * max(1e-3, wc), hi, 20000)
-        if dt is not None:
-            omega = omega[omega < np.pi / dt * (1 - 1e-9)]
+        # the grid's ends: wc, and wo for a continuous loop (a sampled one ends at Nyquist)
+        key = (float(wc), float(wo) if dt is None else None, dt, npl.tobytes(), dpl.tobytes())
+        grid = cache.get(key) if cache is not None else None
+        if grid is not None:
+            omega = grid[0]
+        else:
+            hi = np.pi / dt if dt is not None else 1e4 * max(1.0, wo)
+            omega = np.geomspace(1e-4 * max(1e-3, wc), hi, 20000)
+            if dt is not None:
+                omega = omega[omega < np.pi / dt * (1 - 1e-9)]
     omega = _np(omega)
 
-    def values(w):
-        """``(a, b, c, d)``: ``nc, dc, npl, dpl`` at ``s = e^(j w dt)`` (or ``j w``)."""
-        s = np.exp(1j * w * dt) if dt is not None else 1j * w
-        return np.polyval(nc, s), np.polyval(dc, s), np.polyval(npl, s), np.polyval(dpl, s)
+    def values(w, z=None):
+        """``(a, b, c, d)``: ``nc, dc, npl, dpl`` at ``z = e^(j w dt)`` (or ``j w``)."""
+        if z is None:
+            z = np.exp(1j * w * dt) if dt is not None else 1j * w
+        return _polyval(nc, z), _polyval(dc, z), _polyval(npl, z), _polyval(dpl, z)
+
+    # the grid's polynomials, evaluated once (the plant's part from the cache where it is)
+    if grid is not None:
+        _, z, c, d = grid
+        v = (_polyval(nc, z), _polyval(dc, z), c, d)
+    else:
+        z = np.exp(1j * omega * dt) if dt is not None else 1j * omega
+        v = values(omega, z)
+        if cache is not None and key is not None:
+            if len(cache) >= 8:
+                cache.clear()  # (atomic: the tuner's threads share the dict)
+            cache[key] = (omega, z, v[2], v[3])
+            for a in cache[key]:
+                a.flags.writeable = False  # shared by later calls
 
     def L_of(w, v=None):
         a, b, c, d = values(w) if v is None else v
         return (c / d) * (a / b)  # P C
 
-    def closed(w, v=None):
-        """``(S, T, C S)`` from the polynomials (no inf / inf where C or P has a pole on the
-        grid or overflows): ``S = dc dp / chi``, ``T = nc np / chi``, ``C S = nc dp / chi``."""
+    # S, T and C S from the polynomials (no inf / inf where C or P has a pole on the grid or
+    # overflows): S = dc dp / chi, T = nc np / chi, C S = nc dp / chi, chi = dc dp + nc np
+    def S_of(w, v=None):
         a, b, c, d = values(w) if v is None else v
-        chi = b * d + a * c
-        return b * d / chi, a * c / chi, a * d / chi
+        return b * d / (b * d + a * c)
 
-    v = values(omega)  # the grid's polynomials, evaluated once
-    L = L_of(omega, v)
-    S, T, CS = closed(omega, v)
+    def T_of(w, v=None):
+        a, b, c, d = values(w) if v is None else v
+        return a * c / (b * d + a * c)
+
+    def CS_of(w, v=None):
+        a, b, c, d = values(w) if v is None else v
+        return a * d / (b * d + a * c)
+
+    L = L_of(omega, v) if "margins" in want else None
+    absS = np.abs(S_of(omega, v)) if "Ms" in want else None
+    absT = np.abs(T_of(omega, v)) if {"Mt", "bandwidth"} & set(want) else None
+    absCS = np.abs(CS_of(omega, v)) if "noise" in want else None
     char = np.polyadd(np.polymul(dpl, dc), np.polymul(npl, nc))
     poles = np.roots(char)
     stable = bool(np.all(np.abs(poles) < 1 - 1e-9)) if dt is not None else bool(
         np.all(poles.real < -1e-12))
+    out = loop_measures(omega, L, L_of, S_of, T_of, CS_of, absS, absT, absCS, want=want)
+    out.update(stable=stable, poles=poles)
+    if "margins" in want:
+        out.update(omega=omega, L=L)
+    return out
 
-    m = loop_measures(omega, L, L_of, lambda w: closed(w)[0], lambda w: closed(w)[1],
-                      lambda w: closed(w)[2], np.abs(S), np.abs(T), np.abs(CS))
-    gm, pm, delay_margin, wgc, wpc = (m[k] for k in ("gain_margin", "phase_margin",
-                                                    "delay_margin", "wgc", "wpc"))
-    Ms, Mt, noise, bw = m["Ms"], m["Mt"], m["noise"], m["bandwidth"]
-    return LoopAnalysis(stable=stable, poles=poles, gain_margin=float(gm),
-                        phase_margin=float(pm), delay_margin=float(delay_margin),
-                        w_gain_crossover=float(wgc), w_phase_crossover=float(wpc),
-                        Ms=Ms, Mt=Mt, bandwidth=bw, noise_to_control=noise, omega=omega, L=L)
+
+def _polyval(p, x):
+    """``np.polyval(p, x)`` with its Horner steps done in place: the same operations in the
+    same order (the same values), without a new array per coefficient."""
+    y = np.zeros_like(x)
+    for c in p:
+        y *= x
+        y += c
+    return y

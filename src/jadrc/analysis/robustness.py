@@ -11,7 +11,6 @@ plants exactly, nonlinear plants at that operating point, stated in the result).
 from __future__ import annotations
 
 import math
-from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -43,8 +42,9 @@ def linearize(plant, r: float = 0.0, *, iters: int = 50):
     with jax.enable_x64(True):
         p = to_float64(plant)
         v = jnp.concatenate([jnp.asarray(p.initial_state(), jnp.float64), jnp.zeros(1)])
-        v = v.at[0].set(r) if p.n_states else v
-        v, F, A, B, C = (np.asarray(a) for a in _equilibrium(p, jnp.float64(r), v, iters))
+        v = np.asarray(v.at[0].set(r) if p.n_states else v)
+        v, F = _newton(p, np.float64(r), v, iters)
+        A, B, C = (np.asarray(a) for a in _jacobians(p, v))
     n = plant.n_states
     if not np.all(np.isfinite(F)) or float(np.max(np.abs(F))) > 1e-8 * max(1.0, abs(r)):
         raise ValueError(f"linearize: no equilibrium with output {r:g} found (residual "
@@ -54,36 +54,55 @@ def linearize(plant, r: float = 0.0, *, iters: int = 50):
     return lti, x_op, u_op
 
 
-@partial(jax.jit, static_argnames="iters")
-def _equilibrium(p, r, v, iters):
+def _newton(p, r, v, iters):
     """Newton (least squares) on ``[dynamics(x, u, 0), output(x) - r] = 0`` from ``v = [x, u]``
-    until the residual is below ``1e-12 max(1, |r|)`` or ``iters`` steps, as one compiled loop
-    (eagerly, the ``jacfwd`` steps dispatched some hundred small programs: 7 s per plant);
-    returns ``(v, residual, A, B, C)`` at the point found."""
+    until the residual is below ``1e-12 max(1, |r|)`` or ``iters`` steps: ``(v, residual)``.
+    The residual and its Jacobian are one compiled program per step; the least-squares step is
+    numpy's (LAPACK inside a compiled program would import scipy.linalg to lower it: 0.5 s of
+    every tuning run with robustness constraints, on its critical path)."""
+    tol = 1e-12 * max(1.0, abs(float(r)))
+    F, Jm = (np.asarray(a) for a in _residual(p, r, v))
+    for _ in range(iters):
+        if np.max(np.abs(F)) < tol:
+            break
+        with np.errstate(all="ignore"):
+            try:
+                v = v - np.linalg.lstsq(Jm, F, rcond=None)[0]
+            except np.linalg.LinAlgError:  # a Jacobian that is not finite: no equilibrium
+                break
+        F, Jm = (np.asarray(a) for a in _residual(p, r, v))
+    return v, F
+
+
+def _resid_fn(p, r):
     n = p.n_states
-    w0 = jnp.zeros((p.n_disturbances,), v.dtype)
+    w0 = jnp.zeros((p.n_disturbances,), jnp.float64)
 
     def resid(v):
         x, u = v[:n], v[n:]
         return jnp.concatenate([p.dynamics(0.0, x, u, w0), p.output(x) - r])
 
-    tol = 1e-12 * jnp.maximum(1.0, jnp.abs(r))
+    return resid
 
-    def cond(c):
-        k, _, F = c
-        return (k < iters) & ~(jnp.max(jnp.abs(F)) < tol)
 
-    def body(c):
-        k, v, F = c
-        v = v - jnp.linalg.lstsq(jax.jacfwd(resid)(v), F)[0]
-        return k + 1, v, resid(v)
+@jax.jit
+def _residual(p, r, v):
+    """The equilibrium's residual at ``v = [x, u]`` and its Jacobian (one program: eagerly,
+    the ``jacfwd`` steps dispatched some hundred small programs, 7 s per plant)."""
+    resid = _resid_fn(p, r)
+    return resid(v), jax.jacfwd(resid)(v)
 
-    _, v, F = jax.lax.while_loop(cond, body, (0, v, resid(v)))
+
+@jax.jit
+def _jacobians(p, v):
+    """``(A, B, C)`` of the plant at ``v = [x_op, u_op]`` (disturbance 0)."""
+    n = p.n_states
     x_op, u_op = v[:n], v[n:]
+    w0 = jnp.zeros((p.n_disturbances,), v.dtype)
     A = jax.jacfwd(lambda x: p.dynamics(0.0, x, u_op, w0))(x_op)
     B = jax.jacfwd(lambda u: p.dynamics(0.0, x_op, u, w0))(u_op)
     C = jax.jacfwd(lambda x: p.output(x))(x_op)
-    return v, F, A, B, C
+    return A, B, C
 
 
 def _finite(v):
