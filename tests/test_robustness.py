@@ -279,13 +279,9 @@ def test_the_constraints_compute_only_their_measures_with_the_full_analysis_valu
 def test_the_grid_cache_serves_the_plant_response_with_the_same_values():
     """The constraints keep each plant's response on recent grids: a point that differs in
     wo alone (a central difference) reuses it, and every value is the uncached one."""
-    from jadrc.analysis.linear import _polyval, frequency_scale, loop_quantities
+    from jadrc.analysis.linear import frequency_scale, loop_quantities
     from jadrc.tune import Problem
 
-    rng = np.random.default_rng(0)
-    p = rng.normal(size=7)
-    x = np.exp(1j * rng.uniform(0, np.pi, 500))
-    np.testing.assert_array_equal(_polyval(p, x), np.polyval(p, x))
     pr = Problem(_lti_spec({"ms": 1.5, "mt": 1.3}))
     rc = pr.robustness
     grids = rc._grids[0]

@@ -345,12 +345,12 @@ def loop_quantities(nc, dc, npl, dpl, dt, *, wc, wo, omega=None, want=MEASURES,
         """``(a, b, c, d)``: ``nc, dc, npl, dpl`` at ``z = e^(j w dt)`` (or ``j w``)."""
         if z is None:
             z = np.exp(1j * w * dt) if dt is not None else 1j * w
-        return _polyval(nc, z), _polyval(dc, z), _polyval(npl, z), _polyval(dpl, z)
+        return np.polyval(nc, z), np.polyval(dc, z), np.polyval(npl, z), np.polyval(dpl, z)
 
     # the grid's polynomials, evaluated once (the plant's part from the cache where it is)
     if grid is not None:
         _, z, c, d = grid
-        v = (_polyval(nc, z), _polyval(dc, z), c, d)
+        v = (np.polyval(nc, z), np.polyval(dc, z), c, d)
     else:
         z = np.exp(1j * omega * dt) if dt is not None else 1j * omega
         v = values(omega, z)
@@ -393,12 +393,3 @@ def loop_quantities(nc, dc, npl, dpl, dt, *, wc, wo, omega=None, want=MEASURES,
         out.update(omega=omega, L=L)
     return out
 
-
-def _polyval(p, x):
-    """``np.polyval(p, x)`` with its Horner steps done in place: the same operations in the
-    same order (the same values), without a new array per coefficient."""
-    y = np.zeros_like(x)
-    for c in p:
-        y *= x
-        y += c
-    return y

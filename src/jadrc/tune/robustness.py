@@ -107,7 +107,7 @@ class RobustnessConstraints:
         ``|T|``), each plant's response is kept for the last few frequency grids
         (:func:`jadrc.analysis.linear.loop_quantities`).  Host time per point (one plant), the
         same values: the default spec 8.2 -> 3.3 ms (1.7 ms on a kept grid), the SOPDT spec
-        (``tuning/process_sopdt.toml``, a 15-sample dead time) 17.2 -> 4.2 ms (2.6 ms)."""
+        (``tuning/process_sopdt.toml``, a 15-sample dead time) 17.2 -> 5.0 ms (3.5 ms)."""
         from .._params import set_params
         from ..analysis.linear import (
             controller_polynomials,
