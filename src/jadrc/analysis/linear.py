@@ -341,10 +341,12 @@ def loop_quantities(nc, dc, npl, dpl, dt, *, wc, wo, omega=None, want=MEASURES,
                 omega = omega[omega < np.pi / dt * (1 - 1e-9)]
     omega = _np(omega)
 
+    def point(w):
+        return np.exp(1j * w * dt) if dt is not None else 1j * w
+
     def values(w, z=None):
         """``(a, b, c, d)``: ``nc, dc, npl, dpl`` at ``z = e^(j w dt)`` (or ``j w``)."""
-        if z is None:
-            z = np.exp(1j * w * dt) if dt is not None else 1j * w
+        z = point(w) if z is None else z
         return np.polyval(nc, z), np.polyval(dc, z), np.polyval(npl, z), np.polyval(dpl, z)
 
     # the grid's polynomials, evaluated once (the plant's part from the cache where it is)
@@ -352,7 +354,7 @@ def loop_quantities(nc, dc, npl, dpl, dt, *, wc, wo, omega=None, want=MEASURES,
         _, z, c, d = grid
         v = (np.polyval(nc, z), np.polyval(dc, z), c, d)
     else:
-        z = np.exp(1j * omega * dt) if dt is not None else 1j * omega
+        z = point(omega)
         v = values(omega, z)
         if cache is not None and key is not None:
             if len(cache) >= 8:
@@ -365,29 +367,27 @@ def loop_quantities(nc, dc, npl, dpl, dt, *, wc, wo, omega=None, want=MEASURES,
         a, b, c, d = values(w) if v is None else v
         return (c / d) * (a / b)  # P C
 
-    # S, T and C S from the polynomials (no inf / inf where C or P has a pole on the grid or
-    # overflows): S = dc dp / chi, T = nc np / chi, C S = nc dp / chi, chi = dc dp + nc np
-    def S_of(w, v=None):
+    def closed(w, v=None):
+        """``(S, T, C S)`` from the polynomials (no inf / inf where C or P has a pole on the
+        grid or overflows): ``S = dc dp / chi``, ``T = nc np / chi``, ``C S = nc dp / chi``."""
         a, b, c, d = values(w) if v is None else v
-        return b * d / (b * d + a * c)
+        chi = b * d + a * c
+        return b * d / chi, a * c / chi, a * d / chi
 
-    def T_of(w, v=None):
-        a, b, c, d = values(w) if v is None else v
-        return a * c / (b * d + a * c)
-
-    def CS_of(w, v=None):
-        a, b, c, d = values(w) if v is None else v
-        return a * d / (b * d + a * c)
-
+    # on the grid, only the wanted ones (chi once)
+    a, b, c, d = v
+    need_t = bool({"Mt", "bandwidth"} & set(want))
+    chi = b * d + a * c if {"Ms", "noise"} & set(want) or need_t else None
     L = L_of(omega, v) if "margins" in want else None
-    absS = np.abs(S_of(omega, v)) if "Ms" in want else None
-    absT = np.abs(T_of(omega, v)) if {"Mt", "bandwidth"} & set(want) else None
-    absCS = np.abs(CS_of(omega, v)) if "noise" in want else None
+    absS = np.abs(b * d / chi) if "Ms" in want else None
+    absT = np.abs(a * c / chi) if need_t else None
+    absCS = np.abs(a * d / chi) if "noise" in want else None
     char = np.polyadd(np.polymul(dpl, dc), np.polymul(npl, nc))
     poles = np.roots(char)
     stable = bool(np.all(np.abs(poles) < 1 - 1e-9)) if dt is not None else bool(
         np.all(poles.real < -1e-12))
-    out = loop_measures(omega, L, L_of, S_of, T_of, CS_of, absS, absT, absCS, want=want)
+    out = loop_measures(omega, L, L_of, lambda w: closed(w)[0], lambda w: closed(w)[1],
+                        lambda w: closed(w)[2], absS, absT, absCS, want=want)
     out.update(stable=stable, poles=poles)
     if "margins" in want:
         out.update(omega=omega, L=L)

@@ -74,22 +74,17 @@ def _newton(p, r, v, iters):
     return v, F
 
 
-def _resid_fn(p, r):
+@jax.jit
+def _residual(p, r, v):
+    """The equilibrium's residual at ``v = [x, u]`` and its Jacobian (one program: eagerly,
+    the ``jacfwd`` steps dispatched some hundred small programs, 7 s per plant)."""
     n = p.n_states
-    w0 = jnp.zeros((p.n_disturbances,), jnp.float64)
+    w0 = jnp.zeros((p.n_disturbances,), v.dtype)
 
     def resid(v):
         x, u = v[:n], v[n:]
         return jnp.concatenate([p.dynamics(0.0, x, u, w0), p.output(x) - r])
 
-    return resid
-
-
-@jax.jit
-def _residual(p, r, v):
-    """The equilibrium's residual at ``v = [x, u]`` and its Jacobian (one program: eagerly,
-    the ``jacfwd`` steps dispatched some hundred small programs, 7 s per plant)."""
-    resid = _resid_fn(p, r)
     return resid(v), jax.jacfwd(resid)(v)
 
 

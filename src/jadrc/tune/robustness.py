@@ -51,7 +51,7 @@ class RobustnessConstraints:
     UNUSABLE = 1e3
 
     def __init__(self, problem):
-        from ..analysis.linear import plant_polynomials
+        from ..analysis.linear import plant_polynomials, to_float64
         from ..analysis.robustness import linearize
         from .result import operating_reference
 
@@ -97,7 +97,8 @@ class RobustnessConstraints:
         self.h = 1e-5  # central-difference step in the tuner's log coordinates
         self._memo = {}  # point -> violations (see violations)
         self._grids = [{} for _ in self.plants]  # each plant's response on recent grids
-        self._ctrl64 = None
+        with jax.enable_x64(True):  # the spec's controller in float64, converted once
+            self._ctrl64 = to_float64(spec.controller)
 
     # -- host side (float64)
     def measures(self, z) -> list[dict]:
@@ -109,17 +110,10 @@ class RobustnessConstraints:
         same values: the default spec 8.2 -> 3.3 ms (1.7 ms on a kept grid), the SOPDT spec
         (``tuning/process_sopdt.toml``, a 15-sample dead time) 17.2 -> 5.0 ms (3.5 ms)."""
         from .._params import set_params
-        from ..analysis.linear import (
-            controller_polynomials,
-            frequency_scale,
-            loop_quantities,
-            to_float64,
-        )
+        from ..analysis.linear import controller_polynomials, frequency_scale, loop_quantities
 
         theta = np.exp(np.asarray(z, dtype=np.float64))
         with jax.enable_x64(True):  # float64 leaves: a float32 theta would spoil the differences
-            if self._ctrl64 is None:  # the spec's controller in float64, converted once
-                self._ctrl64 = to_float64(self.problem.spec.controller)
             ctrl = set_params(self._ctrl64, self.problem.names, list(theta))
             if not self.mimo:
                 (nc, dc), _ = controller_polynomials(ctrl)
