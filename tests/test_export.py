@@ -125,6 +125,15 @@ LADRC_CASES = {
     "order1_delay_zoh": dict(order=1, b0=6.0, wc=2.0, wo=10.0, input_delay=0.03, u_max=0.85),
     "order2_delay_euler": dict(order=2, b0=20.0, wc=3.0, wo=15.0, input_delay=0.02,
                                discretization="euler"),
+    # the 2-DOF setpoint path (r_tau): its stages and reference term, with every form it allows
+    "order1_prefilter_delay": dict(order=1, b0=6.0, wc=3.0, wo=15.0, r_tau=0.4,
+                                   input_delay=0.03, u_max=0.9),
+    "order2_prefilter_limits": dict(order=2, b0=20.0, wc=4.0, wo=20.0, r_tau=0.3, u_min=-0.25,
+                                    u_max=1.0, rate_limit=5.0),
+    "order3_prefilter_euler": dict(order=3, b0=60.0, wc=2.0, wo=10.0, r_tau=0.5,
+                                   discretization="euler", u_max=1.0),
+    "order2_prefilter_incremental": dict(order=2, b0=20.0, wc=4.0, wo=20.0, r_tau=0.2,
+                                         form="incremental", u_max=1.0),
 }
 
 
@@ -195,7 +204,8 @@ class _Neg:
 @pytest.mark.skipif(CC is None, reason="no C compiler on this machine")
 @pytest.mark.parametrize("kw", [dict(order=2, b0=20.0, wc=4.0, wo=20.0, u_max=1.2),
                                 dict(order=1, b0=6.0, wc=2.0, wo=10.0, input_delay=0.03,
-                                     form="incremental")])
+                                     form="incremental"),
+                                dict(order=2, b0=20.0, wc=4.0, wo=20.0, r_tau=0.3)])
 def test_bumpless_start_and_prefix(kw, tmp_path):
     """init_bumpless in C and Python equals jadrc's; two prefixes link into one program."""
     ctrl = LADRC(dt=DT, **kw)

@@ -130,8 +130,11 @@ def controller_polynomials(ctrl: LADRC):
     ``a(q) w = n_y(q) y + n_u(q) u`` of :func:`jadrc._linear.difference_equation`,
     ``C = -n_y / (a - n_u)`` and ``F = (k_1 / b0) a / (a - n_u)``, in powers of ``z``.
     A delayed-input ESO (``input_delay``: it sees ``u_(k-d)``) puts ``q^d`` on ``n_u``.
-    The error-based form is one-degree-of-freedom: ``F = C``.  Nonlinear options (fal, TD) have
-    no transfer function and raise.
+    The error-based form is one-degree-of-freedom: ``F = C``.  The 2-DOF prefilter (``r_tau``)
+    multiplies the reference path by its own transfer function
+    (:func:`jadrc.control._linear.prefilter_polynomials`): ``F`` then has its own denominator,
+    and ``C`` (so S, T and the noise gain) is unchanged.  Nonlinear options (fal, TD) have no
+    transfer function and raise.
     """
     if hasattr(ctrl, "transfer_polynomials"):  # e.g. jadrc.control.PID: its own closed form
         return ctrl.transfer_polynomials() if _concrete(ctrl) else ctrl.transfer_polynomials(
@@ -172,9 +175,14 @@ def _controller_polynomials(ctrl, dtype):
         den = a - nu
         num_c = -ny
         num_f = (k1 / b0) * a
+    den_f = den
     if ctrl.form == "error":
         num_f = num_c
-    return (num_c, den), (num_f, den)
+    elif getattr(ctrl, "r_tau", None) is not None:  # the 2-DOF prefilter on the reference
+        num_r, den_r = _linear.prefilter_polynomials(ctrl, dtype)
+        num_f = jnp.convolve(a, num_r)
+        den_f = jnp.convolve(den, den_r)
+    return (num_c, den), (num_f, den_f)
 
 
 # -- transfer functions and loop analysis -------------------------------------------------------
@@ -255,10 +263,10 @@ def equivalent_controller(ctrl: LADRC):
     except ImportError:  # pragma: no cover - depends on the environment
         raise ImportError("equivalent_controller needs python-control: pip install control") \
             from None
-    (nc, den), (nf, _) = controller_polynomials(ctrl)
+    (nc, den), (nf, df) = controller_polynomials(ctrl)
     args = () if ctrl.dt is None else (ctrl.dt,)
     return (control.TransferFunction(_trim(nc), _trim(den), *args),
-            control.TransferFunction(_trim(nf), _trim(den), *args))
+            control.TransferFunction(_trim(nf), _trim(df), *args))
 
 
 @dataclass(frozen=True)

@@ -83,9 +83,15 @@ def run(args) -> int:
         spec = dataclasses.replace(spec, tune=dataclasses.replace(spec.tune, **over))
     out = out or OutDir(args.out, "autotune")
     if not args.quiet:
+        t = spec.tune
+        how = (f"auto: {t.population} candidates"
+               + (f" + {t.generations} CMA-ES generations" if t.generations else "")
+               + f", polish {t.polish_starts} x {t.polish_iterations}, then "
+               + ("slsqp" if t.robustness.active else "lbfgs")
+               + f" ({t.iterations} iterations)") if t.optimizer == "auto" else \
+            f"{t.optimizer}, {t.iterations} iterations"
         print(f"jadrc autotune: {spec.source}: tuning {', '.join(spec.tune.params)} "
-              f"({spec.tune.optimizer}, {spec.tune.iterations} iterations); Ctrl-C stops and "
-              "keeps the best so far", file=sys.stderr, flush=True)
+              f"({how}); Ctrl-C stops and keeps the best so far", file=sys.stderr, flush=True)
     from ..tune.outputs import warm_up
 
     res = autotune(spec, progress=not args.quiet, baselines=not args.no_baselines,
@@ -109,6 +115,12 @@ def run(args) -> int:
         print(f"  reference {k:<15} objective {b['cost']:.6g}  ({b.get('simulations', '')} sims"
               f"{f', Ms {ms:.3g}' if ms is not None else ''}; "
               + ", ".join(f"{n}={v:.4g}" for n, v in b["params"].items()) + ")")
+    if f.get("adopted_from"):
+        print(f"jadrc autotune: note: the baseline {f['adopted_from']} beat every point the "
+              "tuner evaluated: it is the final point", file=sys.stderr)
+    for n, side in f.get("on_bound", {}).items():
+        print(f"jadrc autotune: warning: {n} ended at its {side} bound "
+              f"{f['params'][n]:.4g}: widen [tune.bounds]", file=sys.stderr)
     if res.interrupted:
         return 130
     if f["diverged_runs"] == problem.S:
@@ -116,16 +128,18 @@ def run(args) -> int:
         return EXIT_FAILED
     cons = f.get("constraints", {})
     unmet = {k: c for k, c in cons.items() if not c["met"]}
-    slsqp = spec.tune.optimizer == "slsqp"
+    slsqp = spec.tune.optimizer in ("slsqp", "auto")  # auto: SLSQP is its local stage
     if unmet:
         what = "; ".join(
             f"{k} {'<=' if c['sense'] == 'max' else '>='} {c['bound']:g} "
             f"(reached {'none' if c['value'] is None else format(c['value'], '.4g')})"
             for k, c in unmet.items())
         print(f"jadrc: error: [tune.robustness] not met: {what}; the least-violating point is "
-              f"kept in {args.out}/. Relax the bound, widen [tune.bounds] or add starts "
-              "(tune.multi_start)" + ("" if slsqp else ", or take the constraints as "
-                                       'constraints (tune.optimizer = "slsqp")'),
+              f"kept in {args.out}/. Relax the bound, widen [tune.bounds] or "
+              + ("raise tune.population" if spec.tune.optimizer == "auto" else
+                 "add starts (tune.multi_start)")
+              + ("" if slsqp else ", or take the constraints as "
+                 'constraints (tune.optimizer = "slsqp")'),
               file=sys.stderr)
         return EXIT_FAILED
     binding = [k for k, c in cons.items() if _binds(c)]

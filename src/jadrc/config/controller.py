@@ -59,6 +59,9 @@ CONTROLLER_KEYS = {
     "sef_fal_alpha": (NUMLIST, None, "fal feedback exponents, n values (default 0.75 ... 1.5)"),
     "input_delay": (NONNEG, 0.0, "feed the ESO the control delayed by this many s (match the "
                                  "plant's input_delay)"),
+    "r_tau": (POS, None, "2-DOF setpoint path: the reference through n first-order lags of "
+                         "this time constant, s, their derivatives fed forward (the feedback "
+                         "loop unchanged; tunable)"),
 }
 
 # [controller] with type = "pid": jadrc.control.PID (discrete)

@@ -118,3 +118,33 @@ def zoh(A, B, dt):
         M = M.at[:n, :n].set(A * dt).at[:n, n:].set(B2 * dt)
         E = jax.scipy.linalg.expm(M)
     return E[:n, :n], E[:n, n:].reshape(B.shape)
+
+
+def prefilter_polynomials(ctrl, dtype):
+    """``(num, den)`` in powers of ``z`` (highest first, degree ``n``) of ``K . rho(z) / r(z)``:
+    the law's reference term through the 2-DOF prefilter of ``ctrl`` (``r_tau``, see
+    :class:`jadrc.LADRC`).  Stage ``m`` of the cascade is ``((1 - a) z / (z - a))^m r``, so over
+    the common denominator ``(z - a)^n`` it is ``(1 - a)^m z^m (z - a)^(n - m)``."""
+    import math
+
+    n = ctrl.order
+    K = law_gains(ctrl, dtype)
+    T = jnp.asarray(ctrl.r_tau, dtype)
+    a = jnp.exp(-ctrl.dt / T)
+    one = jnp.ones((1,), dtype)
+    lag = jnp.stack([jnp.ones((), dtype), -a])  # z - a
+
+    def power(p, k):
+        out = one
+        for _ in range(k):
+            out = jnp.convolve(out, p)
+        return out
+
+    def stage(m):  # (1 - a)^m z^m (z - a)^(n - m), n + 1 coefficients
+        return (1 - a) ** m * jnp.concatenate([power(lag, n - m), jnp.zeros((m,), dtype)])
+
+    num = jnp.zeros((n + 1,), dtype)
+    for i in range(n + 1):
+        rho_i = sum((-1) ** j * math.comb(i, j) * stage(n - i + j) for j in range(i + 1)) / T**i
+        num = num + K[i] * rho_i
+    return num, power(lag, n)

@@ -19,10 +19,12 @@ class LADRCState(eqx.Module):
     ``y - r``; ``"incremental"``: only the first ``n`` entries, the extended state is implied by
     the accumulator ``v``; ``"transfer_function"``: unused zeros).  ``u``: last applied control.
     ``t``: time of the last update.  Optional parts (``None`` when the option is off): ``td``
-    Han TD state ``[v1, v2]``; ``ubuf`` the applied controls ``[u_(k-1-m), ..., u_(k-2)]`` of a
-    delayed-input ESO; ``v`` and ``rprev`` the incremental form's accumulated (unclipped) law and
-    previous reference vector; ``hist`` the transfer-function form's past ``w``, ``y`` and ``u``
-    (rows; column ``j`` is sample ``k-1-j``).
+    the reference shaper's state, Han's TD ``[v1, v2]`` or the prefilter's stages
+    ``[s_1, ..., s_n]`` (``r_tau``); ``ubuf`` the applied controls
+    ``[u_(k-1-m), ..., u_(k-2)]`` of a delayed-input ESO; ``v`` and ``rprev`` the incremental
+    form's accumulated (unclipped) law and previous reference vector; ``hist`` the
+    transfer-function form's past ``w``, ``y`` and ``u`` (rows; column ``j`` is sample
+    ``k-1-j``).
     """
 
     xhat: jax.Array
@@ -107,6 +109,8 @@ def make_state(ctrl, xhat, y0, u0, t0, rho0, dy0):
     td = None
     if ctrl.td_speed is not None:
         td = jnp.stack([y0, dy0[0] if dy0.ndim and dy0.shape[0] else jnp.zeros((), dtype)])
+    if getattr(ctrl, "r_tau", None) is not None:  # the prefilter's stages, at rest at y0
+        td = jnp.full((n,), y0, dtype)
     ubuf = jnp.full((ctrl.delay_steps,), u0, dtype) if ctrl.delay_steps else None
     if ctrl.form == "incremental":
         v = ctrl.control(xhat, rho0)

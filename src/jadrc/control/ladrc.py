@@ -24,6 +24,7 @@ nonlinear ESO and nonlinear state error feedback (``fal``), and a delayed-input 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import equinox as eqx
@@ -100,10 +101,18 @@ class LADRC(AbstractController):
     input_delay: the plant's input dead time in seconds (a multiple of ``dt``): the ESO is fed
         the control delayed by as much (Zhao & Gao's delayed-input ESO), so the estimate of ``f``
         no longer contains the delay's mismatch.
+    r_tau: the 2-DOF setpoint path (discrete): a linear reference model, ``n`` first-order lags
+        of time constant ``r_tau`` (s) in cascade, each exact for a reference held over the
+        sample, ``s_j[k] = a s_j[k-1] + (1 - a) s_(j-1)[k]`` with ``a = exp(-dt / r_tau)`` and
+        ``s_0 = r``; the law gets ``rho = [s_n, s_n', ..., s_n^(n)]``, the cascade's exact
+        continuous-time derivatives ``s_n^(i) = r_tau^-i sum_j (-1)^j C(i, j) s_(n-i+j)``.  It
+        shapes the reference response only: the feedback loop (S, T, the noise gain, margins) is
+        the same as without it.  ``None``: off (``rho`` is the reference itself).
 
-    ``b0``, ``wc``, ``wo``, ``u_min``, ``u_max``, ``rate_limit``, ``td_speed``, ``td_h`` and the
-    ``fal`` deltas are array leaves: new values never recompile a jitted function, and gradients
-    flow to them.  Order, form, half-gain flags, exponents and delay are structure (static).
+    ``b0``, ``wc``, ``wo``, ``u_min``, ``u_max``, ``rate_limit``, ``td_speed``, ``td_h``,
+    ``r_tau`` and the ``fal`` deltas are array leaves: new values never recompile a jitted
+    function, and gradients flow to them.  Order, form, half-gain flags, exponents and delay
+    are structure (static).
     """
 
     order: int = eqx.field(static=True)
@@ -125,11 +134,13 @@ class LADRC(AbstractController):
     sef_fal_delta: jax.Array | None
     sef_fal_alpha: tuple | None = eqx.field(static=True)
     delay_steps: int = eqx.field(static=True)
+    r_tau: jax.Array | None = None
 
     def __init__(self, order, b0, wc, wo, dt=None, discretization="zoh", u_min=-jnp.inf,
                  u_max=jnp.inf, model=None, rate_limit=None, half_gain=(False, False), *,
                  form="positional", td_speed=None, td_h=None, eso_fal_delta=None,
-                 eso_fal_alpha=None, sef_fal_delta=None, sef_fal_alpha=None, input_delay=0.0):
+                 eso_fal_alpha=None, sef_fal_delta=None, sef_fal_alpha=None, input_delay=0.0,
+                 r_tau=None):
         self.order = check_positive_int("order", order)
         self.b0 = as_param("b0", b0, nonzero=True)
         self.wc = as_param("wc", wc, positive=True)
@@ -165,6 +176,16 @@ class LADRC(AbstractController):
             self.td_h = as_param("td_h", self.dt if td_h is None else td_h, positive=True)
         elif td_h is not None:
             raise ValueError("td_h needs td_speed (the TD's acceleration bound)")
+        self.r_tau = None
+        if r_tau is not None:
+            discrete_only("the reference prefilter (r_tau)")
+            if td_speed is not None:
+                raise ValueError("r_tau (the linear reference prefilter) and td_speed (Han's "
+                                 "tracking differentiator) both shape the reference: give one")
+            if self.form == "error":
+                raise ValueError("r_tau needs a two-degree-of-freedom form: the error form "
+                                 "feeds the observer y - r (use form = 'positional')")
+            self.r_tau = as_param("r_tau", r_tau, positive=True)
         self.eso_fal_delta, self.eso_fal_alpha = check_fal(
             "eso_fal", eso_fal_delta, eso_fal_alpha, n + 1, default_eso_alpha(n))
         self.sef_fal_delta, self.sef_fal_alpha = check_fal(
@@ -293,7 +314,10 @@ class LADRC(AbstractController):
         else:
             f = self._sef(rho[:n] - x) + rho[n] - self.b0 * u
         xhat = jnp.concatenate([x, f.reshape(1).astype(dtype)])
-        return make_state(self, xhat, y, u, jnp.asarray(t0, dtype).reshape(()), rho, d)
+        state = make_state(self, xhat, y, u, jnp.asarray(t0, dtype).reshape(()), rho, d)
+        if self.r_tau is not None:  # the prefilter at rest at the reference of the switch
+            state = eqx.tree_at(lambda s: s.td, state, jnp.full((n,), rho[0], dtype))
+        return state
 
     def estimate(self, state):
         """The full estimate ``[xhat_1..n, xhat_(n+1)]`` (error form: of ``y - r``; NaN for the
@@ -320,8 +344,26 @@ class LADRC(AbstractController):
         return self.estimate(new)
 
     # -- stepping --
+    def prefilter(self, s_prev, r0, dtype):
+        """One sample of the reference prefilter (``r_tau``, see the class): the new stages
+        ``s_1..s_n`` from the previous ones and the reference ``r0``, and the law's reference
+        vector ``[s_n, s_n', ..., s_n^(n)]``."""
+        n = self.order
+        T = self.r_tau.astype(dtype)
+        a = jnp.exp(-self.dt / T)
+        stages = [r0]
+        for j in range(n):
+            stages.append(a * s_prev[j] + (1 - a) * stages[-1])
+        rho = [sum((-1) ** j * math.comb(i, j) * stages[n - i + j] for j in range(i + 1))
+               / T**i for i in range(n + 1)]
+        return jnp.stack(stages[1:]), jnp.stack(rho)
+
     def _reference(self, state, r, dtype):
-        """The reference vector of the law and the new TD state."""
+        """The reference vector of the law and the new reference-shaping state (Han's TD or
+        the prefilter: the state's ``td``)."""
+        if self.r_tau is not None:
+            new, rho = self.prefilter(state.td, r[0], dtype)
+            return rho, new
         if self.td_speed is None:
             return r, None
         v1, v2, a = tracking_differentiator_step(

@@ -124,6 +124,9 @@ def _ladrc(d: dict, p: str):
               f"{R} u;     /* the last applied control */"]
     if m:
         fields.append(f"{R} ubuf[{m}];  /* controls applied before u, oldest first */")
+    pf = d.get("prefilter")
+    if pf is not None:
+        fields.append(f"{R} rs[{n}];  /* reference prefilter stages s_1..s_n */")
     consts = [f"#define N {N}",
               f"static const {R} AD[N][N] = {{"
               + ", ".join(_arr(row) for row in d["Ad"]) + "};",
@@ -131,11 +134,18 @@ def _ladrc(d: dict, p: str):
               f"static const {R} L[N] = {_arr(d['L'])};",
               f"static const {R} K[{n}] = {_arr(d['k'])};  /* feedback gains k_1..k_n */",
               f"static const {R} B0 = {_num(d['b0'])};"] + _consts(d, R)
+    if pf is not None:
+        consts += [f"static const {R} RA = {_num(pf['a'])};  /* prefilter: exp(-dt / r_tau) */",
+                   f"static const {R} RG = {_num(pf['gain'])};  /* 1 - RA */",
+                   f"static const {R} RW[{n + 1}] = {_arr(pf['weights'])};"
+                   "  /* weights of r, s_1..s_n */"]
     err = d["error_form"]
     ym = "y - r" if err else "y"
     law = [f"static {R} law(const {R} *x, {R} r)", "{"]
     if err:
         law += [f"    {R} acc = K[0] * (-x[0]);", "    int i;", "    (void)r;"]
+    elif pf is not None:  # r is the prefilter's reference term here
+        law += [f"    {R} acc = r - K[0] * x[0];", "    int i;"]
     else:
         law += [f"    {R} acc = K[0] * (r - x[0]);", "    int i;"]
     law += ["    for (i = 1; i < N - 1; ++i) acc += K[i] * (-x[i]);",
@@ -151,18 +161,25 @@ def _ladrc(d: dict, p: str):
         upd += ["    e = ym - x[0];", "    for (i = 0; i < N; ++i) x[i] = xb[i] + L[i] * e;"]
     upd.append("}")
     step = [f"{R} {p}_step({p}_state *s, {R} y, {R} r)", "{", f"    {R} v, u;"]
-    if m:
+    if m or pf is not None:
         step.append("    int i;")
+    rt = "r"
+    if pf is not None:  # the stages first, then the law's reference term from them
+        step += [f"    {R} rt = RW[0] * r;", f"    {R} prev = r;",
+                 f"    for (i = 0; i < {n}; ++i) {{",
+                 "        s->rs[i] = RA * s->rs[i] + RG * prev;",
+                 "        prev = s->rs[i];", "        rt += RW[i + 1] * s->rs[i];", "    }"]
+        rt = "rt"
     ud = "s->ubuf[0]" if m else "s->u"
     if d["observer"] == "current":
-        step += [f"    observe(s->x, {ud}, {ym});", "    v = law(s->x, r);"]
+        step += [f"    observe(s->x, {ud}, {ym});", f"    v = law(s->x, {rt});"]
         _limits(d, R, step, "s->u")
         step.append("    u = v;")
         if m:
             step += [f"    for (i = 0; i < {m - 1}; ++i) s->ubuf[i] = s->ubuf[i + 1];",
                      f"    s->ubuf[{m - 1}] = s->u;"]
     else:
-        step.append("    v = law(s->x, r);")
+        step.append(f"    v = law(s->x, {rt});")
         _limits(d, R, step, "s->u")
         step.append("    u = v;")
         if m:
@@ -176,11 +193,16 @@ def _ladrc(d: dict, p: str):
             "    for (i = 0; i < N; ++i) s->x[i] = 0;", "    s->x[0] = y0;", "    s->u = 0;"]
     if m:
         init.append(f"    for (i = 0; i < {m}; ++i) s->ubuf[i] = 0;")
+    if pf is not None:
+        init.append(f"    for (i = 0; i < {n}; ++i) s->rs[i] = y0;")
     init.append("}")
     bump = [f"void {p}_init_bumpless({p}_state *s, {R} y, {R} u, {R} r)", "{", "    int i;",
             "    for (i = 0; i < N; ++i) s->x[i] = 0;"]
     if err:
         bump += ["    s->x[0] = y - r;", "    s->x[N - 1] = K[0] * (-(y - r)) - B0 * u;"]
+    elif pf is not None:  # the prefilter at rest at r: the law's reference term k_1 r
+        bump += ["    s->x[0] = y;", "    s->x[N - 1] = K[0] * (r - y) - B0 * u;",
+                 f"    for (i = 0; i < {n}; ++i) s->rs[i] = r;"]
     else:
         bump += ["    s->x[0] = y;", "    s->x[N - 1] = K[0] * (r - y) - B0 * u;"]
     bump.append("    s->u = u;")

@@ -22,6 +22,11 @@ form, else ``y``; ``u_prev`` the last applied control; ``u_d`` the control the o
 * law: ``v = (k_1 (r - x_1) - sum_(i=2..n) k_i x_i - x_(n+1)) / b0`` (error form:
   ``v = (-sum_i k_i x_i - x_(n+1)) / b0``);
 * limits: ``v`` clipped to ``u_prev +- rate_limit dt``, then to ``[u_min, u_max]``: ``u``.
+* ``prefilter`` (``null``: none), the 2-DOF setpoint path (``r_tau``): ``{a, gain, weights,
+  r_tau}``; its stages ``s_1..s_n`` (at rest at ``y0``, or at ``r`` for a bumpless start;
+  ``s_0 = r``) are updated first,
+  ``s_j = a s_j + gain s_(j-1)``, and the law's reference term ``k_1 r`` becomes
+  ``sum_(m=0..n) weights_m s_m`` (the law's ``k . rho[:n] + rho[n]``).
 
 ``type = "pid"``: ``kp``, ``kidt`` (``ki dt``), ``b``, ``c``, ``ad``, ``bd`` (the filtered
 derivative), ``sign``, ``aw`` (``dt / T_t``, back-calculation), ``anti_windup``, limits;
@@ -124,7 +129,8 @@ def _ladrc(ctrl) -> dict:
         observer = "prediction"
     if rate is not None and math.isinf(rate):
         rate = None
-    return {"schema": SCHEMA, "type": "ladrc", "order": n, "dt": dt,
+    prefilter = None if ctrl.r_tau is None else _prefilter(c64, n, dt)
+    return {"schema": SCHEMA, "type": "ladrc", "order": n, "dt": dt, "prefilter": prefilter,
             "observer": observer, "discretization": ctrl.discretization,
             "error_form": ctrl.form == "error", "form": ctrl.form,
             "exported_as": "error" if ctrl.form == "error" else "positional",
@@ -134,7 +140,22 @@ def _ladrc(ctrl) -> dict:
             "parameters": {"order": n, "b0": b0, "wc": wc, "wo": wo, "dt": dt,
                            "half_gain": list(ctrl.half_gain), "form": ctrl.form,
                            "discretization": ctrl.discretization,
-                           "input_delay": ctrl.delay_steps * dt}}
+                           "input_delay": ctrl.delay_steps * dt,
+                           "r_tau": None if prefilter is None else prefilter["r_tau"]}}
+
+
+def _prefilter(c64, n, dt) -> dict:
+    """The prefilter's stage update and the weights of its stages in the law's reference
+    term (see the module; the class doc of :class:`jadrc.LADRC` has the derivatives)."""
+    T = _f(c64.r_tau)
+    a = math.exp(-dt / T)
+    with jax.enable_x64(True):
+        k = [float(v) for v in np.asarray(c64.controller_gains(), dtype=np.float64)] + [1.0]
+    w = [0.0] * (n + 1)  # w_m: the weight of stage m (s_0 = r)
+    for i in range(n + 1):
+        for j in range(i + 1):
+            w[n - i + j] += k[i] * (-1) ** j * math.comb(i, j) / T**i
+    return {"r_tau": T, "a": a, "gain": 1.0 - a, "weights": w}
 
 
 def _pid(ctrl) -> dict:

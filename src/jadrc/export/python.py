@@ -64,22 +64,34 @@ def _ladrc(d):
     err = d["error_form"]
     out = [f"N = {N}", f"AD = {d['Ad']!r}", f"BD = {d['Bd']!r}", f"L = {d['L']!r}",
            f"K = {d['k']!r}  # feedback gains k_1..k_n", f"B0 = {d['b0']!r}",
-           f"DELAY = {m}  # samples of input delay seen by the observer"] + _consts(d) + ["", ""]
+           f"DELAY = {m}  # samples of input delay seen by the observer"] + _consts(d)
+    pf = d.get("prefilter")
+    if pf is not None:
+        out += [f"RA = {pf['a']!r}  # reference prefilter: exp(-dt / r_tau)",
+                f"RG = {pf['gain']!r}  # 1 - RA", f"RW = {pf['weights']!r}  # r, s_1..s_n"]
+    out += ["", ""]
     out += ["class Controller:", '    """Linear ADRC (see the module doc)."""', "",
             "    def __init__(self, y0=0.0):", "        self.init(y0)", "",
             "    def init(self, y0):", '        """At rest with the output ``y0``."""',
             "        self.x = [0.0] * N", "        self.x[0] = float(y0)", "        self.u = 0.0",
-            "        self.ubuf = [0.0] * DELAY", "",
+            "        self.ubuf = [0.0] * DELAY"]
+    if pf is not None:
+        out.append(f"        self.rs = [float(y0)] * {n}")
+    out += ["",
             "    def init_bumpless(self, y, u, r):",
             '        """Take over a running loop without a bump in ``u``."""',
             "        self.x = [0.0] * N"]
-    if err:
+    if pf is not None:
+        out += ["        self.x[0] = y", "        self.x[N - 1] = K[0] * (r - y) - B0 * u",
+                f"        self.rs = [float(r)] * {n}"]
+    elif err:
         out += ["        self.x[0] = y - r", "        self.x[N - 1] = K[0] * (-(y - r)) - B0 * u"]
     else:
         out += ["        self.x[0] = y", "        self.x[N - 1] = K[0] * (r - y) - B0 * u"]
     out += ["        self.u = float(u)", "        self.ubuf = [float(u)] * DELAY", "",
             "    def _law(self, r):", "        x = self.x"]
-    out.append("        acc = K[0] * (-x[0])" if err else "        acc = K[0] * (r - x[0])")
+    out.append("        acc = K[0] * (-x[0])" if err else "        acc = r - K[0] * x[0]"
+               if pf is not None else "        acc = K[0] * (r - x[0])")
     out += ["        for i in range(1, N - 1):", "            acc += K[i] * (-x[i])",
             "        return (acc - x[N - 1]) / B0", "",
             "    def _observe(self, ud, ym):", "        x = self.x",
@@ -92,14 +104,20 @@ def _ladrc(d):
             "    def step(self, y, r):",
             '        """One sample: the measurement ``y`` and reference ``r`` -> the control."""',
             f"        ym = {'y - r' if err else 'y'}"]
+    rt = "r"
+    if pf is not None:  # the stages first, then the law's reference term from them
+        out += ["        rt, prev = RW[0] * r, r", f"        for i in range({n}):",
+                "            self.rs[i] = RA * self.rs[i] + RG * prev",
+                "            prev = self.rs[i]", "            rt += RW[i + 1] * self.rs[i]"]
+        rt = "rt"
     ud = "self.ubuf[0]" if m else "self.u"
     if d["observer"] == "current":
-        out += [f"        self._observe({ud}, ym)", "        v = self._law(r)"]
+        out += [f"        self._observe({ud}, ym)", f"        v = self._law({rt})"]
         out += _limit_lines(d, "self.u")
         if m:
             out.append("        self.ubuf = self.ubuf[1:] + [self.u]")
     else:
-        out.append("        v = self._law(r)")
+        out.append(f"        v = self._law({rt})")
         out += _limit_lines(d, "self.u")
         if m:
             out += ["        self.ubuf = self.ubuf[1:] + [self.u]",

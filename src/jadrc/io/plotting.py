@@ -126,14 +126,25 @@ def plot_loss(result):
     fig, ax = _subplots(figsize=(7, 4))
     its = [h["iteration"] for h in result.history]
     costs = np.array([h["cost"] for h in result.history])
-    ax.plot(its, costs, ".-", label="gradient run")
+    stages = [h.get("stage", "gradient run") for h in result.history]
+    names = list(dict.fromkeys(stages))
+    labels = {"search": "global stage (best per generation)",
+              "polish": "batched polish (best of the starts)", "slsqp": "SLSQP (local stage)",
+              "lbfgs": "L-BFGS (local stage)"}
+    for k, name in enumerate(names):  # each stage in its own colour, starts apart
+        idx = [i for i, st in enumerate(stages) if st == name]
+        runs = np.split(np.asarray(idx), np.where(np.diff(idx) != 1)[0] + 1)
+        for j, run in enumerate(runs):
+            ax.plot(np.asarray(its)[run], costs[run], ".-", color=f"C{k}",
+                    label=labels.get(name, name) if j == 0 else None)
     if len(costs):
         ax.plot(its, np.minimum.accumulate(costs), "k-", lw=1, label="best so far")
     for i, (name, b) in enumerate(result.baselines.items()):
         if np.isfinite(b["cost"]):
-            ax.axhline(b["cost"], ls="--", lw=1, color=f"C{(i + 1) % 10}", label=name)
+            ax.axhline(b["cost"], ls="--", lw=1, color=f"C{(i + len(names)) % 10}", label=name)
     ax.set_yscale("log")
-    ax.set_xlabel("iteration")
+    ax.set_xlabel("iteration (a generation, a batched step or an optimizer iteration)"
+                  if len(names) > 1 else "iteration")
     ax.set_ylabel("objective")
     ax.legend(fontsize=7, ncol=2)
     ax.grid(alpha=0.3, which="both")
@@ -146,7 +157,8 @@ def plot_tradeoff(result, skip_cost=None):
     (candidates costing ``skip_cost`` or more, e.g. the divergence penalty, are left out)."""
     fig, ax = _subplots(figsize=(6.5, 5))
     styles = {"gradient": ("C0", "o"), "random": ("C7", "."), "rule": ("C2", "^"),
-              "nelder_mead": ("C3", "s"), "hand": ("C1", "*")}
+              "nelder_mead": ("C3", "s"), "hand": ("C1", "*"), "search": ("C8", "."),
+              "polish": ("C4", "o")}
     seen = set()
     for method, _params, cost, tracking, noise in result.evaluated:
         if not (np.isfinite(tracking) and np.isfinite(noise)) or (

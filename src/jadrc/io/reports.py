@@ -36,7 +36,8 @@ def scenarios_md(rows) -> list:
 def tune_report_md(spec, res, problem) -> str:
     """The ``report.md`` of a tuning run: every method's parameters and costs, the verdict."""
     names = res.names
-    rows = [("final (gradient, " + problem.cfg.optimizer + ")", res.final, res.simulations),
+    how = res.final.get("adopted_from") or ("gradient, " + problem.cfg.optimizer)
+    rows = [(f"final ({how})", res.final, res.simulations),
             ("initial", res.initial, problem.sims_per_eval)]
     rows += [(k, v, v.get("simulations", "")) for k, v in res.baselines.items()
              if k != "initial"]
@@ -65,6 +66,14 @@ def tune_report_md(spec, res, problem) -> str:
                    else "a baseline is as good or better")
         lines += ["", f"Final objective {res.final['cost']:.6g}; best baseline {best_base:.6g}: "
                   f"{verdict}."]
+    lines += stages_md(res)
+    if res.final.get("adopted_from"):
+        lines += ["", f"The baseline {res.final['adopted_from']!r} beat every point the tuner's "
+                  "stages evaluated: it is the final point."]
+    for n, side in res.final.get("on_bound", {}).items():
+        lines += ["", f"Warning: {n} ended at its {side} bound "
+                  f"{res.final['params'][n]:.4g}: the box, not the process, may limit the "
+                  "answer; widen [tune.bounds]."]
     if res.final["diverged_runs"] == problem.S:
         lines += ["", f"**NO USABLE TUNING: every run of the final point diverged "
                   f"({problem.S} of {problem.S}).** Its tracking measure is the divergence "
@@ -92,6 +101,30 @@ def tune_report_md(spec, res, problem) -> str:
     drawn = ", robustness.png" if rob.get("available") and not rob.get("mimo") else ""
     lines += ["", f"Figures: loss.png, responses.png{first}{more}, tradeoff.png{drawn}.", ""]
     return "\n".join(lines)
+
+
+def stages_md(res) -> list:
+    """The auto tuner's stages: what each evaluated and reached, in how many simulations."""
+    st = getattr(res, "stages", {}) or {}
+    if not st:
+        return []
+    lines = ["", "Stages of the auto tuner:", ""]
+    if "search" in st:
+        s = st["search"]
+        lines.append(f"- global stage: {s['evaluated']} candidates ({s['population']} "
+                     f"space-filling, {s['generations']} CMA-ES generations), "
+                     f"{s['analysed']} analysed, best {s['best_cost']:.6g} "
+                     f"({s['simulations']} simulations, {s['seconds']:.2f} s)")
+    if "polish" in st:
+        s = st["polish"]
+        lines.append(f"- batched polish: {s['starts']} starts x {s['iterations']} iterations, "
+                     f"best {min(s['final_costs']):.6g} ({s['simulations']} simulations, "
+                     f"{s['seconds']:.2f} s)")
+    if "local" in st:
+        s = st["local"]
+        lines.append(f"- local stage: {s['method']} from {s['start_cost']:.6g} "
+                     f"({s['simulations']} simulations, {s['seconds']:.2f} s)")
+    return lines
 
 
 def constraints_md(rows) -> list:

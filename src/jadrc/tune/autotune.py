@@ -32,10 +32,12 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
     cfg = problem.cfg
     rng = np.random.default_rng(cfg.seed)
     spe = problem.sims_per_eval
+    auto = cfg.optimizer == "auto"
     starts = [problem.project(problem.z0)]
-    for _ in range(cfg.multi_start - 1):
+    for _ in range(cfg.multi_start - 1 if not auto else 0):  # auto: its global stage instead
         starts.append(problem.project(rng.uniform(problem.lo, problem.hi)))
-    total = cfg.iterations * len(starts)
+    total = cfg.iterations * len(starts) + (
+        1 + cfg.generations + cfg.polish_iterations + 1 if auto else 0)
     tr = Tracker(problem, Progress("autotune", progress), total, len(starts) > 1)
     J0, s0 = problem.value(starts[0])
     tr.sims += spe
@@ -58,7 +60,7 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
             else:
                 J, summ, g = problem.value_and_grad(z)
                 tr.sims += spe
-            if summ["diverged"] == problem.S:  # every run diverges: rescue by random search
+            if summ["diverged"] == problem.S and not auto:  # rescue by random search
                 Z = np.stack([problem.project(rng.uniform(problem.lo, problem.hi))
                               for _ in range(cfg.rescue_samples)])
                 Js, _ = problem.value_batch(Z)
@@ -107,11 +109,46 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
         for e in [initial, final, *base.values()]:
             e["constraints"] = problem.robustness.report(problem.z_of(e["params"]))
     timings["robustness_s"] = time.perf_counter() - t_phase
+    adopted = _best_baseline(final, base)
+    if adopted is not None:  # a baseline beat every point the tuner's stages evaluated
+        final = dict({k: v for k, v in base[adopted].items() if k != "simulations"},
+                     adopted_from=adopted)
+    final["on_bound"] = on_bounds(problem, final["params"])
     return TuneResult(names=problem.names, initial=initial, final=final, baselines=base,
                       history=tr.history, simulations=tr.sims,
                       wall_s=time.perf_counter() - t_start, interrupted=interrupted,
                       starts=start_info, evaluated=tr.evaluated, mode=cfg.mode,
                       references=refs, references_skipped=skipped,
-                      reference_problem=pid_problem, problem=problem, timings=timings)
+                      reference_problem=pid_problem, problem=problem, timings=timings,
+                      stages=tr.stages)
+
+
+def _unmet(e) -> bool:
+    return any(not c["met"] for c in e.get("constraints", {}).values())
+
+
+def _best_baseline(final, base):
+    """The name of the baseline that ranks before the tuner's final point (every constraint
+    met before not; then the cost), or None."""
+    best, key = None, (_unmet(final), final["cost"])
+    for name, e in base.items():
+        k = (_unmet(e), e["cost"])
+        if name != "initial" and k < key:
+            best, key = name, k
+    return best
+
+
+def on_bounds(problem, params, rel=1e-6) -> dict:
+    """``{name: "lower" | "upper"}`` of the parameters at a bound of ``[tune.bounds]`` (within
+    ``rel`` in log coordinates of the box's width)."""
+    out = {}
+    z = problem.z_of(params)
+    for i, n in enumerate(problem.names):
+        w = max(problem.hi[i] - problem.lo[i], 1e-300)
+        if z[i] <= problem.lo[i] + rel * w:
+            out[n] = "lower"
+        elif z[i] >= problem.hi[i] - rel * w:
+            out[n] = "upper"
+    return out
 
 

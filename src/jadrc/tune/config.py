@@ -122,17 +122,28 @@ class TuneConfig:
     constraints: list = field(default_factory=list)
     iterations: int = key(INT1, 60, "gradient iterations per start")
     learning_rate: float = key(POS, 0.05, "Adam step in log space (0.05 ~ 5 % per step)")
-    optimizer: str = key(Choice("adam", "sgd", "adabelief", "lbfgs", "slsqp"), "adam",
-                         "optax optimizer; lbfgs: quasi-Newton with a zoom line search; slsqp: "
-                         "scipy's quasi-Newton SQP, [tune.robustness] as constraints (for "
-                         "binding constraints)")
+    optimizer: str = key(Choice("auto", "adam", "sgd", "adabelief", "lbfgs", "slsqp"), "auto",
+                         "auto: a global stage (population, generations), a batched polish "
+                         "of its best candidates (polish_starts), then SLSQP with "
+                         "[tune.robustness] as constraints, or L-BFGS without them; a name "
+                         "overrides it with that optimizer alone from the start point(s): "
+                         "adam, sgd, adabelief (optax), lbfgs (a zoom line search), slsqp")
+    population: int = key(INT1, 64, "auto: candidates of the global stage (scrambled Sobol "
+                                    "points of the log box, the start among them), simulated "
+                                    "as one batch")
+    generations: int = key(INT0, 0, "auto: CMA-ES generations after the population (each "
+                                    "population / 4 candidates, one batch)")
+    polish_starts: int = key(INT1, 4, "auto: the best distinct candidates polished at once "
+                                      "(batched BFGS)")
+    polish_iterations: int = key(INT0, 10, "auto: iterations of the batched polish")
     schedule: str = key(Choice("constant", "cosine"), "constant", "learning-rate schedule")
     lr_floor: float = key(NONNEG, 0.0, "cosine schedule: the step at the last iteration, as a "
                                      "fraction of learning_rate")
     clip: float = key(POS, 1.0, "gradient clipping by global norm (log space)")
     patience: int = key(INT1, 15, "stop after this many iterations without improvement")
     min_delta: float = key(NUM, 1e-4, "relative improvement that counts")
-    multi_start: int = key(INT1, 1, "starts: the initial point plus random points in the bounds")
+    multi_start: int = key(INT1, 1, "named optimizers: starts (the initial point plus random "
+                                    "points in the bounds); auto: its global stage")
     mode: str = key(Choice("reverse", "forward"), "reverse",
                     "autodiff mode (benchmarks/bench_autotune.py measures both)")
     seed: int = key(INT0, 0, "seed of plant samples, noise keys, starts and random search")

@@ -132,7 +132,11 @@ class Problem:
         else:
             self._grad_fn = jax.value_and_grad(self._objective, has_aux=True)
         self._grad = Program(jax.jit(self._grad_fn), f"value_and_grad_{cfg.mode}", context)
-        if lbfgs_ahead and cfg.optimizer == "lbfgs":  # compiled while the rest is set up
+        self._grad_batch = Program(jax.jit(jax.vmap(self._grad_fn)),
+                                   f"value_and_grad_batch_{cfg.mode}", context)
+        local_lbfgs = cfg.optimizer == "lbfgs" or (cfg.optimizer == "auto"
+                                                   and not cfg.robustness.active)
+        if lbfgs_ahead and local_lbfgs:  # compiled while the rest is set up
             self.prepare_lbfgs(self.project(self.z0))
         if cfg.robustness.active:
             from .robustness import RobustnessConstraints
@@ -296,6 +300,30 @@ class Problem:
         # one compiled program serves single points and batches (a batch of one here)
         J, aux = self._values(np.asarray(z)[None])
         return float(J[0]), summarize_aux(jax.tree.map(lambda a: a[0], aux))
+
+    def value_batch_unpenalized(self, Z):
+        """The simulated objective of every row of ``Z`` and its aux (numpy), in one batched
+        program of ``len(Z)`` rows, without the ``[tune.robustness]`` penalty (the global
+        stage analyses only the candidates its ranking needs: jadrc.tune.search)."""
+        out = self._value_batch(jnp.asarray(np.asarray(Z, dtype=float)))
+        return jax.tree.map(np.asarray, out)
+
+    def value_and_grad_batch(self, Z):
+        """``(J, summaries, G)`` of every row of ``Z``: penalized costs, their summaries and
+        gradients, simulated in one batched program (the polish of jadrc.tune.search)."""
+        Z = np.asarray(Z, dtype=float)
+        out = self._grad_batch(jnp.asarray(Z))  # dispatched: it runs during the analysis
+        pens = [self._penalty(z, grad=True) for z in Z] if self.robustness is not None \
+            else [None] * len(Z)
+        (J, aux), G = jax.tree.map(np.asarray, out)
+        Js, summs, Gs = [], [], []
+        for i, z in enumerate(Z):
+            Ji, ai, gi = self._penalized(z, J[i], jax.tree.map(lambda a, i=i: a[i], aux), G[i],
+                                         penalty=pens[i])
+            Js.append(float(Ji))
+            summs.append(summarize_aux(ai))
+            Gs.append(np.asarray(gi, dtype=float))
+        return np.array(Js), summs, np.stack(Gs)
 
     def value_batch(self, Z, memo=None):
         """Objective values of the rows of ``Z`` and their aux (numpy).  Evaluated in blocks of

@@ -52,6 +52,8 @@ class Tracker:
         self.iteration = 0
         self.history = []
         self.evaluated = []
+        self.stage = None  # the stage that record() records (the auto tuner's local stage)
+        self.stages = {}  # each stage's numbers (jadrc.tune.search.run_auto)
 
     def _rank(self, J, summ):
         """Feasible (every [tune.robustness] constraint met within its tolerance) before
@@ -65,6 +67,17 @@ class Tracker:
         if self.best is None or self._rank(J, summ) < self._rank(self.best[0], self.best[2]):
             self.best = (J, z, summ)
 
+    def record_stage(self, stage, it, z, J, summ):
+        """One iteration (generation) of a batched stage (jadrc.tune.search): its best point."""
+        p = self.problem
+        self.offer(J, z, summ)
+        self.history.append({"iteration": self.iteration, "stage": stage, "stage_iteration": it,
+                             "cost": J, "params": p.params(z), "tracking": summ["tracking"],
+                             "noise": summ["noise"], "diverged_runs": summ["diverged"]})
+        self.bar.update(self.iteration + 1, self.total,
+                        f"{stage} cost {J:.5g} best {self.best[0]:.5g}")
+        self.iteration += 1
+
     def record(self, si, z, J, summ):
         """One optimizer iteration at ``z`` (cost ``J``)."""
         p = self.problem
@@ -72,6 +85,8 @@ class Tracker:
         self.history.append({"iteration": self.iteration, "start": si, "cost": J,
                              "params": p.params(z), "tracking": summ["tracking"],
                              "noise": summ["noise"], "diverged_runs": summ["diverged"]})
+        if self.stage is not None:
+            self.history[-1]["stage"] = self.stage
         self.evaluated.append(("gradient", p.params(z), J, summ["tracking"], summ["noise"]))
         self.bar.update(self.iteration + 1, self.total,
                         (f"start {si + 1} " if self.multi else "")
@@ -228,6 +243,10 @@ def run_slsqp(problem, tr, si, z, J, summ, g):
 def runner(cfg):
     """The run function of ``cfg.optimizer`` and whether it computes its own first gradient
     (``run(problem, tracker, start, z, J, summary, g)``; ``g`` may be None for those)."""
+    if cfg.optimizer == "auto":
+        from .search import run_auto
+
+        return run_auto, True
     if cfg.optimizer == "lbfgs":
         return run_lbfgs, True
     if cfg.optimizer == "slsqp":

@@ -36,6 +36,8 @@ class TuneResult:
     timings: dict = field(default_factory=dict)
     #: tuner-specific JSON entries (e.g. the rate tuner's spec, estimator and notes)
     extra: dict = field(default_factory=dict)
+    #: the auto tuner's stages (search, polish, local): counts, costs, seconds
+    stages: dict = field(default_factory=dict)
 
     def as_json(self):
         return {**self.extra, "initial": self.initial, "final": self.final,
@@ -44,7 +46,8 @@ class TuneResult:
                 "interrupted": self.interrupted, "parameters": self.names,
                 "gradient_mode": self.mode, "starts": self.starts,
                 "pid_references": self.references,
-                "pid_references_skipped": self.references_skipped, "timings": self.timings}
+                "pid_references_skipped": self.references_skipped, "timings": self.timings,
+                **({"stages": self.stages} if self.stages else {})}
 
 
 def entry(problem, z, J, summ, sims=None):

@@ -1,0 +1,307 @@
+"""The default tuner's batched stages: a global search over the tuner's log box, then a batched
+quasi-Newton polish of its best distinct candidates.
+
+The engine's cost per simulation falls steeply with batch size, so both stages ask for many
+points at once:
+
+* :class:`GlobalSearch` evaluates a space-filling population (scrambled Sobol points in the log
+  box, the start among them) as one batched program, optionally followed by a few generations
+  of CMA-ES (the ``cmaes`` package's ask/tell interface, each generation one batch).  With
+  ``[tune.robustness]`` the exact float64 host analysis runs only where the ranking needs it:
+  candidates are visited in order of their simulated cost and analysed until enough feasible,
+  distinct ones are found, so that feasible candidates rank first without analysing the whole
+  population.
+* :class:`BatchedPolish` steps the K best distinct candidates at once: one batched
+  value-and-gradient program per iteration, a BFGS direction and a backtracking (Armijo) step
+  per row, projected onto the bounds and ratio constraints.
+
+Each stage has the solver interface ``run(problem, tracker, start)`` and records what it
+evaluates in the :class:`~jadrc.tune.optimize.Tracker` (its simulations counted there).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["GlobalSearch", "BatchedPolish", "Candidate", "run_auto"]
+
+
+@dataclass
+class Candidate:
+    """One evaluated point of a stage: log-coordinates ``z``, penalized cost ``J`` (with the
+    ``[tune.robustness]`` penalty once analysed), its summary, and whether it was analysed."""
+
+    z: np.ndarray
+    J: float
+    summary: dict
+    analysed: bool
+
+
+def _rows(aux, i):
+    return {k: (v[i] if np.ndim(v) else v) for k, v in aux.items()}
+
+
+def _distinct(z, chosen, span, min_dist):
+    """``z`` at least ``min_dist`` (a fraction of the box, max-norm) from every chosen point."""
+    return all(np.max(np.abs(z - c) / span) >= min_dist for c in chosen)
+
+
+class GlobalSearch:
+    """The global stage (see the module): ``run(problem, tracker, start)`` returns the best
+    ``keep`` distinct :class:`Candidate` s, feasible first."""
+
+    name = "search"
+
+    def __init__(self, population: int, generations: int = 0, keep: int = 4,
+                 min_distance: float = 0.05, seed: int = 0):
+        self.population, self.generations, self.keep = population, generations, keep
+        self.min_distance, self.seed = min_distance, seed
+        self.info = {}
+
+    def initial_population(self, problem, start):
+        """The start and ``population - 1`` scrambled Sobol points of the log box, projected
+        onto the ratio constraints."""
+        from scipy.stats import qmc
+
+        d = len(problem.names)
+        n = self.population - 1
+        with warnings.catch_warnings():  # balance needs a power of 2; any count is allowed
+            warnings.simplefilter("ignore", UserWarning)
+            u = qmc.Sobol(d, scramble=True, seed=self.seed).random(n) if n else np.zeros((0, d))
+        Z = problem.lo + u * (problem.hi - problem.lo)
+        return np.stack([problem.project(start)] + [problem.project(z) for z in Z])
+
+    def _evaluate(self, problem, tracker, Z):
+        """Simulated cost and summaries of the rows of ``Z`` (one batch, no host analysis)."""
+        J, aux = problem.value_batch_unpenalized(Z)
+        tracker.sims += problem.sims_per_eval * len(Z)
+        from .objective import summarize_aux
+
+        return [Candidate(Z[i], float(J[i]), summarize_aux(_rows(aux, i)), False)
+                for i in range(len(Z))]
+
+    def _analyse(self, problem, c: Candidate):
+        """Add the exact ``[tune.robustness]`` penalty (host, float64) to ``c``."""
+        if c.analysed:
+            return c
+        if problem.robustness is not None:
+            pen, viol, _ = problem.robustness.penalty(np.asarray(c.z, np.float64))
+            c.J = c.J + pen
+            c.summary = dict(c.summary, violation=float(max(0.0, float(np.max(viol)))))
+        c.analysed = True
+        return c
+
+    def _select(self, problem, tracker, cands):
+        """The best ``keep`` distinct candidates, feasible first (analysed lazily, in order of
+        simulated cost)."""
+        span = np.maximum(problem.hi - problem.lo, 1e-12)
+        order = sorted(range(len(cands)), key=lambda i: cands[i].J)
+        rc = problem.robustness
+        feasible, others = [], []
+        n_analysed = 0
+        for i in order:
+            c = cands[i]
+            if not np.isfinite(c.J):
+                continue
+            was = c.analysed
+            self._analyse(problem, c)
+            n_analysed += not was
+            tracker.offer(c.J, c.z, c.summary)
+            ok = rc is None or c.summary.get("violation", 0.0) <= rc.tolerance
+            if ok and _distinct(c.z, [f.z for f in feasible], span, self.min_distance):
+                feasible.append(c)
+                if len(feasible) >= self.keep:
+                    break
+            elif not ok:
+                others.append(c)
+        others.sort(key=lambda c: (c.summary.get("violation", 0.0), c.J))
+        chosen = list(feasible)
+        for c in others:
+            if len(chosen) >= self.keep:
+                break
+            if _distinct(c.z, [f.z for f in chosen], span, self.min_distance):
+                chosen.append(c)
+        return chosen, len(feasible), n_analysed
+
+    def run(self, problem, tracker, start):
+        Z = self.initial_population(problem, start)
+        cands = self._evaluate(problem, tracker, Z)
+        best_by_gen = []
+        chosen, n_feasible, n_analysed = self._select(problem, tracker, cands)
+        tracker.record_stage(self.name, 0, chosen[0].z, chosen[0].J, chosen[0].summary)
+        best_by_gen.append(chosen[0].J)
+        if self.generations:
+            chosen, n_feasible, more = self._cma(problem, tracker, cands, chosen, best_by_gen)
+            n_analysed += more
+        self.info = {"population": self.population, "generations": self.generations,
+                     "evaluated": len(cands), "analysed": n_analysed,
+                     "feasible_kept": n_feasible, "best_cost": float(chosen[0].J),
+                     "best_by_generation": best_by_gen,
+                     "kept": [problem.params(c.z) for c in chosen]}
+        for c in cands:
+            tracker.evaluated.append(("search", problem.params(c.z), c.J,
+                                      c.summary["tracking"], c.summary["noise"]))
+        return chosen
+
+    def _cma(self, problem, tracker, cands, chosen, best_by_gen):
+        """CMA-ES generations from the best candidate (each generation one batch; every member
+        analysed, its penalized cost told)."""
+        from cmaes import CMA
+
+        span = problem.hi - problem.lo
+        lam = max(4, self.population // 4)
+        es = CMA(mean=np.asarray(chosen[0].z, float), sigma=float(0.15 * np.max(span)),
+                 bounds=np.stack([problem.lo, problem.hi], 1), population_size=lam,
+                 seed=self.seed)
+        # each coordinate scaled to its box (the box spans may differ by decades)
+        n_analysed = 0
+        for g in range(self.generations):
+            X = np.stack([es.ask() for _ in range(es.population_size)])
+            Z = np.stack([problem.project(x) for x in X])
+            new = self._evaluate(problem, tracker, Z)
+            for c in new:
+                self._analyse(problem, c)
+                n_analysed += 1
+                tracker.offer(c.J, c.z, c.summary)
+            es.tell([(x, c.J if np.isfinite(c.J) else 1e30) for x, c in zip(X, new)])
+            cands.extend(new)
+            chosen, n_feasible, more = self._select(problem, tracker, cands)
+            n_analysed += more
+            tracker.record_stage(self.name, g + 1, chosen[0].z, chosen[0].J, chosen[0].summary)
+            best_by_gen.append(chosen[0].J)
+        return chosen, n_feasible, n_analysed
+
+
+class BatchedPolish:
+    """BFGS with projected backtracking steps from every start at once (see the module):
+    ``run(problem, tracker, starts)`` with ``starts`` a list of :class:`Candidate` returns them
+    polished.  ``batched=False`` evaluates the rows one at a time through the problem's
+    single-point program (the same algorithm: the unbatched reference)."""
+
+    name = "polish"
+
+    def __init__(self, iterations: int = 15, min_delta: float = 1e-4, batched: bool = True,
+                 step: float = 0.3):
+        self.iterations, self.min_delta, self.batched, self.step = (iterations, min_delta,
+                                                                    batched, step)
+        self.info = {}
+
+    def _vg(self, problem, Z):
+        if self.batched:
+            return problem.value_and_grad_batch(Z)
+        rows = [problem.value_and_grad(z) for z in Z]
+        return (np.array([r[0] for r in rows]), [r[1] for r in rows],
+                np.stack([r[2] for r in rows]))
+
+    def run(self, problem, tracker, starts):
+        K = len(starts)
+        Z = np.stack([np.asarray(c.z, float) for c in starts])
+        n = Z.shape[1]
+        J, summ, G = self._vg(problem, Z)
+        tracker.sims += problem.sims_per_eval * K
+        G = np.where(np.isfinite(G), G, 0.0)
+        H = np.stack([np.eye(n)] * K)
+        # first step: SLSQP's rule, a move of `step` in log coordinates along the gradient
+        alpha = np.ones(K)
+        scale = np.array([self.step / max(np.linalg.norm(g), 1e-300) for g in G])
+        H = H * scale[:, None, None]
+        active = np.ones(K, bool)
+        stall = np.zeros(K, int)
+        best0 = J.copy()
+        for r in range(K):
+            tracker.offer(float(J[r]), Z[r].copy(), summ[r])
+        tracker.record_stage(self.name, 0, Z[int(np.argmin(J))], float(np.min(J)),
+                             summ[int(np.argmin(J))])
+        it = 0
+        for it in range(1, self.iterations + 1):
+            if not active.any():
+                break
+            D = -np.einsum("kij,kj->ki", H, G)
+            Zt = np.stack([problem.project(Z[r] + alpha[r] * D[r]) for r in range(K)])
+            Jt, st, Gt = self._vg(problem, Zt)
+            tracker.sims += problem.sims_per_eval * K
+            Gt = np.where(np.isfinite(Gt), Gt, 0.0)
+            for r in range(K):
+                if not active[r]:
+                    continue
+                tracker.offer(float(Jt[r]), Zt[r].copy(), st[r])
+                s = Zt[r] - Z[r]
+                decrease = J[r] - Jt[r]
+                ok = np.isfinite(Jt[r]) and st[r]["diverged"] <= summ[r]["diverged"] and \
+                    decrease >= 1e-4 * max(-(G[r] @ s), 0.0) and decrease > 0
+                if ok:
+                    y = Gt[r] - G[r]
+                    sy = float(s @ y)
+                    if sy > 1e-12 * max(float(np.linalg.norm(s) * np.linalg.norm(y)), 1e-300):
+                        rho = 1.0 / sy
+                        I = np.eye(n)
+                        H[r] = (I - rho * np.outer(s, y)) @ H[r] @ (I - rho * np.outer(y, s)) \
+                            + rho * np.outer(s, s)
+                    small = decrease < self.min_delta * abs(J[r])
+                    Z[r], J[r], summ[r], G[r] = Zt[r], Jt[r], st[r], Gt[r]
+                    alpha[r] = min(1.0, alpha[r] * 2.0)
+                    stall[r] = stall[r] + 1 if small else 0
+                else:  # backtrack along the same direction
+                    alpha[r] *= 0.25
+                if stall[r] >= 2 or alpha[r] < 1e-3 or np.linalg.norm(s) < 1e-9:
+                    active[r] = False
+            b = int(np.argmin(J))
+            tracker.record_stage(self.name, it, Z[b], float(J[b]), summ[b])
+        self.info = {"starts": K, "iterations": it, "start_costs": best0.tolist(),
+                     "final_costs": J.tolist()}
+        for r in range(K):
+            tracker.evaluated.append(("polish", problem.params(Z[r]), float(J[r]),
+                                      summ[r]["tracking"], summ[r]["noise"]))
+        return [Candidate(Z[r].copy(), float(J[r]), summ[r], True) for r in range(K)]
+
+
+def _rank(problem, c: Candidate):
+    """Feasible first, then the least violating, then the cost (the tracker's order)."""
+    rc = problem.robustness
+    v = c.summary.get("violation", 0.0)
+    bad = rc is not None and v > rc.tolerance
+    return (bad, v if bad else 0.0, c.J)
+
+
+def run_auto(problem, tr, si, z, J, summ, g=None):
+    """The default tuner (``tune.optimizer = "auto"``) from the start ``z``: the global stage
+    (:class:`GlobalSearch`, ``tune.population`` candidates and ``tune.generations`` CMA-ES
+    generations), the batched polish of its ``tune.polish_starts`` best distinct candidates
+    (:class:`BatchedPolish`, ``tune.polish_iterations``), then the best polished point refined
+    by SLSQP with the ``[tune.robustness]`` constraints as constraints where any is set, by
+    L-BFGS where none is (``tune.iterations``).  Each stage's numbers land in
+    ``tr.stages``."""
+    import time
+
+    from .optimize import run_lbfgs, run_slsqp
+
+    cfg = problem.cfg
+    t0 = time.perf_counter()
+    s0 = tr.sims
+    search = GlobalSearch(cfg.population, cfg.generations, keep=cfg.polish_starts,
+                          seed=cfg.seed)
+    chosen = search.run(problem, tr, z)
+    tr.stages["search"] = dict(search.info, simulations=tr.sims - s0,
+                               seconds=time.perf_counter() - t0)
+    t1, s1 = time.perf_counter(), tr.sims
+    if cfg.polish_iterations:
+        polish = BatchedPolish(cfg.polish_iterations, cfg.min_delta)
+        chosen = polish.run(problem, tr, chosen)
+        tr.stages["polish"] = dict(polish.info, simulations=tr.sims - s1,
+                                   seconds=time.perf_counter() - t1)
+    best = min(chosen, key=lambda c: _rank(problem, c))
+    t2, s2 = time.perf_counter(), tr.sims
+    local = run_slsqp if problem.robustness is not None else run_lbfgs
+    name = "slsqp" if problem.robustness is not None else "lbfgs"
+    tr.stage = name
+    try:
+        if cfg.iterations:
+            local(problem, tr, si, np.asarray(best.z, float), best.J, best.summary, None)
+    finally:
+        tr.stage = None
+        tr.stages["local"] = {"method": name, "start": problem.params(best.z),
+                              "start_cost": float(best.J), "simulations": tr.sims - s2,
+                              "seconds": time.perf_counter() - t2}
