@@ -5,7 +5,8 @@ For each process ``plant`` (type ``process``, sampled at ``dt``) this
 
 1. computes Skogestad's SIMC PI/PID (tau_c = theta, half rule incl. dt/2) and its Ms;
 2. tunes an order-1 LADRC (``wc``, ``wo``, ``b0``; the ESO fed the control delayed by the model's
-   whole-sample dead time) by SLSQP (``--optimizer lbfgs``: L-BFGS on the exact penalty) on
+   whole-sample dead time) by the default tuner (``--optimizer slsqp`` or ``lbfgs``: that
+   optimizer alone, ``--iterations`` and ``--starts``) on
    the IAE of one scenario holding a setpoint step at t = 0
    and a unit load step at the plant input at t = T/2, under ``[tune.robustness] ms`` = the SIMC
    controller's Ms (so the ADRC is never allowed to be less robust than the rule it is compared
@@ -15,7 +16,10 @@ For each process ``plant`` (type ``process``, sampled at ``dt``) this
    simulation count.
 
     python benchmarks/bench_robust_tuning.py [--only NAME] [--iterations 30] [--starts 2]
-                                             [--optimizer slsqp|lbfgs]
+                                             [--optimizer auto|slsqp|lbfgs] [--grid 24]
+
+It also prints the best feasible point of a dense log grid over the same box (the batched
+engine), and the tuner's objective against it.
 """
 
 from __future__ import annotations
@@ -54,7 +58,36 @@ def _toml(d):
     return "\n".join(out)
 
 
-def spec_text(plant, dt, t_final, ms, iterations, starts, optimizer="slsqp"):
+def _named(optimizer, iterations, starts):
+    """The [tune] keys of a named optimizer; the default tuner ("auto") names none."""
+    if optimizer == "auto":
+        return ""
+    return f'optimizer = "{optimizer}"\niterations = {iterations}\nmulti_start = {starts}'
+
+
+def dense_grid(spec, n):
+    """The best feasible point of an ``n``-per-axis log grid over the tuner's box (the batched
+    engine, in blocks; the exact Ms analysed in order of cost until the first feasible one):
+    ``(objective, params, seconds)``."""
+    from jadrc.tune import Problem
+
+    t0 = time.perf_counter()
+    p = Problem(spec)
+    axes = [np.linspace(lo, hi, n) for lo, hi in zip(p.lo, p.hi)]
+    Z = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(axes))
+    B = 512
+    J = np.concatenate([p.value_batch_unpenalized(Z[i:i + B])[0] if len(Z[i:i + B]) == B else
+                        p.value_batch_unpenalized(np.concatenate(
+                            [Z[i:i + B], np.repeat(Z[-1:], B - len(Z[i:i + B]), 0)]))[0][
+                            :len(Z[i:i + B])] for i in range(0, len(Z), B)])
+    for i in np.argsort(J):
+        pen, viol, _ = p.robustness.penalty(Z[i])
+        if np.max(viol) <= p.robustness.tolerance:
+            return float(J[i] + pen), p.params(Z[i]), time.perf_counter() - t0
+    return float("nan"), {}, time.perf_counter() - t0
+
+
+def spec_text(plant, dt, t_final, ms, iterations, starts, optimizer="auto"):
     p = ProcessPlant(**plant, dt=dt)
     rule = simc(p, dt)
     tau1 = rule["tau1"] or 10.0
@@ -81,9 +114,7 @@ disturbance = {{ type = "step", t0 = {t_final / 2!r}, amplitude = 1.0 }}
 
 [tune]
 params = ["wc", "wo", "b0"]
-optimizer = "{optimizer}"
-iterations = {iterations}
-multi_start = {starts}
+{_named(optimizer, iterations, starts)}
 
 [tune.bounds]
 wc = [{wc0 / 30!r}, {wc0 * 30!r}]
@@ -119,8 +150,12 @@ def main():
     ap.add_argument("--only", default=None)
     ap.add_argument("--iterations", type=int, default=30)
     ap.add_argument("--starts", type=int, default=2)
-    ap.add_argument("--optimizer", default="slsqp", help="slsqp (default) or lbfgs")
+    ap.add_argument("--optimizer", default="auto",
+                    help="auto (the default tuner: no optimizer keys in the spec), slsqp, lbfgs")
+    ap.add_argument("--grid", type=int, default=24, help="points per axis of the dense grid "
+                    "(0: none)")
     a = ap.parse_args()
+    summary = []
     rows = []
     for name, (plant, dt, t_final) in MODELS.items():
         if a.only and name != a.only:
@@ -145,6 +180,14 @@ def main():
         print(f"\n## {name}: {plant}, dt = {dt} s, SIMC {rule['form']} (theta = "
               f"{rule['theta']:.3g} s), Ms bound = SIMC's Ms = {ms_simc:.3f}; autotune "
               f"{wall:.1f} s ({res.simulations} ADRC simulations)")
+        if a.grid:
+            Jg, pg, tg = dense_grid(spec, a.grid)
+            gap = res.final["cost"] / Jg - 1
+            print(f"dense grid {a.grid}^3: best feasible objective {Jg:.5g} at "
+                  + ", ".join(f"{k}={v:.4g}" for k, v in pg.items())
+                  + f" ({tg:.1f} s); tuned {res.final['cost']:.5g}: {100 * gap:+.2f} % "
+                  f"({'within' if gap <= 0.01 else 'NOT within'} 1 %)")
+            summary.append((name, wall, res.final["cost"], Jg))
         print("| controller | params | IAE setpoint | IAE load | objective | Ms | GM | PM (deg) "
               "| noise gain |CS| | constraint met | sims |")
         print("|---|---|---|---|---|---|---|---|---|---|---|")
@@ -163,6 +206,11 @@ def main():
                   f"{r['phase_margin'] or float('nan'):.3g} | {r['noise_gain']:.3g} | {met} | "
                   f"{e.get('simulations', res.simulations)} |")
             rows.append((name, label, isp, ild, r["ms"]))
+    if summary:
+        print("\ntuner against the dense grid:")
+        for name, wall, J, Jg in summary:
+            print(f"  {name}: {wall:.1f} s, objective {J:.5g} vs grid {Jg:.5g} "
+                  f"({100 * (J / Jg - 1):+.2f} %)")
     print("\nsummary (IAE setpoint + load per controller):")
     for name in dict.fromkeys(r[0] for r in rows):
         cells = [f"{lab}: {isp + ild:.4g} (Ms {ms:.2f})" for n, lab, isp, ild, ms in rows

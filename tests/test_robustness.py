@@ -126,7 +126,8 @@ def test_slsqp_takes_binding_constraints_in_fewer_simulations_than_the_penalty()
 def test_slsqp_keeps_the_bounds_and_ratio_constraints_and_records_its_iterations():
     from jadrc.tune import autotune
     from jadrc.tune.config import TuneConfig
-    from jadrc.tune.optimize import run_first_order, run_lbfgs, run_slsqp, runner
+    from jadrc.tune.optimize import run_first_order, run_lbfgs, run_slsqp
+    from jadrc.tune.search import runner
 
     # the runner of each optimizer (autotune's gradient run and the tuned PID share it)
     for opt, run in (("lbfgs", run_lbfgs), ("slsqp", run_slsqp), ("adam", run_first_order)):

@@ -36,7 +36,7 @@ def test_global_stage_alone_lands_near_the_known_optimum():
     """Population only (no polish, no local stage): the best Sobol candidate of 32 in a box of
     two decades lies within one grid step (log 100 / 32 ~ 15 %) of wc* = 10, far from the
     start 1.5; with the polish and L-BFGS it lands on it."""
-    p = Problem(_spec(population=32, polish_iterations=0, iterations=0))
+    p = Problem(_spec(population=32, polish_iterations=0))
     tr = _tracker(p)
     chosen = GlobalSearch(32, keep=3, seed=0).run(p, tr, p.z0)
     assert len(chosen) == 3

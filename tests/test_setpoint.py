@@ -11,6 +11,7 @@ from scipy.signal import lfilter
 import jadrc
 from jadrc.analysis.linear import controller_polynomials, loop_analysis
 from jadrc.control import _linear
+from jadrc.control.forms import prefilter_step
 from jadrc.plants import LTIPlant
 from jadrc.signals import Step
 
@@ -60,7 +61,7 @@ def test_reference_path_polynomial_equals_the_prefilter_steps(order):
     s = jnp.zeros(order)
     out = []
     for rk in r:
-        s, rho = c.prefilter(s, jnp.asarray(rk), jnp.float64)
+        s, rho = prefilter_step(c, s, jnp.asarray(rk), jnp.float64)
         out.append(float(K @ np.asarray(rho)))
     num, den = (np.asarray(p) for p in _linear.prefilter_polynomials(c, jnp.float64))
     np.testing.assert_allclose(lfilter(num, den, r), out, rtol=0, atol=1e-8)

@@ -61,7 +61,7 @@ def _flat(v):
 def run(args) -> int:
     from ..config.spec import load_spec
     from ..tune import autotune
-    from ..tune.config import TUNE_KEYS
+    from ..tune.config import TUNE_KEYS, population_size
     from ..tune.outputs import write_tuning
 
     out = None
@@ -84,7 +84,7 @@ def run(args) -> int:
     out = out or OutDir(args.out, "autotune")
     if not args.quiet:
         t = spec.tune
-        how = (f"auto: {t.population} candidates"
+        how = (f"auto: {population_size(t)} candidates"
                + (f" + {t.generations} CMA-ES generations" if t.generations else "")
                + f", polish {t.polish_starts} x {t.polish_iterations}, then "
                + ("slsqp" if t.robustness.active else "lbfgs")

@@ -3,13 +3,16 @@ the parameters and the law; the forms' bookkeeping lives here)."""
 
 from __future__ import annotations
 
+import math
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
 from . import _linear
 
-__all__ = ["LADRCState", "as_reference", "make_state", "transfer_function_step", "observer_step"]
+__all__ = ["LADRCState", "as_reference", "make_state", "transfer_function_step", "observer_step",
+           "prefilter_step", "check_prefilter"]
 
 
 class LADRCState(eqx.Module):
@@ -123,3 +126,35 @@ def make_state(ctrl, xhat, y0, u0, t0, rho0, dy0):
         return LADRCState(xhat=jnp.zeros((n + 1,), dtype), u=u0, t=t0, td=td, ubuf=ubuf,
                           hist=hist)
     return LADRCState(xhat=xhat, u=u0, t=t0, td=td, ubuf=ubuf)
+
+
+def prefilter_step(ctrl, s_prev, r0, dtype):
+    """One sample of the 2-DOF reference prefilter of ``ctrl`` (``r_tau``, see
+    :class:`jadrc.LADRC`): the new stages ``s_1..s_n`` from the previous ones and the reference
+    ``r0`` (``s_j = a s_j + (1 - a) s_(j-1)``, ``s_0 = r0``, ``a = exp(-dt / r_tau)``), and the
+    law's reference vector ``[s_n, s_n', ..., s_n^(n)]``, the cascade's exact derivatives
+    ``s_n^(i) = r_tau^-i sum_j (-1)^j C(i, j) s_(n-i+j)``."""
+    n = ctrl.order
+    T = ctrl.r_tau.astype(dtype)
+    a = jnp.exp(-ctrl.dt / T)
+    stages = [r0]
+    for j in range(n):
+        stages.append(a * s_prev[j] + (1 - a) * stages[-1])
+    rho = [sum((-1) ** j * math.comb(i, j) * stages[n - i + j] for j in range(i + 1)) / T**i
+           for i in range(n + 1)]
+    return jnp.stack(stages[1:]), jnp.stack(rho)
+
+
+def check_prefilter(ctrl, r_tau, td_speed):
+    """``r_tau`` as a leaf, or a ValueError naming why this controller cannot take it."""
+    from .._validate import as_param
+
+    if ctrl.dt is None:
+        raise ValueError("the reference prefilter (r_tau) needs a discrete controller (give dt)")
+    if td_speed is not None:
+        raise ValueError("r_tau (the linear reference prefilter) and td_speed (Han's tracking "
+                         "differentiator) both shape the reference: give one")
+    if ctrl.form == "error":
+        raise ValueError("r_tau needs a two-degree-of-freedom form: the error form feeds the "
+                         "observer y - r (use form = 'positional')")
+    return as_param("r_tau", r_tau, positive=True)

@@ -24,7 +24,6 @@ nonlinear ESO and nonlinear state error feedback (``fal``), and a delayed-input 
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import equinox as eqx
@@ -48,8 +47,10 @@ from .eso import DISCRETIZATIONS, ESO, check_fal
 from .forms import (
     LADRCState,
     as_reference,
+    check_prefilter,
     make_state,
     observer_step,
+    prefilter_step,
     transfer_function_step,
 )
 from .han import default_eso_alpha, default_sef_alpha, fal_normalized, tracking_differentiator_step
@@ -101,13 +102,9 @@ class LADRC(AbstractController):
     input_delay: the plant's input dead time in seconds (a multiple of ``dt``): the ESO is fed
         the control delayed by as much (Zhao & Gao's delayed-input ESO), so the estimate of ``f``
         no longer contains the delay's mismatch.
-    r_tau: the 2-DOF setpoint path (discrete): a linear reference model, ``n`` first-order lags
-        of time constant ``r_tau`` (s) in cascade, each exact for a reference held over the
-        sample, ``s_j[k] = a s_j[k-1] + (1 - a) s_(j-1)[k]`` with ``a = exp(-dt / r_tau)`` and
-        ``s_0 = r``; the law gets ``rho = [s_n, s_n', ..., s_n^(n)]``, the cascade's exact
-        continuous-time derivatives ``s_n^(i) = r_tau^-i sum_j (-1)^j C(i, j) s_(n-i+j)``.  It
-        shapes the reference response only: the feedback loop (S, T, the noise gain, margins) is
-        the same as without it.  ``None``: off (``rho`` is the reference itself).
+    r_tau: the 2-DOF setpoint path (discrete): the reference through ``n`` first-order lags of
+        time constant ``r_tau`` (s), their derivatives fed forward
+        (:func:`jadrc.control.forms.prefilter_step`); the feedback loop is unchanged.
 
     ``b0``, ``wc``, ``wo``, ``u_min``, ``u_max``, ``rate_limit``, ``td_speed``, ``td_h``,
     ``r_tau`` and the ``fal`` deltas are array leaves: new values never recompile a jitted
@@ -176,16 +173,7 @@ class LADRC(AbstractController):
             self.td_h = as_param("td_h", self.dt if td_h is None else td_h, positive=True)
         elif td_h is not None:
             raise ValueError("td_h needs td_speed (the TD's acceleration bound)")
-        self.r_tau = None
-        if r_tau is not None:
-            discrete_only("the reference prefilter (r_tau)")
-            if td_speed is not None:
-                raise ValueError("r_tau (the linear reference prefilter) and td_speed (Han's "
-                                 "tracking differentiator) both shape the reference: give one")
-            if self.form == "error":
-                raise ValueError("r_tau needs a two-degree-of-freedom form: the error form "
-                                 "feeds the observer y - r (use form = 'positional')")
-            self.r_tau = as_param("r_tau", r_tau, positive=True)
+        self.r_tau = None if r_tau is None else check_prefilter(self, r_tau, td_speed)
         self.eso_fal_delta, self.eso_fal_alpha = check_fal(
             "eso_fal", eso_fal_delta, eso_fal_alpha, n + 1, default_eso_alpha(n))
         self.sef_fal_delta, self.sef_fal_alpha = check_fal(
@@ -344,26 +332,11 @@ class LADRC(AbstractController):
         return self.estimate(new)
 
     # -- stepping --
-    def prefilter(self, s_prev, r0, dtype):
-        """One sample of the reference prefilter (``r_tau``, see the class): the new stages
-        ``s_1..s_n`` from the previous ones and the reference ``r0``, and the law's reference
-        vector ``[s_n, s_n', ..., s_n^(n)]``."""
-        n = self.order
-        T = self.r_tau.astype(dtype)
-        a = jnp.exp(-self.dt / T)
-        stages = [r0]
-        for j in range(n):
-            stages.append(a * s_prev[j] + (1 - a) * stages[-1])
-        rho = [sum((-1) ** j * math.comb(i, j) * stages[n - i + j] for j in range(i + 1))
-               / T**i for i in range(n + 1)]
-        return jnp.stack(stages[1:]), jnp.stack(rho)
-
     def _reference(self, state, r, dtype):
         """The reference vector of the law and the new reference-shaping state (Han's TD or
         the prefilter: the state's ``td``)."""
         if self.r_tau is not None:
-            new, rho = self.prefilter(state.td, r[0], dtype)
-            return rho, new
+            return prefilter_step(self, state.td, r[0], dtype)[::-1]
         if self.td_speed is None:
             return r, None
         v1, v2, a = tracking_differentiator_step(

@@ -11,9 +11,10 @@ from ..plants import ProcessPlant
 from .baselines import Ahead, run_baselines
 from .config import TuneConfig
 from .objective import Problem
-from .optimize import Tracker, runner
+from .optimize import Tracker
 from .pid_reference import pid_references
 from .result import TuneResult, add_robustness, entry
+from .search import runner
 
 __all__ = ["autotune"]
 

@@ -128,9 +128,10 @@ class TuneConfig:
                          "[tune.robustness] as constraints, or L-BFGS without them; a name "
                          "overrides it with that optimizer alone from the start point(s): "
                          "adam, sgd, adabelief (optax), lbfgs (a zoom line search), slsqp")
-    population: int = key(INT1, 64, "auto: candidates of the global stage (scrambled Sobol "
-                                    "points of the log box, the start among them), simulated "
-                                    "as one batch")
+    population: int = key(INT0, 0, "auto: candidates of the global stage (shifted Halton "
+                                   "points of the log box, the start among them), simulated "
+                                   "as one batch; 0: 64 per tuned parameter, at least 128 and "
+                                   "at most 1024")
     generations: int = key(INT0, 0, "auto: CMA-ES generations after the population (each "
                                     "population / 4 candidates, one batch)")
     polish_starts: int = key(INT1, 4, "auto: the best distinct candidates polished at once "
@@ -153,6 +154,12 @@ class TuneConfig:
     robust: RobustConfig = field(default_factory=RobustConfig)
     baselines: BaselineConfig = field(default_factory=BaselineConfig)
     robustness: RobustnessConfig = field(default_factory=RobustnessConfig)
+
+
+def population_size(cfg: TuneConfig) -> int:
+    """The global stage's population: ``tune.population``, or where that is 0 (the default)
+    64 per tuned parameter, at least 128 and at most 1024."""
+    return cfg.population or min(1024, max(128, 64 * len(cfg.params)))
 
 
 TUNE_KEYS = keys_of(TuneConfig)

@@ -7,10 +7,11 @@
 * ``[controller]``: LADRC of the model's order (or ``order``), ``b0`` from the model (tuned),
   the dead time in the delayed-input ESO (whole samples), and a start that is equivalent to
   Skogestad's SIMC PI for order 1 (``tau_c = theta``: a stable, Ms ~ 1.6 - 1.8 start);
-* ``[scenario]``: a unit setpoint step at ``t = 0`` and a load step at the plant input half-way
-  (``1 / |K|``: it would move the open-loop output by one setpoint step), measurement noise at
-  the level estimated from the record;
-* ``[tune]``: ``wc``, ``wo``, ``b0`` by L-BFGS on the IAE of both steps plus the noise term,
+* ``[[scenario]]``: a unit setpoint step and, apart, a load step at the plant input (``1 / |K|``:
+  it would move the open-loop output by one setpoint step), measurement noise at the level
+  estimated from the record;
+* ``[tune]``: ``wc``, ``wo``, ``b0`` and the setpoint path's ``r_tau`` by the default tuner on
+  the IAE of both steps plus the noise term,
   ``[tune.robustness] ms`` enforced on every plant of a robust batch that varies ``K``, the
   lags and the dead time by +-2 standard errors of the fit (at least +-10 %).
 """
@@ -147,26 +148,35 @@ def spec_from_fit(fit, data: str = "", *, ms: float = 1.7, order: int | None = N
     if "dead_time" in vary:
         lines.append(f"max_dead_time = {_fmt(vary['dead_time'][1] + dt)}   "
                      "# the delay line covers the robust batch")
+    r_tau = 1.0 / start["wc"]  # the reference model as fast as the start's loop
     lines += ["", "[controller]", f"order = {n}",
               f"b0 = {_fmt(start['b0'])}", f"wc = {_fmt(start['wc'])}",
-              f"wo = {_fmt(start['wo'])}   # start: {why}", f"dt = {_fmt(dt)}"]
+              f"wo = {_fmt(start['wo'])}   # start: {why}", f"dt = {_fmt(dt)}",
+              f"r_tau = {_fmt(r_tau)}   # 2-DOF setpoint path: the reference model's time "
+              "constant, s (tuned; it leaves the loop's Ms alone)"]
     if delay > 0:
         lines.append(f"input_delay = {_fmt(delay)}   # the fitted dead time in whole samples "
                      "(delayed-input ESO)")
-    lines += ["", "[scenario]", f"t_final = {_fmt(t_final)}", "",
-              "[scenario.reference]", 'type = "step"', "t0 = 0.0", "",
-              "[scenario.disturbance]   # a load step at the plant input", 'type = "step"',
-              f"t0 = {_fmt(t_load)}", f"amplitude = {_fmt(1.0 / abs(m.K))}"]
+    noise = []
     if m.noise_std > 0 and math.isfinite(m.noise_std):
-        lines += ["", "[scenario.noise]   # the measurement noise of the record",
-                  f"std = {_fmt(m.noise_std)}"]
-    lo_hi = {"wc": (start["wc"] / 10, min(start["wc"] * 10, 0.5 / dt)),
-             "wo": (start["wo"] / 10, min(start["wo"] * 10, 1.0 / dt)),
-             "b0": (abs(start["b0"]) / 4, abs(start["b0"]) * 4)}
-    lines += ["", "[tune]", "params = [" + ", ".join(f'"{p}"' for p in params) + "]",
-              'optimizer = "slsqp"   # the Ms bound binds: SLSQP takes it as a constraint',
+        noise = ["noise = { std = " + _fmt(m.noise_std) + " }   # the record's measurement "
+                 "noise"]
+    lines += ["", "[[scenario]]   # a unit setpoint step", 'name = "setpoint"',
+              f"t_final = {_fmt(t_load)}", 'reference = { type = "step", t0 = 0.0 }', *noise,
+              "", "[[scenario]]   # a load step at the plant input (it would move the open-loop "
+              "output by one setpoint step)", 'name = "load"', f"t_final = {_fmt(t_load)}",
+              "disturbance = { type = \"step\", t0 = 0.0, amplitude = "
+              + _fmt(1.0 / abs(m.K)) + " }", *noise]
+    lo_hi = {"wc": (start["wc"] / 30, min(start["wc"] * 30, 0.5 / dt)),
+             "wo": (start["wo"] / 30, 1.0 / dt),
+             "b0": (abs(start["b0"]) / 10, abs(start["b0"]) * 10),
+             "r_tau": (min(dt, r_tau / 30), r_tau * 30)}
+    params = params + ["r_tau"]
+    lines += ["", "[tune]   # the default tuner: a global stage, a batched polish, then SLSQP "
+              "with the Ms bound as a constraint",
+              "params = [" + ", ".join(f'"{p}"' for p in params) + "]",
               f"iterations = {iterations}", "",
-              "[tune.bounds]"]
+              "[tune.bounds]   # decades around the start; wo up to the sampled loop's 1/dt"]
     lines += [f"{p} = [{_fmt(lo_hi[p][0])}, {_fmt(lo_hi[p][1])}]" for p in params]
     lines += ["", "[tune.cost]", 'tracking = "iae"', "noise_keys = 2", "",
               "[tune.robustness]", f"ms = {ms:g}"]

@@ -25,8 +25,7 @@ import optax
 from .config import TuneConfig
 from .lbfgs import LBFGS_STALLED_TRIALS
 
-__all__ = ["make_optimizer", "Tracker", "run_first_order", "run_lbfgs", "run_slsqp",
-           "runner"]
+__all__ = ["make_optimizer", "Tracker", "run_first_order", "run_lbfgs", "run_slsqp"]
 
 
 def make_optimizer(cfg: TuneConfig):
@@ -137,7 +136,7 @@ def run_first_order(problem, tr, si, z, J, summ, g):
     tr.offer(*loc_best[:3])
 
 
-def run_lbfgs(problem, tr, si, z, J, summ, g):
+def run_lbfgs(problem, tr, si, z, J, summ, g, *, min_delta=None):
     """L-BFGS from ``z``: each iteration costs one value-and-gradient plus the line search's
     evaluations (the search's accepted point is the next iteration's start: simulated once);
     stops after 3 iterations without relative improvement ``min_delta``, or earlier where such
@@ -149,11 +148,12 @@ def run_lbfgs(problem, tr, si, z, J, summ, g):
     failed search while the cost still falls, e.g. at the kink of a robustness penalty, does
     not stop the run: the next iteration often gets past it.)"""
     cfg = problem.cfg
+    md = cfg.min_delta if min_delta is None else min_delta
     state = None
     loc_best = np.inf
     stall = 0
     for _it in range(cfg.iterations):
-        stall_at = loc_best - cfg.min_delta * abs(loc_best) if np.isfinite(loc_best) \
+        stall_at = loc_best - md * abs(loc_best) if np.isfinite(loc_best) \
             else np.inf
         J, summ, _, z_new, state, n_ls, n_sim = problem.lbfgs_step(z, state, stall_at)
         tr.sims += problem.sims_per_eval * n_sim
@@ -173,7 +173,7 @@ def run_lbfgs(problem, tr, si, z, J, summ, g):
 SLSQP_STEP = 0.3
 
 
-def run_slsqp(problem, tr, si, z, J, summ, g):
+def run_slsqp(problem, tr, si, z, J, summ, g, *, min_delta=None):
     """scipy's SLSQP (sequential least-squares quadratic programming, a quasi-Newton SQP) from
     ``z``.
 
@@ -187,7 +187,7 @@ def run_slsqp(problem, tr, si, z, J, summ, g):
     it simulates is offered to the tracker with the penalized cost the baselines are ranked by
     (zero penalty where the constraints are met); the start and then one recorded iteration
     per SLSQP iteration; stops at ``iterations``, or when an iteration changes the cost by less
-    than ``min_delta`` (relative) with the constraints met."""
+    than ``min_delta`` (relative; ``tune.min_delta`` unless given) with the constraints met."""
     from scipy.optimize import minimize
 
     cfg = problem.cfg
@@ -237,18 +237,5 @@ def run_slsqp(problem, tr, si, z, J, summ, g):
     minimize(lambda x: tuple(scale * v for v in evaluate(x)[:2]), z, jac=True, method="SLSQP",
              bounds=list(zip(problem.lo, problem.hi)), constraints=cons, callback=record,
              options={"maxiter": cfg.iterations - 1,
-                      "ftol": cfg.min_delta * max(abs(J0), 1e-12) * scale})
-
-
-def runner(cfg):
-    """The run function of ``cfg.optimizer`` and whether it computes its own first gradient
-    (``run(problem, tracker, start, z, J, summary, g)``; ``g`` may be None for those)."""
-    if cfg.optimizer == "auto":
-        from .search import run_auto
-
-        return run_auto, True
-    if cfg.optimizer == "lbfgs":
-        return run_lbfgs, True
-    if cfg.optimizer == "slsqp":
-        return run_slsqp, True
-    return run_first_order, False
+                      "ftol": (cfg.min_delta if min_delta is None else min_delta)
+                      * max(abs(J0), 1e-12) * scale})

@@ -118,8 +118,9 @@ def pid_references(problem, *, tuned: bool = True):
     problem's objective, each ``{params, cost, tracking, noise, diverged_runs, simulations,
     robustness, constraints?, simc?}``; ``skipped`` says why a reference could not be made;
     ``pid_problem`` is the PID's :class:`~jadrc.tune.Problem` (None when skipped)."""
-    from .optimize import Tracker, runner
+    from .optimize import Tracker
     from .result import add_robustness, entry
+    from .search import runner
 
     spec, cfg = problem.spec, problem.cfg
     if getattr(spec.controller, "dt", None) is None:

@@ -4,7 +4,7 @@ quasi-Newton polish of its best distinct candidates.
 The engine's cost per simulation falls steeply with batch size, so both stages ask for many
 points at once:
 
-* :class:`GlobalSearch` evaluates a space-filling population (scrambled Sobol points in the log
+* :class:`GlobalSearch` evaluates a space-filling population (shifted Halton points in the log
   box, the start among them) as one batched program, optionally followed by a few generations
   of CMA-ES (the ``cmaes`` package's ask/tell interface, each generation one batch).  With
   ``[tune.robustness]`` the exact float64 host analysis runs only where the ranking needs it:
@@ -17,16 +17,18 @@ points at once:
 
 Each stage has the solver interface ``run(problem, tracker, start)`` and records what it
 evaluates in the :class:`~jadrc.tune.optimize.Tracker` (its simulations counted there).
+:func:`runner` picks the run function of ``tune.optimizer``.
 """
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["GlobalSearch", "BatchedPolish", "Candidate", "run_auto"]
+from .optimize import run_first_order, run_lbfgs, run_slsqp
+
+__all__ = ["GlobalSearch", "BatchedPolish", "Candidate", "run_auto", "runner", "halton"]
 
 
 @dataclass
@@ -38,6 +40,32 @@ class Candidate:
     J: float
     summary: dict
     analysed: bool
+    start: bool = False  # the tuner's start point (or what the polish made of it)
+
+
+_PRIMES = (2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37, 41, 43, 47, 53, 59, 61, 67, 71, 73, 79,
+           83, 89, 97, 101, 103, 107, 109, 113, 127, 131, 137, 139, 149, 151, 157, 163, 167, 173)
+
+
+def halton(n: int, d: int, seed: int = 0) -> np.ndarray:
+    """``n`` points of the ``d``-dimensional Halton sequence (radical inverses of 1..n in the
+    first ``d`` primes) in ``[0, 1)^d``, shifted modulo 1 by one uniform random vector
+    (Cranley-Patterson rotation, seeded): a space-filling design whose every projection onto one
+    coordinate is stratified.  (scipy.stats.qmc's Sobol would do as well, but importing
+    scipy.stats costs about 2 s of every run.)"""
+    if d > len(_PRIMES):
+        raise ValueError(f"halton: at most {len(_PRIMES)} dimensions, got {d}")
+    out = np.zeros((n, d))
+    idx = np.arange(1, n + 1)
+    for j, b in enumerate(_PRIMES[:d]):
+        k, f, v = idx.copy(), 1.0, np.zeros(n)
+        while np.any(k > 0):
+            f /= b
+            v += f * (k % b)
+            k //= b
+        out[:, j] = v
+    shift = np.random.default_rng(seed).uniform(size=d)
+    return (out + shift) % 1.0
 
 
 def _rows(aux, i):
@@ -62,15 +90,10 @@ class GlobalSearch:
         self.info = {}
 
     def initial_population(self, problem, start):
-        """The start and ``population - 1`` scrambled Sobol points of the log box, projected
-        onto the ratio constraints."""
-        from scipy.stats import qmc
-
+        """The start and ``population - 1`` points of a randomly shifted Halton sequence in
+        the log box (:func:`halton`), projected onto the ratio constraints."""
         d = len(problem.names)
-        n = self.population - 1
-        with warnings.catch_warnings():  # balance needs a power of 2; any count is allowed
-            warnings.simplefilter("ignore", UserWarning)
-            u = qmc.Sobol(d, scramble=True, seed=self.seed).random(n) if n else np.zeros((0, d))
+        u = halton(self.population - 1, d, self.seed)
         Z = problem.lo + u * (problem.hi - problem.lo)
         return np.stack([problem.project(start)] + [problem.project(z) for z in Z])
 
@@ -95,8 +118,11 @@ class GlobalSearch:
         return c
 
     def _select(self, problem, tracker, cands):
-        """The best ``keep`` distinct candidates, feasible first (analysed lazily, in order of
-        simulated cost)."""
+        """The best ``keep`` distinct candidates (analysed lazily, in order of simulated cost):
+        the start (the first candidate) where it is finite, then the best feasible ones, and
+        with ``[tune.robustness]`` up to half of them the best by penalized cost, which may
+        violate a constraint a little: a low-cost point next to a binding bound is a better
+        start for the constrained local stage than a feasible point far away."""
         span = np.maximum(problem.hi - problem.lo, 1e-12)
         order = sorted(range(len(cands)), key=lambda i: cands[i].J)
         rc = problem.robustness
@@ -117,13 +143,24 @@ class GlobalSearch:
                     break
             elif not ok:
                 others.append(c)
-        others.sort(key=lambda c: (c.summary.get("violation", 0.0), c.J))
-        chosen = list(feasible)
-        for c in others:
+        start = cands[0]
+        start.start = True
+        chosen = [start] if np.isfinite(start.J) else []
+        if start.analysed is False and chosen:
+            self._analyse(problem, start)
+            n_analysed += 1
+        n_pen = self.keep // 2 if rc is not None else 0
+        by_pen = sorted(others, key=lambda c: c.J)  # J holds the penalty once analysed
+        picks = [c for c in feasible[: self.keep - len(chosen) - min(n_pen, len(by_pen))]]
+        picks += by_pen
+        picks += feasible
+        picks += sorted(others, key=lambda c: (c.summary.get("violation", 0.0), c.J))
+        for c in picks:
             if len(chosen) >= self.keep:
                 break
             if _distinct(c.z, [f.z for f in chosen], span, self.min_distance):
                 chosen.append(c)
+        chosen.sort(key=lambda c: _rank(problem, c))
         return chosen, len(feasible), n_analysed
 
     def run(self, problem, tracker, start):
@@ -255,7 +292,8 @@ class BatchedPolish:
         for r in range(K):
             tracker.evaluated.append(("polish", problem.params(Z[r]), float(J[r]),
                                       summ[r]["tracking"], summ[r]["noise"]))
-        return [Candidate(Z[r].copy(), float(J[r]), summ[r], True) for r in range(K)]
+        return [Candidate(Z[r].copy(), float(J[r]), summ[r], True, starts[r].start)
+                for r in range(K)]
 
 
 def _rank(problem, c: Candidate):
@@ -266,9 +304,15 @@ def _rank(problem, c: Candidate):
     return (bad, v if bad else 0.0, c.J)
 
 
+#: the local stage's stopping tolerance, as a fraction of ``tune.min_delta``: it starts next
+#: to the optimum (polished), where a quasi-Newton step gains digits cheaply
+LOCAL_MIN_DELTA = 1.0
+
+
 def run_auto(problem, tr, si, z, J, summ, g=None):
     """The default tuner (``tune.optimizer = "auto"``) from the start ``z``: the global stage
-    (:class:`GlobalSearch`, ``tune.population`` candidates and ``tune.generations`` CMA-ES
+    (:class:`GlobalSearch`, :func:`~jadrc.tune.config.population_size` candidates and
+    ``tune.generations`` CMA-ES
     generations), the batched polish of its ``tune.polish_starts`` best distinct candidates
     (:class:`BatchedPolish`, ``tune.polish_iterations``), then the best polished point refined
     by SLSQP with the ``[tune.robustness]`` constraints as constraints where any is set, by
@@ -276,12 +320,12 @@ def run_auto(problem, tr, si, z, J, summ, g=None):
     ``tr.stages``."""
     import time
 
-    from .optimize import run_lbfgs, run_slsqp
+    from .config import population_size
 
     cfg = problem.cfg
     t0 = time.perf_counter()
     s0 = tr.sims
-    search = GlobalSearch(cfg.population, cfg.generations, keep=cfg.polish_starts,
+    search = GlobalSearch(population_size(cfg), cfg.generations, keep=cfg.polish_starts,
                           seed=cfg.seed)
     chosen = search.run(problem, tr, z)
     tr.stages["search"] = dict(search.info, simulations=tr.sims - s0,
@@ -292,16 +336,34 @@ def run_auto(problem, tr, si, z, J, summ, g=None):
         chosen = polish.run(problem, tr, chosen)
         tr.stages["polish"] = dict(polish.info, simulations=tr.sims - s1,
                                    seconds=time.perf_counter() - t1)
-    best = min(chosen, key=lambda c: _rank(problem, c))
+    ranked = sorted(chosen, key=lambda c: _rank(problem, c))
+    best = ranked[0]
+    # the local stage from the best polished point and from the polished start (the start's
+    # basin, where the engineer's start was chosen with care, e.g. from a process model)
+    ranked = [best] + [c for c in ranked[1:] if c.start and np.isfinite(c.J)][:1]
     t2, s2 = time.perf_counter(), tr.sims
     local = run_slsqp if problem.robustness is not None else run_lbfgs
     name = "slsqp" if problem.robustness is not None else "lbfgs"
     tr.stage = name
     try:
-        if cfg.iterations:
-            local(problem, tr, si, np.asarray(best.z, float), best.J, best.summary, None)
+        for c in ranked if cfg.iterations else ():  # each from its own polished point
+            local(problem, tr, si, np.asarray(c.z, float), c.J, c.summary, None,
+                  min_delta=LOCAL_MIN_DELTA * cfg.min_delta)
     finally:
         tr.stage = None
         tr.stages["local"] = {"method": name, "start": problem.params(best.z),
-                              "start_cost": float(best.J), "simulations": tr.sims - s2,
+                              "start_cost": float(best.J), "starts": len(ranked),
+                              "simulations": tr.sims - s2,
                               "seconds": time.perf_counter() - t2}
+
+
+def runner(cfg):
+    """The run function of ``cfg.optimizer`` and whether it computes its own first gradient
+    (``run(problem, tracker, start, z, J, summary, g)``; ``g`` may be None for those)."""
+    if cfg.optimizer == "auto":
+        return run_auto, True
+    if cfg.optimizer == "lbfgs":
+        return run_lbfgs, True
+    if cfg.optimizer == "slsqp":
+        return run_slsqp, True
+    return run_first_order, False
