@@ -158,7 +158,13 @@ def test_spec_from_fit_is_a_valid_tuning_spec_with_a_simc_start():
         data = tomllib.loads(text)
         spec = parse_spec(data, "gen", tables=("tune",))
         assert spec.tune.robustness.ms == 1.6 and spec.tune.robust.samples == 4
-        assert spec.tune.optimizer == "slsqp"  # the Ms bound binds: taken as a constraint
+        # the default tuner (its local stage takes the Ms bound as a constraint), the setpoint
+        # and the load step as separate scenarios, the 2-DOF setpoint path tuned
+        assert spec.tune.optimizer == "auto" and "optimizer" not in data["tune"]
+        assert [sc.name for sc in spec.scenarios] == ["setpoint", "load"]
+        assert "r_tau" in spec.tune.params and float(spec.controller.r_tau) > 0
+        lo, hi = spec.tune.bounds["wo"]
+        assert hi == pytest.approx(1.0 / DT)  # wo up to the sampled loop's limit
         assert set(spec.tune.robust.vary) >= {"K", "dead_time", "tau.1"}
         assert data["controller"]["input_delay"] == pytest.approx(
             round(fit.best.dead_time / DT) * DT)

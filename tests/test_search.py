@@ -108,3 +108,19 @@ def test_parameter_on_its_bound_is_named_and_a_better_baseline_is_adopted():
     assert res.final["params"] == res.baselines["hand_tuned"]["params"]
     assert res.final["cost"] == res.baselines["hand_tuned"]["cost"] < res.initial["cost"]
     assert res.final["on_bound"] == {}
+
+
+def test_cma_generations_are_batches_counted_like_every_simulation():
+    """CMA-ES (cmaes' ask/tell) after the population: each generation one batch of
+    population / 4 candidates, every simulation counted, the best never worse."""
+    p = Problem(_spec(population=16, generations=3, polish_iterations=0))
+    tr = _tracker(p)
+    search = GlobalSearch(16, generations=3, keep=2, seed=1)
+    chosen = search.run(p, tr, p.z0)
+    assert tr.sims == (16 + 3 * 4) * p.sims_per_eval
+    assert search.info["evaluated"] == 16 + 3 * 4
+    best = search.info["best_by_generation"]
+    assert len(best) == 4 and all(b <= a for a, b in zip(best, best[1:]))
+    # within 1 % of the cost at wc* = 10 (the objective is flat there: wc within about 12 %)
+    assert chosen[0].J <= 1.01 * p.value(np.log([10.0]))[0]
+    assert math.exp(chosen[0].z[0]) == pytest.approx(10.0, rel=0.15)
