@@ -130,13 +130,13 @@ class TuneConfig:
                          "adam, sgd, adabelief (optax), lbfgs (a zoom line search), slsqp")
     population: int = key(INT0, 0, "auto: candidates of the global stage (shifted Halton "
                                    "points of the log box, the start among them), simulated "
-                                   "as one batch; 0: 64 per tuned parameter, at least 128 and "
+                                   "as one batch; 0: 32 per tuned parameter, at least 64 and "
                                    "at most 1024")
     generations: int = key(INT0, 0, "auto: CMA-ES generations after the population (each "
                                     "population / 4 candidates, one batch)")
-    polish_starts: int = key(INT1, 4, "auto: the best distinct candidates polished at once "
+    polish_starts: int = key(INT1, 3, "auto: the best distinct candidates polished at once "
                                       "(batched BFGS)")
-    polish_iterations: int = key(INT0, 10, "auto: iterations of the batched polish")
+    polish_iterations: int = key(INT0, 5, "auto: iterations of the batched polish")
     schedule: str = key(Choice("constant", "cosine"), "constant", "learning-rate schedule")
     lr_floor: float = key(NONNEG, 0.0, "cosine schedule: the step at the last iteration, as a "
                                      "fraction of learning_rate")
@@ -158,8 +158,8 @@ class TuneConfig:
 
 def population_size(cfg: TuneConfig) -> int:
     """The global stage's population: ``tune.population``, or where that is 0 (the default)
-    64 per tuned parameter, at least 128 and at most 1024."""
-    return cfg.population or min(1024, max(128, 64 * len(cfg.params)))
+    32 per tuned parameter, at least 64 and at most 1024."""
+    return cfg.population or min(1024, max(64, 32 * len(cfg.params)))
 
 
 TUNE_KEYS = keys_of(TuneConfig)
