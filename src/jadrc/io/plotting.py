@@ -45,8 +45,9 @@ def _mark_divergence(axes, t_div, color, name):
 
 def plot_response(results: dict, title: str = ""):
     """Output with reference, tracking error and control of one or more named runs (one column
-    per loop for MIMO runs).  A diverged run is drawn up to its divergence, marked by a dotted
-    vertical line and a label."""
+    per loop for MIMO runs).  A run named ``"final"`` (a tuning's answer) is drawn last in a
+    heavier black line, labelled as the tuned controller, the others lighter.  A diverged run is
+    drawn up to its divergence, marked by a dotted vertical line and a label."""
     first = next(iter(results.values()))
     m = np.asarray(first.y).shape[1]
     fig, axes = _subplots(3, m, figsize=(7 if m == 1 else 5.5 * m, 7), sharex=True,
@@ -57,12 +58,16 @@ def plot_response(results: dict, title: str = ""):
         for i, (name, res) in enumerate(results.items()):
             t = np.asarray(res.t)
             keep, t_div = _divergence(res, t)
-            label = name if t_div is None else f"{name} (diverged)"
-            color = f"C{i}"
+            final = name == "final" and len(results) > 1  # the tuned controller: on top
+            label = "final (tuned)" if final else name
+            label = label if t_div is None else f"{label} (diverged)"
+            color = "k" if final else f"C{i}"
+            style = dict(lw=2.2, zorder=5) if final else dict(lw=1.0, alpha=0.7) \
+                if "final" in results else {}
             y, r, u = (np.asarray(a)[keep, j] for a in (res.y, res.r, res.u))
-            ax[0].plot(t[keep], y, color=color, label=label)
-            ax[1].plot(t[keep], r - y, color=color, label=label)
-            ax[2].plot(t[keep], u, color=color, label=label)
+            ax[0].plot(t[keep], y, color=color, label=label, **style)
+            ax[1].plot(t[keep], r - y, color=color, label=label, **style)
+            ax[2].plot(t[keep], u, color=color, label=label, **style)
             if t_div is not None:
                 _mark_divergence(ax, t_div, color, name)
         sfx = f" {j + 1}" if m > 1 else ""
