@@ -160,7 +160,7 @@ class GlobalSearch:
                 break
             if _distinct(c.z, [f.z for f in chosen], span, self.min_distance):
                 chosen.append(c)
-        chosen.sort(key=lambda c: _rank(problem, c))
+        chosen.sort(key=lambda c: tracker._rank(c.J, c.summary))  # feasible first
         return chosen, len(feasible), n_analysed
 
     def run(self, problem, tracker, start):
@@ -296,14 +296,6 @@ class BatchedPolish:
                 for r in range(K)]
 
 
-def _rank(problem, c: Candidate):
-    """Feasible first, then the least violating, then the cost (the tracker's order)."""
-    rc = problem.robustness
-    v = c.summary.get("violation", 0.0)
-    bad = rc is not None and v > rc.tolerance
-    return (bad, v if bad else 0.0, c.J)
-
-
 #: the local stage's stopping tolerance, as a fraction of ``tune.min_delta``: it starts next
 #: to the optimum (polished), where a quasi-Newton step gains digits cheaply
 LOCAL_MIN_DELTA = 1.0
@@ -336,7 +328,7 @@ def run_auto(problem, tr, si, z, J, summ, g=None):
         chosen = polish.run(problem, tr, chosen)
         tr.stages["polish"] = dict(polish.info, simulations=tr.sims - s1,
                                    seconds=time.perf_counter() - t1)
-    ranked = sorted(chosen, key=lambda c: _rank(problem, c))
+    ranked = sorted(chosen, key=lambda c: tr._rank(c.J, c.summary))
     best = ranked[0]
     # the local stage from the best polished point and from the polished start (the start's
     # basin, where the engineer's start was chosen with care, e.g. from a process model)
