@@ -146,15 +146,17 @@ class GlobalSearch:
         start = cands[0]
         start.start = True
         chosen = [start] if np.isfinite(start.J) else []
-        if start.analysed is False and chosen:
+        if chosen and not start.analysed:
             self._analyse(problem, start)
             n_analysed += 1
         n_pen = self.keep // 2 if rc is not None else 0
         by_pen = sorted(others, key=lambda c: c.J)  # J holds the penalty once analysed
-        picks = [c for c in feasible[: self.keep - len(chosen) - min(n_pen, len(by_pen))]]
-        picks += by_pen
-        picks += feasible
-        picks += sorted(others, key=lambda c: (c.summary.get("violation", 0.0), c.J))
+        # in this order, skipping points too close to one already chosen: the best feasible
+        # (leaving room for n_pen by penalized cost), those, the other feasible ones, and the
+        # least violating
+        picks = (feasible[: self.keep - len(chosen) - min(n_pen, len(by_pen))] + by_pen
+                 + feasible
+                 + sorted(others, key=lambda c: (c.summary.get("violation", 0.0), c.J)))
         for c in picks:
             if len(chosen) >= self.keep:
                 break
@@ -193,7 +195,6 @@ class GlobalSearch:
         es = CMA(mean=np.asarray(chosen[0].z, float), sigma=float(0.15 * np.max(span)),
                  bounds=np.stack([problem.lo, problem.hi], 1), population_size=lam,
                  seed=self.seed)
-        # each coordinate scaled to its box (the box spans may differ by decades)
         n_analysed = 0
         for g in range(self.generations):
             X = np.stack([es.ask() for _ in range(es.population_size)])
