@@ -49,6 +49,8 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
     # the baselines that need nothing from the gradient run, and a head start on those that
     # do, computed meanwhile on the other core (jadrc.tune.baselines.Ahead: the same numbers)
     ahead = Ahead(problem, rng, lambda: tr.sims // spe, background) if baselines else None
+    if ahead is not None:
+        tr.exclusive = ahead.paused
     start_info = []
     try:
         for si, z in enumerate(starts):

@@ -16,6 +16,10 @@ program runs, so a second thread computes the baselines meanwhile:
   runs with no evaluation cap until the gradient run ends, keeping every point's value: the
   real run (the cap now known) takes the same path up to its cap and finds its points there.
 
+The thread starts no simulation while the tuner runs a batched stage (:meth:`Ahead.paused`):
+those programs use every core (sharing them slowed the default main job's global stage and
+polish 2-3x).
+
 Nothing changes in the numbers: every kept value is the one the same compiled program gives the
 same input, and a point or block not kept (a rescue drew from the generator, the head start was
 cut short) is simulated as before.
@@ -23,6 +27,7 @@ cut short) is simulated as before.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
 import os
@@ -41,16 +46,14 @@ class _Stopped(Exception):
     """The head start ends (the gradient run ended, or Ctrl-C)."""
 
 
-def fixed_baselines(problem: Problem, stop=None):
+def fixed_baselines(problem: Problem, check=None):
     """``(out, evaluated)``: the baselines that do not depend on the gradient run (initial, hand,
-    rules), and their evaluated points.  ``stop`` (a threading.Event): abandon (Ctrl-C)."""
+    rules), and their evaluated points.  ``check()``, called before each simulation after the
+    first, may wait (the tuner's batched stage runs) or raise :class:`_Stopped` (Ctrl-C)."""
     bl = problem.cfg.baselines
     spe = problem.sims_per_eval
     out, evaluated = {}, []
-
-    def check():
-        if stop is not None and stop.is_set():
-            raise _Stopped
+    check = check or (lambda: None)
 
     J0, s0 = problem.value(problem.project(problem.z0))
     out["initial"] = entry(problem, problem.project(problem.z0), J0, s0, sims=spe)
@@ -109,6 +112,8 @@ class Ahead:
         self.rng = copy.deepcopy(rng)
         self.done = threading.Event()  # the gradient run ended: no more head start
         self.abort = threading.Event()  # Ctrl-C: stop everything
+        self.go = threading.Event()  # cleared while the tuner runs a batched stage
+        self.go.set()
         self.fixed = None  # (out, evaluated) of fixed_baselines
         self.blocks = {}  # random search's full blocks: bytes -> (J, aux)
         self.points = {}  # Nelder-Mead's points: bytes -> (J, summary)
@@ -118,7 +123,7 @@ class Ahead:
 
     def _run(self):
         try:
-            self.fixed = fixed_baselines(self.problem, self.abort)
+            self.fixed = fixed_baselines(self.problem, self._check_fixed)
             if self.also is not None and not self.abort.is_set():
                 self.also(self.problem)
             bl = self.problem.cfg.baselines
@@ -130,7 +135,7 @@ class Ahead:
                 def f(z):
                     if bl.random_search:
                         self._random_blocks()  # the blocks the count has reached since
-                    if self.done.is_set() or self.abort.is_set():
+                    if not self._wait():
                         raise _Stopped
                     return self._value(self.problem.project(z))[0]
 
@@ -140,10 +145,34 @@ class Ahead:
         except BaseException as e:  # re-raised by join
             self.error = e
 
+    @contextlib.contextmanager
+    def paused(self):
+        """While in this block the thread starts no simulation (the tuner's batched stages)."""
+        self.go.clear()
+        try:
+            yield
+        finally:
+            self.go.set()
+
+    def _wait(self):
+        """Wait while paused; False once the gradient run ended or on Ctrl-C."""
+        while not self.go.wait(0.05):
+            if self.abort.is_set():
+                break
+        return not (self.done.is_set() or self.abort.is_set())
+
+    def _check_fixed(self):
+        """Between the fixed baselines: wait while paused (they run whole, unless Ctrl-C)."""
+        while not self.go.wait(0.05):
+            if self.abort.is_set() or self.done.is_set():
+                break
+        if self.abort.is_set():
+            raise _Stopped
+
     def _random_blocks(self):
         """Simulate random search's full blocks below the count so far."""
         p, B = self.problem, self.problem.block
-        while not (self.done.is_set() or self.abort.is_set()):
+        while self._wait():
             have = len(self.blocks) * B
             if have + B > max(1, self.count()):
                 return

@@ -16,6 +16,7 @@ the simulation count.
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import jax.numpy as jnp
@@ -53,6 +54,8 @@ class Tracker:
         self.evaluated = []
         self.stage = None  # the stage that record() records (the auto tuner's local stage)
         self.stages = {}  # each stage's numbers (jadrc.tune.search.run_auto)
+        # the context a batched stage runs in: autotune pauses the baselines' thread there
+        self.exclusive = contextlib.nullcontext
 
     def _rank(self, J, summ):
         """Feasible (every [tune.robustness] constraint met within its tolerance) before

@@ -300,6 +300,9 @@ class BatchedPolish:
 #: the local stage's stopping tolerance, as a fraction of ``tune.min_delta``: it starts next
 #: to the optimum (polished), where a quasi-Newton step gains digits cheaply
 LOCAL_MIN_DELTA = 1.0
+#: polished points closer than this in every log coordinate (1 %) are one start of the local
+#: stage
+SAME_BASIN = 0.01
 
 
 def run_auto(problem, tr, si, z, J, summ, g=None):
@@ -320,20 +323,24 @@ def run_auto(problem, tr, si, z, J, summ, g=None):
     s0 = tr.sims
     search = GlobalSearch(population_size(cfg), cfg.generations, keep=cfg.polish_starts,
                           seed=cfg.seed)
-    chosen = search.run(problem, tr, z)
+    with tr.exclusive():  # the batched stages use every core
+        chosen = search.run(problem, tr, z)
     tr.stages["search"] = dict(search.info, simulations=tr.sims - s0,
                                seconds=time.perf_counter() - t0)
     t1, s1 = time.perf_counter(), tr.sims
     if cfg.polish_iterations:
         polish = BatchedPolish(cfg.polish_iterations, cfg.min_delta)
-        chosen = polish.run(problem, tr, chosen)
+        with tr.exclusive():
+            chosen = polish.run(problem, tr, chosen)
         tr.stages["polish"] = dict(polish.info, simulations=tr.sims - s1,
                                    seconds=time.perf_counter() - t1)
     ranked = sorted(chosen, key=lambda c: tr._rank(c.J, c.summary))
     best = ranked[0]
     # the local stage from the best polished point and from the polished start (the start's
-    # basin, where the engineer's start was chosen with care, e.g. from a process model)
-    ranked = [best] + [c for c in ranked[1:] if c.start and np.isfinite(c.J)][:1]
+    # basin, where the engineer's start was chosen with care, e.g. from a process model),
+    # unless the polish took the start to the best point already (within SAME_BASIN)
+    ranked = [best] + [c for c in ranked[1:] if c.start and np.isfinite(c.J)
+                       and np.max(np.abs(np.asarray(c.z) - best.z)) > SAME_BASIN][:1]
     t2, s2 = time.perf_counter(), tr.sims
     local = run_slsqp if problem.robustness is not None else run_lbfgs
     name = "slsqp" if problem.robustness is not None else "lbfgs"
