@@ -269,7 +269,8 @@ def test_load_controller_from_spec_and_result(tmp_path):
     ctrl, tuning, source = load_controller(rj)
     assert float(ctrl.wc) == 1.5 and float(ctrl.wo) == 7.0 and float(ctrl.u_max) == 3.0
     assert ctrl.wc.dtype == jnp.float64
-    assert tuning["objective"] == 0.3 and tuning["ms"] == 1.4 and "final" in source
+    # the recorded Ms is not copied: jadrc export recomputes the loop (tests/test_safety.py)
+    assert tuning["objective"] == 0.3 and "ms" not in tuning and "final" in source
     pid, _, _ = load_controller(rj, "simc_pid")
     assert isinstance(pid, PID) and float(pid.kp) == 0.5 and float(pid.kd) == 0.0
     with pytest.raises(ValueError, match="allowed: final, initial, simc_pid"):

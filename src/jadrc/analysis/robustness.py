@@ -105,6 +105,54 @@ def _finite(v):
     return v if math.isfinite(v) else None  # JSON: an infinite margin is null ("none")
 
 
+def input_gain_sign(plant, r_op: float = 0.0):
+    """The sign (+1 or -1) that an ADRC's ``b0`` must have for ``plant`` (SISO; linearized at
+    the equilibrium with output ``r_op``), or None where no sign is clear.  It is the sign of
+    the high-frequency gain (the leading coefficients of the transfer function) for a
+    minimum-phase plant, stable or not; with a right-half-plane zero, the sign of the DC gain of
+    a stable plant (the gain a loop slower than the zero sees); None otherwise (unstable and
+    non-minimum-phase, no gain, no equilibrium)."""
+    from ..plants import InputDelay, ProcessPlant
+    from .linear import plant_polynomials
+
+    try:
+        lti = linearize(plant, r_op)[0]
+        inner = lti.plant if isinstance(lti, InputDelay) else lti
+        inner = inner.lti() if isinstance(inner, ProcessPlant) else inner
+        num, den = (np.trim_zeros(np.atleast_1d(np.asarray(a, float)), "f")
+                    for a in plant_polynomials(inner))
+    except (ValueError, AttributeError, TypeError):
+        return None
+    scale = max(float(np.max(np.abs(num), initial=0.0)), 1e-300)
+    num = np.trim_zeros(np.where(np.abs(num) > 1e-12 * scale, num, 0.0), "f")
+    if num.size == 0 or den.size == 0:
+        return None
+    zeros = np.roots(num) if num.size > 1 else np.zeros(0)
+    if not np.any(zeros.real > 0):
+        return int(np.sign(num[0] * den[0]))
+    poles = np.roots(den) if den.size > 1 else np.zeros(0)
+    if np.all(poles.real < 0) and den[-1] != 0 and num[-1] != 0:
+        return int(np.sign(num[-1] * den[-1]))
+    return None
+
+
+def b0_sign_problem(ctrl, plant, r_op: float = 0.0):
+    """One sentence when the ``b0`` of ``ctrl`` (an LADRC; SISO) has the opposite sign of
+    :func:`input_gain_sign` of ``plant``, else None."""
+    b0 = getattr(ctrl, "b0", None)
+    if b0 is None or getattr(ctrl, "n_loops", 1) != 1:
+        return None
+    b = np.ravel(np.asarray(b0, dtype=float))
+    if b.size != 1:
+        return None
+    sign = input_gain_sign(plant, r_op)
+    if sign is None or np.sign(b[0]) == sign:
+        return None
+    return (f"b0 = {b[0]:g} has the opposite sign of the plant's input gain "
+            f"({'+' if sign > 0 else '-'}, linearized at r = {r_op:g}): the observer then "
+            f"pushes the wrong way and the loop is unstable; give b0 the plant's sign")
+
+
 def robustness(ctrl, plant, r_op: float = 0.0) -> dict:
     """See :func:`analyse` (this is its dict)."""
     return analyse(ctrl, plant, r_op)[1]

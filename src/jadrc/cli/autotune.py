@@ -42,7 +42,36 @@ def _tag(args, out: OutDir, interrupted: bool) -> str:
     return ""
 
 
-def _all_diverged_hint(spec, res, problem) -> str:
+def _b0_sign(spec, ctrl):
+    """:func:`jadrc.analysis.robustness.b0_sign_problem` of ``ctrl`` with the spec's nominal
+    plant at the scenario's operating point (float64 host analysis), or None."""
+    import jax
+
+    from ..analysis.robustness import b0_sign_problem
+    from ..tune.result import operating_reference
+
+    with jax.enable_x64(True):
+        return b0_sign_problem(ctrl, spec.plant, operating_reference(spec))
+
+
+def _quick_b0_check(spec):
+    """The start's b0 sign, for plants whose linearization costs nothing (LTI, process)."""
+    from ..plants import InputDelay, LTIPlant, ProcessPlant
+
+    p = spec.plant.plant if isinstance(spec.plant, InputDelay) else spec.plant
+    if isinstance(p, (LTIPlant, ProcessPlant)):
+        return _b0_sign(spec, spec.controller)
+    return None
+
+
+def _all_diverged_hint(spec, res, problem, rob) -> str:
+    if rob.get("available") and rob.get("stable"):
+        ms = f", Ms {rob['ms']:.3g}" if rob.get("ms") is not None else ""
+        return (f"every run of the final point diverged ({res.final['diverged_runs']} of "
+                f"{problem.S} plant(s)) while the linear analysis calls its nominal loop "
+                f"stable{ms}: most likely the plant's integration is unstable at this sample "
+                "time (a plant pole much faster than 1/dt); raise [scenario] substeps (RK4 "
+                "substeps per sample, e.g. 10) and re-run")
     b0 = getattr(spec.controller, "b0", None)
     b0s = "" if b0 is None else f" (spec b0 = {', '.join(f'{v:g}' for v in _flat(b0))})"
     return (f"every run of the final point diverged ({res.final['diverged_runs']} of "
@@ -82,6 +111,9 @@ def run(args) -> int:
     if over:
         spec = dataclasses.replace(spec, tune=dataclasses.replace(spec.tune, **over))
     out = out or OutDir(args.out, "autotune")
+    sign = _quick_b0_check(spec)
+    if sign:
+        print(f"jadrc autotune: warning: the start's {sign}", file=sys.stderr, flush=True)
     if not args.quiet:
         t = spec.tune
         how = (f"auto: {population_size(t)} candidates"
@@ -123,8 +155,27 @@ def run(args) -> int:
               f"{f['params'][n]:.4g}: widen [tune.bounds]", file=sys.stderr)
     if res.interrupted:
         return 130
+    rob = f.get("robustness") or {}
+    unstable = bool(rob.get("available")) and not rob.get("stable")
+    sign = None
+    if unstable or f["diverged_runs"]:  # the first cause to check (the end's b0 test)
+        import numpy as np
+
+        sign = _b0_sign(spec, problem.controller(
+            np.exp(np.asarray(problem.z_of(f["params"])))))
+        if sign:
+            print(f"jadrc: error: {sign}", file=sys.stderr)
     if f["diverged_runs"] == problem.S:
-        print(f"jadrc: error: {_all_diverged_hint(spec, res, problem)}", file=sys.stderr)
+        print(f"jadrc: error: {_all_diverged_hint(spec, res, problem, rob)}", file=sys.stderr)
+        return EXIT_FAILED
+    if unstable:
+        print("jadrc: error: the final loop is UNSTABLE by the linear analysis of the nominal "
+              "plant" + (f" (linearized at r = {rob['operating_point']['r']:g})"
+                         if rob.get("linearized") else "")
+              + f": not a usable controller (the report in {args.out}/ shows it). "
+              + ("Fix b0's sign first" if sign else
+                 "Check b0 (sign and size), the sample time and [tune.bounds]")
+              + "; exit 4", file=sys.stderr)
         return EXIT_FAILED
     cons = f.get("constraints", {})
     unmet = {k: c for k, c in cons.items() if not c["met"]}

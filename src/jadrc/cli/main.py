@@ -208,6 +208,10 @@ def build_parser():
     x.add_argument("--point", default="final",
                    help="which point of a result.json: final (default), initial, a baseline "
                    "or a PID reference (simc_pid, tuned_pid)")
+    x.add_argument("--force", action="store_true",
+                   help="write a point that fails the checks (unstable closed loop by the "
+                   "linear analysis, b0 of the wrong sign, diverged runs, an unmet "
+                   "[tune.robustness] constraint); the reasons go into its header")
     x.set_defaults(func=export.run)
     sp = sub.add_parser("show-spec", help="print the embedded default spec")
     sp.set_defaults(func=_show_spec)

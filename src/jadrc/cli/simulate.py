@@ -36,6 +36,11 @@ def run(args) -> int:
     spec = load_spec(args.spec, tables=())  # [tune] and [sweep] are ignored here
     spec = pick_scenario(spec, getattr(args, "scenario", None))
     out = OutDir(args.out, "simulate")
+    from .autotune import _quick_b0_check
+
+    sign = _quick_b0_check(spec)
+    if sign:
+        print(f"jadrc simulate: warning: {sign}", file=sys.stderr, flush=True)
     from .._resources import human_bytes
     from ..sim.closed_loop import check_steps, trajectory_bytes
 
@@ -53,6 +58,11 @@ def run(args) -> int:
     out.finish()
     print(f"jadrc simulate: {spec.source}: {res.t.shape[0]} samples in {wall:.2f} s; "
           f"ISE {m['ise']}, IAE {m['iae']}, peak |u| {m['peak_u']}; wrote {args.out}/")
+    if m.get("diverged_reason"):
+        print(f"jadrc: simulation DIVERGED: {m['diverged_reason']} (the plant's absolute bound "
+              f"{spec.plant.divergence_bound:g} was not reached; the metrics are of the run as "
+              "it went)", file=sys.stderr)
+        return EXIT_DIVERGED
     if m["diverged"]:
         print(f"jadrc: simulation DIVERGED at t = {m['t_diverged']:.4g} s (state frozen from "
               f"there; its tracking measures are penalized as the worst run within the "

@@ -17,7 +17,8 @@ from .model import SCHEMA, ExportError, describe
 from .python import python_source
 
 __all__ = ["SCHEMA", "FORMATS", "PRECISIONS", "ExportError", "describe", "c_sources",
-           "python_source", "export_sources", "write_export", "load_controller"]
+           "python_source", "export_sources", "write_export", "load_controller",
+           "load_checked"]
 
 FORMATS = ("c", "json", "python")
 
@@ -59,7 +60,21 @@ def load_controller(path, point: str = "final"):
     import jax
 
     with jax.enable_x64(True):
-        return _load(path, point)
+        return _load(path, point)[:3]
+
+
+def load_checked(path, point: str = "final"):
+    """``(controller, tuning, source, checks)``: :func:`load_controller` and what
+    :func:`jadrc.export.safety.assess` finds: ``checks = {"loop": one line on the closed loop
+    with the nominal plant, "unsafe": [one sentence per reason the point is unsafe]}``."""
+    import jax
+
+    from .safety import assess, loop_line
+
+    with jax.enable_x64(True):
+        ctrl, tuning, source, spec, entry = _load(path, point)
+    loop, problems = assess(spec, ctrl, entry)
+    return ctrl, tuning, source, {"loop": loop_line(loop), "unsafe": problems}
 
 
 def _load(path, point):
@@ -74,7 +89,7 @@ def _load(path, point):
             raise ValueError(f"--point {point!r}: a spec has one controller; --point applies to "
                              "a result.json")
         spec = load_spec(p, tables=())
-        return spec.controller, {}, f"[controller] of {p}"
+        return spec.controller, {}, f"[controller] of {p}", spec, None
     try:
         res = json.loads(p.read_text())
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
@@ -116,8 +131,5 @@ def _load(path, point):
     tuning = {"point": point, **{k: v for k, v in e["params"].items()}}
     if e.get("cost") is not None:
         tuning["objective"] = e["cost"]
-    rob = e.get("robustness") or {}
-    for k in ("ms", "gain_margin", "phase_margin"):
-        if rob.get(k) is not None:
-            tuning[k] = rob[k]
-    return ctrl, tuning, f"{p} (point {point!r} of jadrc autotune on {spec.source})"
+    # the loop's Ms and margins are recomputed at export (jadrc.export.safety), not copied
+    return ctrl, tuning, f"{p} (point {point!r} of jadrc autotune on {spec.source})", spec, e

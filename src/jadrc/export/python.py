@@ -16,6 +16,9 @@ def _lines_comment(d: dict) -> list:
         out.append("Parameters: " + ", ".join(f"{k} = {v}" for k, v in d["parameters"].items()))
     if d.get("tuning"):
         out.append("Tuning: " + ", ".join(f"{k} = {v}" for k, v in d["tuning"].items()))
+    from .c import _check_lines
+
+    out += _check_lines(d)
     if d["type"] == "ladrc" and d["form"] != d["exported_as"]:
         out.append(f"form = {d['form']!r} is written as its {d['exported_as']} realization (an "
                    "exact change of coordinates: the same u to rounding).")

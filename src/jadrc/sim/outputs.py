@@ -14,6 +14,27 @@ __all__ = ["TRAJECTORIES", "write_simulation"]
 TRAJECTORIES = ("t", "y", "y_meas", "u", "r", "x", "xhat", "f", "ext", "w")
 
 
+#: an output this many times the run's own scale (the largest |r|, |y(0)|, or 1) has run away
+RUNAWAY = 1000.0
+
+
+def runaway_output(arrays):
+    """``(t, why)`` where the output first left :data:`RUNAWAY` times the run's scale (the
+    largest reference magnitude, the initial output or 1), else None: a run that the plant's
+    absolute divergence bound lets through (e.g. y at -1745 for a reference of 1)."""
+    t, y, r = (np.asarray(arrays.get(k)) for k in ("t", "y", "r"))
+    if y.size == 0 or r.size == 0 or y.shape[0] != t.shape[0]:
+        return None
+    y2 = y.reshape(y.shape[0], -1)
+    scale = max(1.0, float(np.nanmax(np.abs(r))), float(np.nanmax(np.abs(y2[0]))))
+    bad = ~(np.abs(y2) <= RUNAWAY * scale).all(axis=1)
+    if not bad.any():
+        return None
+    k = int(np.argmax(bad))
+    return float(t[k]), (f"the output left {RUNAWAY:g} x the run's scale ({scale:g}: the "
+                         f"largest |r|, |y(0)| or 1) at t = {float(t[k]):.4g} s")
+
+
 def write_simulation(out, spec, res, wall_s: float, *, figures: bool = True) -> dict:
     """Write ``trajectories.npz``, ``metrics.json`` and (``figures``) ``response.png`` and
     ``estimation_errors.png`` of the run ``res`` of ``spec`` to ``out``; returns the metrics."""
@@ -21,6 +42,9 @@ def write_simulation(out, spec, res, wall_s: float, *, figures: bool = True) -> 
     arrays = {k: np.asarray(getattr(res, k)) for k in TRAJECTORIES}
     files.atomic_savez(out / "trajectories.npz", **arrays)
     m = metrics_dict(res.metrics)
+    runaway = runaway_output(arrays)
+    if runaway is not None and not m["diverged"]:
+        m["diverged"], m["t_diverged"], m["diverged_reason"] = True, runaway[0], runaway[1]
     files.atomic_write_json(out / "metrics.json", {"spec": spec.source, "metrics": m,
                                                    "wall_s": wall_s})
     if figures:

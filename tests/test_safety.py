@@ -1,0 +1,175 @@
+"""Issue 40, safe to deploy: nothing unsafe leaves jadrc without a loud word.  The command-line
+cases run the real command in a subprocess, the exports in a fresh directory."""
+
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+
+from jadrc.analysis.robustness import b0_sign_problem, input_gain_sign, robustness
+from jadrc.control import LADRC
+from jadrc.export import load_checked
+from jadrc.plants import LTIPlant, ProcessPlant
+
+PROCESS = """
+[plant]
+type = "process"
+K = 2.0
+tau = [1.0]
+dead_time = 0.2
+[controller]
+order = 1
+b0 = {b0}
+wc = 1.0
+wo = 5.0
+dt = 0.05
+[scenario]
+t_final = 5.0
+reference = {{ type = "step" }}
+"""
+
+# the issue's unstable plant 2/(s - 1) with u within +-10
+UNSTABLE = """
+[plant]
+type = "lti"
+A = [[1.0]]
+B = [[2.0]]
+C = [[1.0]]
+[controller]
+order = 1
+b0 = {b0}
+wc = 2.0
+wo = 10.0
+dt = 0.01
+u_min = -10.0
+u_max = 10.0
+[scenario]
+t_final = 5.0
+reference = {{ type = "step" }}
+"""
+
+
+def _cli(args, cwd):
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    return subprocess.run([sys.executable, "-m", "jadrc.cli", *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=600)
+
+
+def _lti(a, b, c=1.0):
+    return LTIPlant(np.array([[a]]), np.array([[b]]), np.array([[c]]))
+
+
+def test_input_gain_sign_of_stable_unstable_and_nonminimum_phase_plants():
+    with jax.enable_x64(True):
+        assert input_gain_sign(_lti(1.0, 2.0)) == 1  # 2/(s-1): DC gain -2, but b0 > 0
+        assert input_gain_sign(_lti(-1.0, -3.0)) == -1
+        assert input_gain_sign(ProcessPlant(K=-2.0, tau=[1.0, 2.0], dt=0.05)) == -1
+        # (1 - 2 s) / (s + 1)^2: a right-half-plane zero, stable: the DC gain's sign
+        nmp = LTIPlant(np.array([[0.0, 1.0], [-1.0, -2.0]]), np.array([[0.0], [1.0]]),
+                       np.array([[1.0, -2.0]]))
+        assert input_gain_sign(nmp) == 1
+        # the same zero on an unstable plant: no clear sign, no verdict
+        nmpu = LTIPlant(np.array([[0.0, 1.0], [1.0, 0.0]]), np.array([[0.0], [1.0]]),
+                        np.array([[1.0, -2.0]]))
+        assert input_gain_sign(nmpu) is None
+        plant = _lti(1.0, 2.0)
+        bad = LADRC(1, -2.0, 2.0, 10.0, dt=0.01)
+        assert "opposite sign" in b0_sign_problem(bad, plant)
+        assert b0_sign_problem(LADRC(1, 2.0, 2.0, 10.0, dt=0.01), plant) is None
+        assert not robustness(bad, plant)["stable"]
+
+
+def test_export_refuses_an_unsafe_controller_and_force_writes_the_reasons(tmp_path):
+    (tmp_path / "bad.toml").write_text(PROCESS.format(b0=-2.0))
+    p = _cli(["export", "bad.toml", "--out", "x"], tmp_path)
+    assert p.returncode == 4, p.stderr
+    assert "refused, unsafe" in p.stderr and "opposite sign" in p.stderr
+    assert "UNSTABLE" in p.stderr and "--force" in p.stderr
+    assert not (tmp_path / "x").exists()  # nothing written
+    p = _cli(["export", "bad.toml", "--out", "x", "--force"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    head = (tmp_path / "x" / "jadrc_controller.h").read_text()
+    assert "WARNING: UNSAFE, exported with --force" in head and "opposite sign" in head
+    assert "Closed loop with the nominal plant: UNSTABLE" in head
+
+
+def test_export_checks_read_the_tuning_and_state_the_real_loop(tmp_path):
+    spec = tmp_path / "s.toml"
+    spec.write_text(PROCESS.format(b0=2.0))
+    res = {"final": {"params": {"wc": 1.0, "wo": 5.0}, "cost": 0.3, "diverged_runs": 2,
+                     "robustness": {"ms": 1.29},  # a recorded number: not what is written
+                     "constraints": {"ms": {"bound": 1.6, "sense": "max", "value": 2.29,
+                                            "met": False}}},
+           "initial": {"params": {"wc": 1.0, "wo": 5.0}, "cost": 0.5, "diverged_runs": 0},
+           "baselines": {}, "parameters": ["wc", "wo"],
+           "spec": {"source": str(spec), "toml": spec.read_text()}}
+    rj = tmp_path / "result.json"
+    rj.write_text(json.dumps(res))
+    ctrl, tuning, _, checks = load_checked(rj)
+    assert len(checks["unsafe"]) == 2
+    assert "2 run(s) of this point diverged" in checks["unsafe"][0]
+    assert "ms <= 1.6 (reached 2.29)" in checks["unsafe"][1]
+    assert "ms" not in tuning  # the loop's numbers are recomputed, never copied
+    with jax.enable_x64(True):
+        ms = robustness(ctrl, ProcessPlant(K=2.0, tau=[1.0], dead_time=0.2, dt=0.05))["ms"]
+    assert f"stable, Ms = {ms:.4g}" in checks["loop"]
+    _, _, _, checks = load_checked(rj, "initial")  # the same loop, healthy records
+    assert checks["unsafe"] == [] and f"Ms = {ms:.4g}" in checks["loop"]
+
+
+def test_simulate_flags_a_runaway_output_and_the_sign_of_b0(tmp_path):
+    (tmp_path / "u.toml").write_text(UNSTABLE.format(b0=-2.0))
+    p = _cli(["simulate", "u.toml", "--out", "o", "--no-figures"], tmp_path)
+    assert p.returncode == 3, p.stderr  # y reaches about -2000 for a reference of 1
+    assert "opposite sign" in p.stderr and "DIVERGED" in p.stderr
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())["metrics"]
+    assert m["diverged"] is True and "1000 x the run's scale" in m["diverged_reason"]
+    assert 0 < m["t_diverged"] < 5.0
+    (tmp_path / "g.toml").write_text(UNSTABLE.format(b0=2.0))
+    p = _cli(["simulate", "g.toml", "--out", "g", "--no-figures"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert json.loads((tmp_path / "g" / "metrics.json").read_text())["metrics"]["diverged"] \
+        is False
+
+
+def test_autotune_of_an_unstable_final_loop_exits_4_naming_b0_first(tmp_path):
+    (tmp_path / "t.toml").write_text(
+        PROCESS.format(b0=-2.0) + '[tune]\nparams = ["wc", "wo"]\niterations = 2\n'
+        "population = 8\npolish_starts = 1\npolish_iterations = 1\n"
+        "[tune.robustness]\nms = 1.6\n")
+    p = _cli(["autotune", "t.toml", "--out", "o", "--no-figures", "--no-baselines", "--quiet"],
+             tmp_path)
+    assert p.returncode == 4, p.stderr
+    err = [ln for ln in p.stderr.splitlines() if ln.startswith("jadrc: error")]
+    assert "opposite sign" in err[0]  # the cause first
+    assert "UNSTABLE" in err[1] and "Relax the bound" not in p.stderr
+    assert "warning: the start's b0 = -2" in p.stderr  # said before the work too
+    assert (tmp_path / "o" / "result.json").is_file()
+
+
+def test_all_diverged_with_a_stable_linear_loop_suggests_substeps():
+    from types import SimpleNamespace
+
+    from jadrc.cli.autotune import _all_diverged_hint
+
+    res = SimpleNamespace(final={"diverged_runs": 4})
+    hint = _all_diverged_hint(SimpleNamespace(controller=None), res, SimpleNamespace(S=4),
+                              {"available": True, "stable": True, "ms": 1.2})
+    assert "substeps" in hint and "integration" in hint and "b0" not in hint
+    hint = _all_diverged_hint(SimpleNamespace(controller=SimpleNamespace(b0=1.0)), res,
+                              SimpleNamespace(S=4), {"available": True, "stable": False})
+    assert "sign of b0" in hint
+    # the physics of that case: a 5 ms pole at dt = 0.02 with one RK4 substep per sample
+    from jadrc.sim.closed_loop import simulate
+
+    with jax.enable_x64(True):
+        plant = LTIPlant(np.array([[0.0, 1.0], [0.0, -200.0]]), np.array([[0.0], [200.0]]),
+                         np.array([[1.0, 0.0]]))
+        ctrl = LADRC(2, 200.0, 2.0, 10.0, dt=0.02)
+        assert robustness(ctrl, plant)["stable"]
+        kw = dict(t_final=2.0, reference=1.0)
+        assert bool(np.any(simulate(plant, ctrl, substeps=1, **kw).metrics.diverged))
+        assert not bool(np.any(simulate(plant, ctrl, substeps=10, **kw).metrics.diverged))
