@@ -5,9 +5,17 @@ import os
 import shutil
 import tempfile
 
-import jax
+# The suite is dominated by XLA's compilation of small closed loops (a simulation compiles in
+# about 1 s and runs in milliseconds at the tests' sizes): LLVM's optimization passes are
+# skipped for the tests' own programs, in this process and in the subprocesses and notebook
+# kernels that inherit the variable (measured: 10-25 % less time per test on 2 cores; results
+# are IEEE arithmetic either way).  Set before JAX creates its CPU client.
+os.environ["XLA_FLAGS"] = " ".join(
+    [os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=0"]).strip()
 
-from jadrc.cli.main import compilation_cache
+import jax  # noqa: E402
+
+from jadrc.cli.main import compilation_cache  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 # two CPU devices, so the sharded sweep is tested against the single-device one

@@ -3,11 +3,14 @@ cases run the real command in a subprocess, the exports in a fresh directory."""
 
 import json
 import os
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import jax
 import numpy as np
+import pytest
 
 from jadrc.analysis.robustness import b0_sign_problem, input_gain_sign, robustness
 from jadrc.control import LADRC
@@ -173,3 +176,85 @@ def test_all_diverged_with_a_stable_linear_loop_suggests_substeps():
         kw = dict(t_final=2.0, reference=1.0)
         assert bool(np.any(simulate(plant, ctrl, substeps=1, **kw).metrics.diverged))
         assert not bool(np.any(simulate(plant, ctrl, substeps=10, **kw).metrics.diverged))
+
+
+STEP_CSV = Path(__file__).resolve().parents[1] / "docs" / "data" / "step_test.csv"
+
+
+def _fit():
+    from jadrc.analysis.identify import load_step_csv
+    from jadrc.analysis.process_id import identify_process
+
+    t, u, y = load_step_csv(STEP_CSV, columns=["time", "valve", "level"])
+    return identify_process(t, u, y, models=("fopdt",))
+
+
+def test_from_step_spec_carries_the_actuator_range_in_deviation_terms(tmp_path):
+    import tomllib
+
+    from jadrc.config.spec import load_spec
+    from jadrc.export import operating_point
+    from jadrc.tune.from_step import spec_from_fit
+
+    fit = _fit()
+    m = fit.best
+    path = tmp_path / "spec.toml"
+    path.write_text(spec_from_fit(fit, ms=1.7, u_range=(0.0, 100.0)))
+    spec = load_spec(path)
+    assert float(spec.controller.u_min) == pytest.approx(-m.u0, abs=1e-4)
+    assert float(spec.controller.u_max) == pytest.approx(100.0 - m.u0, abs=1e-4)
+    assert operating_point(spec)["u_op"] == pytest.approx(m.u0, abs=1e-4)
+    raw = tomllib.loads(path.read_text())
+    sp, ld = raw["scenario"]
+    # room above (60) > below (40): both steady states move the valve up, a unit step's worth
+    assert sp["reference"]["amplitude"] == pytest.approx(1.0)
+    assert ld["disturbance"]["amplitude"] == pytest.approx(-1.0 / m.K, rel=1e-5)
+    # an actuator with 0.2 of room: the steps shrink to 80 % of it, and say so
+    tight = spec_from_fit(fit, ms=1.7, u_range=(m.u0 - 0.1, m.u0 + 0.2))
+    raw = tomllib.loads(tight)
+    assert raw["scenario"][1]["disturbance"]["amplitude"] == pytest.approx(-0.16, rel=1e-5)
+    assert raw["scenario"][0]["reference"]["amplitude"] == pytest.approx(0.16 * m.K, rel=1e-5)
+    assert "80 % of the actuator's room" in tight
+    for bad, why in (((100.0, 0.0), "LO < HI"), ((50.0, 100.0), "lies outside it")):
+        with pytest.raises(ValueError, match=why):
+            spec_from_fit(fit, u_range=bad)
+
+
+@pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
+                    reason="no C compiler on this machine")
+def test_exported_absolute_limits_replay_the_saturating_deviation_loop(tmp_path):
+    """The spec's loop runs in deviation variables with the limits u_op + [u_min, u_max]; the
+    exported C runs in absolute terms: with saturation active both give the same control."""
+    from test_export import run_c
+
+    from jadrc.export import describe, load_checked
+
+    u_op, y_op, K, T, dt = 40.0, 62.0, 1.5, 8.0, 0.2
+    spec = tmp_path / "s.toml"
+    spec.write_text(f'[plant]\ntype = "process"\nK = {K}\ntau = [{T}]\nu_op = {u_op}\n'
+                    f'y_op = {y_op}\n[controller]\norder = 1\nb0 = 0.19\nwc = 0.4\nwo = 2.0\n'
+                    f'dt = {dt}\nr_tau = 2.0\nu_min = {-u_op}\nu_max = {100 - u_op}\n'
+                    '[scenario]\nt_final = 5.0\n')
+    ctrl_abs, _, _, checks = load_checked(spec)
+    assert float(ctrl_abs.u_min) == 0.0 and float(ctrl_abs.u_max) == 100.0
+    assert "u_op = 40" in checks["operating_point"] and checks["unsafe"] == []
+    with jax.enable_x64(True):
+        ctrl = LADRC(1, 0.19, 0.4, 2.0, dt=dt, r_tau=2.0, u_min=-u_op, u_max=100 - u_op)
+        a = np.exp(-dt / T)
+        n = 1500
+        t = np.arange(n) * dt
+        r = np.where(t >= 2, 120.0, 0.0) + np.where(t >= 150, -150.0, 0.0)  # both limits
+        d = np.where(t >= 80, -20.0, 0.0)
+        x, s = 0.0, ctrl.init_bumpless(0.0, 0.0, 0.0)
+        ys, us = [], []
+        for k in range(n):  # the deviation loop (a first-order process, exact ZOH)
+            ys.append(x)
+            u, s = ctrl.step(s, x, r[k])
+            us.append(float(u))
+            x = a * x + (1 - a) * K * (float(u) + d[k])
+    y_dev, u_dev = np.array(ys), np.array(us)
+    assert np.sum(u_dev >= 100 - u_op - 1e-12) > 20 and np.sum(u_dev <= -u_op + 1e-12) > 20
+    d_abs = describe(ctrl_abs)
+    assert d_abs["u_min"] == 0.0 and d_abs["u_max"] == 100.0
+    u_c = run_c(d_abs, y_dev + y_op, r + y_op, tmp_path, init=(1, y_op, u_op, y_op))
+    assert np.max(np.abs((u_c - u_op) - u_dev)) < 1e-9 * 100

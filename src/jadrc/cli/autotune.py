@@ -210,6 +210,25 @@ def _binds(c, rel=0.01):
     return v >= b * (1 - rel) if c["sense"] == "max" else v <= b * (1 + rel)
 
 
+def _u_range(text, u):
+    """The actuator's ``(lo, hi)`` from ``--u-range LO,HI``; without it the record's own input
+    range, with a warning."""
+    import numpy as np
+
+    if text is None:
+        lo, hi = float(np.min(u)), float(np.max(u))
+        print(f"jadrc autotune: warning: no --u-range: the actuator is taken to span the "
+              f"record's own input range {lo:g} .. {hi:g}, so the tuned loop may only move it "
+              "there; give the actuator's real range (e.g. --u-range 0,100)", file=sys.stderr)
+        return (lo, hi) if lo < hi else None
+    try:
+        lo, hi = (float(v) for v in str(text).split(","))
+    except ValueError:
+        raise ValueError(f"--u-range: give LO,HI (two numbers in the record's input units, "
+                         f"e.g. 0,100), got {text!r}") from None
+    return lo, hi
+
+
 def _from_step(args, out):
     """Identify, write spec.toml / identify.json / fit.png into ``--out``; returns the spec's
     path (None: a poor fit, nothing tuned)."""
@@ -236,8 +255,10 @@ def _from_step(args, out):
         print("jadrc: error: poor fit: nothing tuned (--accept tunes from it anyway); exit 4",
               file=sys.stderr)
         return None
+    u_range = _u_range(args.u_range, u)
     text = spec_from_fit(fit, args.from_step, ms=args.ms, order=order, dt=args.sample_time,
-                         samples=args.robust_samples, iterations=args.iterations or 30)
+                         samples=args.robust_samples, iterations=args.iterations or 30,
+                         u_range=u_range)
     write_identify(out.path, t, u, y, fit, identify.fit_result(args.from_step, fit, problems),
                    None, figures=not args.no_figures)
     path = files.atomic_write_text(out.path / "spec.toml", text)

@@ -114,6 +114,10 @@ def build_parser():
     g.add_argument("--model", default="auto",
                    choices=("auto", "fopdt", "sopdt", "ipdt"), help="process model (default "
                    "auto: lowest BIC)")
+    g.add_argument("--u-range", default=None, metavar="LO,HI",
+                   help="the actuator's range in the record's input units, e.g. 0,100 (default: "
+                   "the record's own input range, with a warning); the tuning saturates there "
+                   "and jadrc export writes it as the absolute limits")
     g.add_argument("--sample-time", type=float, default=None,
                    help="controller sample time, s (default: the record's)")
     g.add_argument("--robust-samples", type=int, default=4,

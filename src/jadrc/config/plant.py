@@ -68,8 +68,16 @@ PLANT_KEYS = {
     },
 }
 
-INPUT_DELAY_KEY = {"input_delay": (NONNEG, 0.0, "input dead time, s (a multiple of the "
-                                                "controller's dt; any plant type)")}
+INPUT_DELAY_KEY = {
+    "input_delay": (NONNEG, 0.0, "input dead time, s (a multiple of the controller's dt; any "
+                                 "plant type)"),
+    # the operating point of a model in deviation variables (jadrc autotune --from-step)
+    "u_op": (NUM, 0.0, "the actuator's absolute value where the model's input is 0 (a model in "
+                       "deviation variables): jadrc export writes the limits as u_op + "
+                       "[controller] u_min / u_max, in the actuator's units"),
+    "y_op": (NUM, 0.0, "the measurement's absolute value where the model's output is 0 "
+                       "(recorded in the export's header)"),
+}
 
 
 def build_plant(kind: str, params: dict, dt=None):
@@ -101,7 +109,8 @@ def parse_plant(data, dt=None):
         raise SpecError(f"plant.type: must be one of {', '.join(map(repr, PLANT_KEYS))}, "
                         f"got {kind!r}")
     kw = check_table("plant", data, {**PLANT_KEYS[kind], **INPUT_DELAY_KEY}, extra=("type",))
-    kw.pop("input_delay")
+    for k in INPUT_DELAY_KEY:  # applied by parse_spec / read by jadrc export
+        kw.pop(k)
     if kind == "lti":
         if "num" in kw or "den" in kw:
             if "num" not in kw or "den" not in kw or any(k in kw for k in "ABCE"):

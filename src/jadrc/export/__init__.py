@@ -18,7 +18,7 @@ from .python import python_source
 
 __all__ = ["SCHEMA", "FORMATS", "PRECISIONS", "ExportError", "describe", "c_sources",
            "python_source", "export_sources", "write_export", "load_controller",
-           "load_checked"]
+           "load_checked", "operating_point", "absolute_limits"]
 
 FORMATS = ("c", "json", "python")
 
@@ -74,7 +74,38 @@ def load_checked(path, point: str = "final"):
     with jax.enable_x64(True):
         ctrl, tuning, source, spec, entry = _load(path, point)
     loop, problems = assess(spec, ctrl, entry)
-    return ctrl, tuning, source, {"loop": loop_line(loop), "unsafe": problems}
+    checks = {"loop": loop_line(loop), "unsafe": problems}
+    op = operating_point(spec)
+    if op is not None:
+        with jax.enable_x64(True):
+            ctrl = absolute_limits(ctrl, op["u_op"])
+        checks["operating_point"] = (
+            f"Operating point: u_op = {op['u_op']:.6g}, y_op = {op['y_op']:.6g} (the tuning ran "
+            "in deviation variables; y, r and u here are absolute, the limits u_op + the "
+            "spec's u_min / u_max). Start with *_init_bumpless(s, y, u, r) at the running "
+            "actuator value u.")
+    return ctrl, tuning, source, checks
+
+
+def operating_point(spec):
+    """``{u_op, y_op}`` of the spec's ``[plant]`` (a model in deviation variables), or None
+    where both are 0."""
+    plant = (spec.raw or {}).get("plant") or {}
+    op = {"u_op": float(plant.get("u_op", 0.0)), "y_op": float(plant.get("y_op", 0.0))}
+    return op if op["u_op"] or op["y_op"] else None
+
+
+def absolute_limits(ctrl, u_op: float):
+    """``ctrl`` with its magnitude limits moved from deviation to absolute terms
+    (``u_op + u_min``, ``u_op + u_max``).  A linear LADRC or PID is otherwise the same in
+    both: its observer (integrator) takes up the offset ``u_op``."""
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    if not u_op:
+        return ctrl
+    return eqx.tree_at(lambda c: (c.u_min, c.u_max), ctrl,
+                       (jnp.asarray(ctrl.u_min) + u_op, jnp.asarray(ctrl.u_max) + u_op))
 
 
 def _load(path, point):

@@ -41,6 +41,8 @@ def _check_lines(d: dict) -> list:
     (jadrc.export.safety)."""
     c = d.get("checks") or {}
     out = [c["loop"]] if c.get("loop") else []
+    if c.get("operating_point"):
+        out.append(c["operating_point"])
     if c.get("unsafe"):
         out.append("WARNING: UNSAFE, exported with --force although: "
                    + "; ".join(c["unsafe"]) + ".")

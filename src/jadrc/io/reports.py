@@ -28,9 +28,27 @@ def scenarios_md(rows) -> list:
                                        for n, s in scs.items()) + " |",
              "|---" * (len(scs) + 1) + "|"]
     for name, d in have:
-        lines.append(f"| {name} | " + " | ".join(f"{d['scenarios'][n]['tracking']:.5g}"
+        lines.append(f"| {name} | " + " | ".join(_scenario_cell(d["scenarios"][n])
                                                  for n in scs) + " |")
+    if any((d["scenarios"][n].get("saturated_s") or 0) > 0 for _, d in have for n in scs):
+        lines += ["", "(sat. t s): the longest time a run of that scenario spent at a control "
+                  "limit."]
+    final = have[0][1] if have[0][0].startswith("final") else None
+    start = next((d for name, d in have if name == "initial"), None)
+    if final is not None and start is not None:
+        for n in scs:
+            a, b = final["scenarios"][n]["tracking"], start["scenarios"][n]["tracking"]
+            if a > b:
+                lines += ["", f"Warning: scenario {n!r} ends worse than at the start "
+                          f"({scs[n]['measure'].upper()} {a:.5g} against {b:.5g}): the "
+                          "objective traded it for the others; raise its weight or normalize "
+                          "the scenarios."]
     return lines
+
+
+def _scenario_cell(s) -> str:
+    sat = s.get("saturated_s")
+    return f"{s['tracking']:.5g}" + (f" (sat. {sat:.3g} s)" if sat else "")
 
 
 def tune_report_md(spec, res, problem) -> str:
@@ -82,6 +100,16 @@ def tune_report_md(spec, res, problem) -> str:
     elif res.final["diverged_runs"]:
         lines += ["", f"Warning: {res.final['diverged_runs']} of {problem.S} runs of the final "
                   "point diverged."]
+    sat = res.final.get("saturated_s")
+    if sat:
+        lines += ["", f"The final point's runs spent up to {sat:.4g} s at a control limit "
+                  "(u_min / u_max)."]
+    rob_f = res.final.get("robustness") or {}
+    if rob_f.get("available") and not rob_f.get("stable"):
+        lines += ["", "**THE FINAL LOOP IS UNSTABLE by the linear analysis of the nominal plant: "
+                  "not a usable controller** (jadrc export refuses it). Check b0 first (its "
+                  "sign must be the plant's input gain's), then the sample time and "
+                  "[tune.bounds]."]
     if "hand_tuned" in res.baselines:
         h = res.baselines["hand_tuned"]
         better = (res.final["tracking"] < h["tracking"]) and (res.final["noise"] <= h["noise"])

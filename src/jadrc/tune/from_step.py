@@ -80,16 +80,49 @@ def _fmt(v: float) -> str:
     return f"{v:.6g}"
 
 
+def step_sizes(m, u_range):
+    """``(r_step, load, note)``: the setpoint step (output units) and the load step (at the
+    plant input, input units) of the generated scenarios.  Without ``u_range``: +1 and
+    ``1 / |K|``.  With the actuator's range ``(lo, hi)`` (absolute, around ``m.u0``): each
+    steady state asks the actuator to move toward the side with more room, by at most 80 % of
+    that room (a step the actuator cannot hold would only measure the limit)."""
+    amp = 1.0 / abs(m.K)
+    if u_range is None or m.integrating:
+        return 1.0, amp, ""
+    lo, hi = u_range
+    up, down = hi - m.u0, m.u0 - lo
+    room = max(up, down)
+    side = 1.0 if up >= down else -1.0  # the direction the actuator moves
+    du = min(amp, 0.8 * room)
+    note = "" if du == amp else (f" (scaled to 80 % of the actuator's room {room:.4g}: a unit "
+                                 "step would saturate it)")
+    # a setpoint step of r asks for du = r / K; a load step d at the input for du = -d
+    return side * math.copysign(du * abs(m.K), m.K), -side * du, note
+
+
 def spec_from_fit(fit, data: str = "", *, ms: float = 1.7, order: int | None = None,
-                  dt: float | None = None, samples: int = 4, iterations: int = 30) -> str:
+                  dt: float | None = None, samples: int = 4, iterations: int = 30,
+                  u_range=None) -> str:
     """The TOML text of the tuning spec for the chosen model of ``fit`` (see the module).
-    ``dt``: the controller's sample time (default the record's)."""
+    ``dt``: the controller's sample time (default the record's).  ``u_range``: the actuator's
+    ``(lo, hi)`` in the record's units: the generated ``[controller] u_min / u_max`` are its
+    deviations from the record's operating input, ``[plant] u_op`` the operating input (so
+    ``jadrc export`` writes the absolute limits)."""
     from ..analysis.process_id import suggest_tuning
 
     if not ms > 1:
         raise ValueError(f"--ms must be > 1 (a sensitivity peak; 1.2 - 2.0 is the usual range), "
                          f"got {ms}")
     m = fit.best
+    if u_range is not None:
+        lo, hi = (float(v) for v in u_range)
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise ValueError(f"--u-range: give LO,HI with LO < HI (the actuator's range in the "
+                             f"record's input units), got {lo:g},{hi:g}")
+        if not lo <= m.u0 <= hi:
+            raise ValueError(f"--u-range {lo:g},{hi:g}: the record's operating input "
+                             f"{m.u0:g} lies outside it; give the actuator's full range")
+        u_range = (lo, hi)
     dt = fit.dt if dt is None else float(dt)
     if not dt > 0:
         raise ValueError(f"the sample time must be > 0, got {dt}")
@@ -145,6 +178,9 @@ def spec_from_fit(fit, data: str = "", *, ms: float = 1.7, order: int | None = N
         f"dead_time = {_fmt(m.dead_time)}"]
     if m.integrating:
         lines.append("integrating = true")
+    lines += [f"u_op = {_fmt(m.u0)}   # the record's operating input: the model, u_min and "
+              "u_max are deviations from it", f"y_op = {_fmt(m.offset)}   # the record's "
+              "operating output"]
     if "dead_time" in vary:
         lines.append(f"max_dead_time = {_fmt(vary['dead_time'][1] + dt)}   "
                      "# the delay line covers the robust batch")
@@ -157,16 +193,23 @@ def spec_from_fit(fit, data: str = "", *, ms: float = 1.7, order: int | None = N
     if delay > 0:
         lines.append(f"input_delay = {_fmt(delay)}   # the fitted dead time in whole samples "
                      "(delayed-input ESO)")
+    if u_range is not None:
+        lines += [f"u_min = {_fmt(u_range[0] - m.u0)}   # the actuator's {_fmt(u_range[0])} "
+                  "in deviation from u_op (jadrc export writes the absolute value)",
+                  f"u_max = {_fmt(u_range[1] - m.u0)}   # the actuator's {_fmt(u_range[1])}"]
+    r_step, load, step_note = step_sizes(m, u_range)
     noise = []
     if m.noise_std > 0 and math.isfinite(m.noise_std):
         noise = ["noise = { std = " + _fmt(m.noise_std) + " }   # the record's measurement "
                  "noise"]
-    lines += ["", "[[scenario]]   # a unit setpoint step", 'name = "setpoint"',
-              f"t_final = {_fmt(t_load)}", 'reference = { type = "step", t0 = 0.0 }', *noise,
+    lines += ["", f"[[scenario]]   # a setpoint step{step_note}", 'name = "setpoint"',
+              f"t_final = {_fmt(t_load)}",
+              f'reference = {{ type = "step", t0 = 0.0, amplitude = {_fmt(r_step)} }}', *noise,
               "", "[[scenario]]   # a load step at the plant input (it would move the open-loop "
-              "output by one setpoint step)", 'name = "load"', f"t_final = {_fmt(t_load)}",
-              "disturbance = { type = \"step\", t0 = 0.0, amplitude = "
-              + _fmt(1.0 / abs(m.K)) + " }", *noise]
+              f"output by one setpoint step){step_note}", 'name = "load"',
+              f"t_final = {_fmt(t_load)}",
+              "disturbance = { type = \"step\", t0 = 0.0, amplitude = " + _fmt(load) + " }",
+              *noise]
     lo_hi = {"wc": (start["wc"] / 30, min(start["wc"] * 30, 0.5 / dt)),
              "wo": (start["wo"] / 30, 1.0 / dt),
              "b0": (abs(start["b0"]) / 10, abs(start["b0"]) * 10),

@@ -164,9 +164,11 @@ class Problem:
         aux = {k: sum(wi * a[k] for wi, a in zip(w, per)) if len(per) > 1 else per[0][k]
                for k in ("tracking", "noise", "effort")}
         aux["diverged"] = diverged
+        aux["saturated"] = sum(a["saturated"] for a in per)  # s, over the scenarios
         if len(per) > 1:  # each scenario's own measures (unweighted), for the report
             aux["scenario_tracking"] = jnp.stack([a["tracking"] for a in per])
             aux["scenario_noise"] = jnp.stack([a["noise"] for a in per])
+            aux["scenario_saturated"] = jnp.stack([a["saturated"] for a in per])
         return total, aux
 
     def _scenario_cost(self, sc, ctrl, plant, key):
@@ -195,7 +197,10 @@ class Problem:
             c = c + cfg.saturation_weight * jnp.sum(m.time_saturated)
         if cfg.overshoot_weight:
             c = c + cfg.overshoot_weight * jnp.sum(m.overshoot)
-        return c, m.diverged, dict(tracking=tracking, noise=noise, effort=jnp.sum(m.effort))
+        # time at a limit (the worst loop's), s: the report says how long each scenario
+        # saturated
+        return c, m.diverged, dict(tracking=tracking, noise=noise, effort=jnp.sum(m.effort),
+                                   saturated=jnp.max(m.time_saturated))
 
     def aggregate(self, c):
         r = self.cfg.robust
@@ -389,9 +394,12 @@ def _default_scenario(spec):
 def summarize_aux(aux):
     out = {"tracking": float(np.mean(aux["tracking"])), "noise": float(np.mean(aux["noise"])),
            "diverged": int(np.sum(aux["diverged"])), "effort": float(np.mean(aux["effort"]))}
+    if "saturated" in aux:  # the batch's longest time at a limit, s
+        out["saturated"] = float(np.max(np.asarray(aux["saturated"])))
     if "scenario_tracking" in aux:  # (S, n_scenarios): the batch mean of each scenario
         out["scenario_tracking"] = np.mean(np.asarray(aux["scenario_tracking"]), 0).tolist()
         out["scenario_noise"] = np.mean(np.asarray(aux["scenario_noise"]), 0).tolist()
+        out["scenario_saturated"] = np.max(np.asarray(aux["scenario_saturated"]), 0).tolist()
     if "h2" in aux:
         out["h2"] = float(aux["h2"])
     if "robust_g" in aux:  # the worst relative violation of [tune.robustness] (0: all met)

@@ -54,11 +54,14 @@ def entry(problem, z, J, summ, sims=None):
     """A JSON-ready summary of the point ``z`` with cost ``J`` and summary ``summ``."""
     d = {"params": problem.params(z), "cost": J, "tracking": summ["tracking"],
          "noise": summ["noise"], "diverged_runs": summ["diverged"]}
+    if "saturated" in summ:  # the longest time any run spent at a control limit, s
+        d["saturated_s"] = summ["saturated"]
     if "scenario_tracking" in summ:  # a [[scenario]] list: each scenario's own measures
+        sat = summ.get("scenario_saturated") or [None] * len(problem.scenarios)
         d["scenarios"] = {sc.name: {"weight": sc.weight, "measure": sc.tracking,
-                                    "tracking": t, "noise": n}
-                          for sc, t, n in zip(problem.scenarios, summ["scenario_tracking"],
-                                              summ["scenario_noise"])}
+                                    "tracking": t, "noise": n, "saturated_s": ts}
+                          for sc, t, n, ts in zip(problem.scenarios, summ["scenario_tracking"],
+                                                  summ["scenario_noise"], sat)}
     if sims is not None:
         d["simulations"] = sims
     return d
