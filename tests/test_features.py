@@ -310,7 +310,10 @@ def test_nonlinear_eso_reduces_peaking_and_equals_linear_for_small_errors():
     np.testing.assert_allclose(xn[-1], [1.0, 0.0, 0.0], atol=1e-3)
     # errors inside +-delta: identical to the linear ESO
     big = jadrc.ESO(2, wo, 1.0, dt=DT, fal_delta=10.0)
-    np.testing.assert_allclose(run(big), xl, rtol=1e-12, atol=1e-12)
+    # to rounding: 1e-13 of each estimate's peak (f peaks at about 160; the two programs round
+    # differently by about 1e-12 there once it has decayed to 1e-12)
+    peak = np.abs(xl).max(0)
+    np.testing.assert_allclose(run(big) / peak, xl / peak, rtol=1e-12, atol=1e-13)
 
 
 def test_nlsef_and_nleso_in_the_loop_are_differentiable():

@@ -131,16 +131,21 @@ def test_simulate_flags_a_runaway_output_and_the_sign_of_b0(tmp_path):
     m = json.loads((tmp_path / "o" / "metrics.json").read_text())["metrics"]
     assert m["diverged"] is True and "1000 x the run's scale" in m["diverged_reason"]
     assert 0 < m["t_diverged"] < 5.0
-    (tmp_path / "g.toml").write_text(UNSTABLE.format(b0=2.0))
+    # the right sign, with measurement noise: healthy; simulate makes no noise-free twin, so
+    # the noise-induced control measures are null (not 0) and a note says why
+    (tmp_path / "g.toml").write_text(UNSTABLE.format(b0=2.0) + "[scenario.noise]\nstd = 0.001\n")
     p = _cli(["simulate", "g.toml", "--out", "g", "--no-figures"], tmp_path)
     assert p.returncode == 0, p.stderr
-    assert json.loads((tmp_path / "g" / "metrics.json").read_text())["metrics"]["diverged"] \
-        is False
+    m = json.loads((tmp_path / "g" / "metrics.json").read_text())["metrics"]
+    assert m["diverged"] is False
+    assert m["u_noise_var"] is None and m["u_noise_tv"] is None
+    assert "twin" in m["u_noise_note"] and m["u_var"][0] > 0
 
 
 def test_autotune_of_an_unstable_final_loop_exits_4_naming_b0_first(tmp_path):
     (tmp_path / "t.toml").write_text(
-        PROCESS.format(b0=-2.0) + '[tune]\nparams = ["wc", "wo"]\niterations = 2\n'
+        PROCESS.format(b0=-2.0).replace("wo = 5.0", "wo = 1.9")
+        + '[tune]\nparams = ["wc", "wo"]\niterations = 2\n'
         "population = 8\npolish_starts = 1\npolish_iterations = 1\n"
         "[tune.robustness]\nms = 1.6\n")
     p = _cli(["autotune", "t.toml", "--out", "o", "--no-figures", "--no-baselines", "--quiet"],
@@ -150,6 +155,7 @@ def test_autotune_of_an_unstable_final_loop_exits_4_naming_b0_first(tmp_path):
     assert "opposite sign" in err[0]  # the cause first
     assert "UNSTABLE" in err[1] and "Relax the bound" not in p.stderr
     assert "warning: the start's b0 = -2" in p.stderr  # said before the work too
+    assert "warning: the start's wo/wc = 1.9" in p.stderr and "min_ratio = 3" in p.stderr
     assert (tmp_path / "o" / "result.json").is_file()
 
 
@@ -258,3 +264,50 @@ def test_exported_absolute_limits_replay_the_saturating_deviation_loop(tmp_path)
     assert d_abs["u_min"] == 0.0 and d_abs["u_max"] == 100.0
     u_c = run_c(d_abs, y_dev + y_op, r + y_op, tmp_path, init=(1, y_op, u_op, y_op))
     assert np.max(np.abs((u_c - u_op) - u_dev)) < 1e-9 * 100
+
+
+def test_small_things_a_new_user_met():
+    """Issue 40's smaller cases: a decimal-comma CSV is named as such; an Ms bound of 160 (for
+    1.60) is refused; wo/wc under 2 is flagged; heat-map axes and colour bar carry units; a long
+    title wraps instead of being clipped."""
+    from jadrc.analysis.identify import load_step_csv
+    from jadrc.cli.autotune import low_ratio_text
+    from jadrc.config.spec import SpecError, parse_spec
+    from jadrc.io import plotting
+
+    csv = Path(os.environ.get("TMPDIR", "/tmp"))
+    path = csv / f"jadrc-comma-{os.getpid()}.csv"
+    path.write_text("t;u;y\n0,0;1,0;0,5\n0,1;1,0;0,6\n")
+    try:
+        with pytest.raises(ValueError, match=r"row 2, column 't'.*got '0,0' \(a decimal comma"):
+            load_step_csv(path)
+    finally:
+        path.unlink()
+    import tomllib
+
+    base = tomllib.loads(PROCESS.format(b0=2.0) + '[tune]\nparams = ["wc"]\n')
+    for key, v in (("ms", 160.0), ("mt", 12.0)):
+        data = dict(base, tune=dict(base["tune"], robustness={key: v}))
+        with pytest.raises(SpecError, match=rf"tune.robustness.{key}: {v:g} .*allowed: .*"
+                                            rf"{key} <= 10"):
+            parse_spec(data, "<t>")
+    ok = dict(base, tune=dict(base["tune"], robustness={"ms": 1.6}))
+    assert parse_spec(ok, "<t>").tune.robustness.ms == 1.6
+    assert "wo/wc = 1.93" in low_ratio_text(LADRC(1, 2.0, 10.0, 19.3, dt=0.01))
+    assert low_ratio_text(LADRC(1, 2.0, 10.0, 30.0, dt=0.01)) == ""
+    assert plotting.key_label("controller.wo") == "controller.wo (rad/s)"
+    assert plotting.key_label("plant.dead_time") == "plant.dead_time (s)"
+    v = np.array([1.0, 2.0])
+    fig = plotting.plot_heatmap(v, v, np.ones((2, 2)), np.ones((2, 2)), "controller.wc",
+                                "controller.wo", "iae")
+    ax = fig.axes[0]
+    assert ax.get_xlabel() == "controller.wc (rad/s)" and ax.get_ylabel() == "controller.wo (rad/s)"
+    assert any("iae (output · s)" in a.get_ylabel() for a in fig.axes[2:])  # the colour bar
+    from types import SimpleNamespace
+
+    t = np.linspace(0, 1, 5)
+    run = SimpleNamespace(t=t, y=t[:, None], r=t[:, None], u=t[:, None], metrics=None)
+    long = "a motor speed loop with a load torque input, tuned for a fast setpoint " * 3
+    fig = plotting.plot_response({"LADRC": run}, title=long)
+    assert "\n" in fig._suptitle.get_text()
+    assert fig.axes[1].get_ylabel() == "error r - y (plant units)"

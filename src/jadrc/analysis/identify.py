@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -198,8 +199,12 @@ def load_step_csv(path, *, dt=None, columns=None):
             cell = row[c].strip() if c < len(row) else ""
             v = number(cell)
             if v is None or not math.isfinite(v):
-                raise ValueError(f"{p}: row {lineno[r]}, column {header[c]!r}: must be a finite "
-                                 f"number, got {cell!r}")
+                comma = re.fullmatch(r"[+-]?\d*,\d+(e[+-]?\d+)?", cell, re.IGNORECASE)
+                raise ValueError(
+                    f"{p}: row {lineno[r]}, column {header[c]!r}: must be a finite number, got "
+                    f"{cell!r}" + (" (a decimal comma: jadrc reads numbers with a decimal point "
+                                   "'.'; export the log with '.' as the decimal separator)"
+                                   if comma else ""))
             out[k][r] = v
     if dt is not None:
         if "t" in out:

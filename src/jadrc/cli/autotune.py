@@ -114,6 +114,9 @@ def run(args) -> int:
     sign = _quick_b0_check(spec)
     if sign:
         print(f"jadrc autotune: warning: the start's {sign}", file=sys.stderr, flush=True)
+    low = low_ratio_text(spec.controller)
+    if low:
+        print(f"jadrc autotune: warning: the start's {low}", file=sys.stderr, flush=True)
     if not args.quiet:
         t = spec.tune
         how = (f"auto: {population_size(t)} candidates"
@@ -153,14 +156,17 @@ def run(args) -> int:
     for n, side in f.get("on_bound", {}).items():
         print(f"jadrc autotune: warning: {n} ended at its {side} bound "
               f"{f['params'][n]:.4g}: widen [tune.bounds]", file=sys.stderr)
+    import numpy as np
+
+    low = low_ratio_text(problem.controller(np.exp(np.asarray(problem.z_of(f["params"])))))
+    if low:
+        print(f"jadrc autotune: warning: the final {low}", file=sys.stderr)
     if res.interrupted:
         return 130
     rob = f.get("robustness") or {}
     unstable = bool(rob.get("available")) and not rob.get("stable")
     sign = None
     if unstable or f["diverged_runs"]:  # the first cause to check (the end's b0 test)
-        import numpy as np
-
         sign = _b0_sign(spec, problem.controller(
             np.exp(np.asarray(problem.z_of(f["params"])))))
         if sign:
@@ -200,6 +206,32 @@ def run(args) -> int:
               f"usually in far fewer simulations than the {spec.tune.optimizer} run's penalty",
               file=sys.stderr)
     return 0
+
+
+#: below this wo / wc the observer is barely faster than the loop it serves (the divergence
+#: hint's ">= 2-3"): flagged at the start and at the end
+LOW_WO_RATIO = 2.0
+
+
+def low_ratio_text(ctrl) -> str:
+    """A warning when the controller's ``wo / wc`` (any loop's) is below
+    :data:`LOW_WO_RATIO`, else ``""``."""
+    import numpy as np
+
+    wo, wc = getattr(ctrl, "wo", None), getattr(ctrl, "wc", None)
+    if wo is None or wc is None:
+        return ""
+    try:
+        r = np.atleast_1d(np.asarray(wo, dtype=float)) / np.atleast_1d(np.asarray(wc,
+                                                                              dtype=float))
+    except (TypeError, ValueError):
+        return ""
+    if not np.all(np.isfinite(r)) or float(np.min(r)) >= LOW_WO_RATIO:
+        return ""
+    return (f"wo/wc = {float(np.min(r)):.3g}: the observer is barely faster than the loop "
+            f"(>= 2-3 usual; below it the estimate lags the loop it serves: poor margins, "
+            "peaking); keep the ratio with [[tune.constraints]] num = \"wo\", den = \"wc\", "
+            "min_ratio = 3")
 
 
 def _binds(c, rel=0.01):

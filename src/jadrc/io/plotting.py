@@ -14,13 +14,22 @@ __all__ = ["plot_response", "plot_estimation_errors", "plot_loss", "plot_tradeof
            "plot_robustness", "close"]
 
 
+def _wrap(title, fig):
+    """``title`` broken into lines that fit the figure's width (about 11 characters per inch
+    at the default title size): a long spec description is not clipped."""
+    import textwrap
+
+    width = max(30, int(fig.get_figwidth() * 11))
+    return "\n".join(textwrap.wrap(str(title), width)) if len(str(title)) > width else title
+
+
 def _finish(fig, axes, title, legend_size):
     """Legend on the first axes, light grids, the title, a tight layout."""
     axes[0].legend(loc="best", fontsize=legend_size)
     for ax in axes:
         ax.grid(alpha=0.3)
     if title:
-        fig.suptitle(title)
+        fig.suptitle(_wrap(title, fig))
     fig.tight_layout()
     return fig
 
@@ -72,7 +81,7 @@ def plot_response(results: dict, title: str = ""):
                 _mark_divergence(ax, t_div, color, name)
         sfx = f" {j + 1}" if m > 1 else ""
         ax[0].set_ylabel("output" + sfx + " (plant units)")
-        ax[1].set_ylabel("tracking error" + sfx + " (plant units)")
+        ax[1].set_ylabel("error r - y" + sfx + " (plant units)")
         ax[2].set_ylabel("control signal" + sfx + " (input units)")
         ax[2].set_xlabel("time (s)")
     return _finish(fig, list(axes.T.ravel()), title, legend_size=8)
@@ -110,7 +119,7 @@ def plot_estimation_errors(results: dict, title: str = "", orders=None):
     axes[0].legend(loc="best", fontsize=8)
     axes[-1].set_xlabel("time (s)")
     if title:
-        fig.suptitle(title)
+        fig.suptitle(_wrap(title, fig))
     fig.tight_layout()
     return fig
 
@@ -214,19 +223,39 @@ def plot_heatmap(va, vb, rate, med, a, b, metric, scales=("linear", "linear"), t
         finite.max() > finite.min() else None
     im = axes[1].pcolormesh(ea, eb, np.ma.masked_invalid(med).T, cmap="viridis", norm=norm,
                             shading="flat")
-    fig.colorbar(im, ax=axes[1], label=f"{stat} {metric} (settled runs)")
+    unit = METRIC_UNITS.get(metric)
+    fig.colorbar(im, ax=axes[1], label=f"{stat} {metric}" + (f" ({unit})" if unit else "")
+                 + ", settled runs")
     axes[1].set_title(metric)
     for ax in axes:
-        ax.set_xlabel(a)
-        ax.set_ylabel(b)
+        ax.set_xlabel(key_label(a))
+        ax.set_ylabel(key_label(b))
         if scales[0] == "log":
             ax.set_xscale("log")
         if scales[1] == "log":
             ax.set_yscale("log")
     if title:
-        fig.suptitle(title)
+        fig.suptitle(_wrap(title, fig))
     fig.tight_layout()
     return fig
+
+
+#: the unit of a swept key's value, by its last part (``controller.wo``: ``wo``)
+KEY_UNITS = {"wc": "rad/s", "wo": "rad/s", "wn": "rad/s", "bandwidth": "rad/s", "dt": "s",
+             "t_final": "s", "dead_time": "s", "delay": "s", "time_constant": "s", "tau": "s",
+             "tau1": "s", "tau2": "s", "T": "s", "input_delay": "samples",
+             "rate_limit": "input units/s", "u_min": "input units", "u_max": "input units"}
+
+
+def key_label(key: str) -> str:
+    """An axis label for a swept key: the key and its unit where one is known
+    (:data:`KEY_UNITS`; ``b0`` and ``k`` in the plant's units: output units / input units
+    per s^n)."""
+    leaf = str(key).rsplit(".", 1)[-1]
+    unit = KEY_UNITS.get(leaf)
+    if unit is None and leaf.startswith("b0"):
+        unit = "plant units / s^n per input unit"
+    return f"{key} ({unit})" if unit else str(key)
 
 
 #: the unit of each sweep metric (:class:`jadrc.Metrics`): "output" and "control" are the
@@ -410,6 +439,6 @@ def plot_robustness(loops: dict, title: str = "", ms_bound: float = 2.0,
     axes[0].legend(loc="upper left", fontsize=7)
     axes[2].legend(loc="lower left", fontsize=7)
     if title:
-        fig.suptitle(title)
+        fig.suptitle(_wrap(title, fig))
     fig.tight_layout()
     return fig

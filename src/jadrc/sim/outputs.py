@@ -42,6 +42,13 @@ def write_simulation(out, spec, res, wall_s: float, *, figures: bool = True) -> 
     arrays = {k: np.asarray(getattr(res, k)) for k in TRAJECTORIES}
     files.atomic_savez(out / "trajectories.npz", **arrays)
     m = metrics_dict(res.metrics)
+    if spec.sim_kwargs.get("noise") is not None and not spec.sim_kwargs.get("noise_twin"):
+        # the noise-induced control needs a noise-free twin run, which simulate does not make
+        for k in ("u_noise_var", "u_noise_tv"):
+            if k in m:
+                m[k] = None
+        m["u_noise_note"] = ("u_noise_var and u_noise_tv need a noise-free twin run (the "
+                             "tuner's noise cost makes one); u_var is the variance of u here")
     runaway = runaway_output(arrays)
     if runaway is not None and not m["diverged"]:
         m["diverged"], m["t_diverged"], m["diverged_reason"] = True, runaway[0], runaway[1]

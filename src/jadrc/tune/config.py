@@ -89,7 +89,8 @@ class RobustnessConfig:
     """``[tune.robustness]``: loop-robustness constraints, enforced (worst case over the plant
     batch, each plant linearized at the final reference's equilibrium).  None: not imposed."""
 
-    ms: float | None = key(POS, None, "upper bound on the sensitivity peak Ms (> 1; 1.4-2 usual)")
+    ms: float | None = key(POS, None, "upper bound on the sensitivity peak Ms (1 < ms <= 10; "
+                                      "1.4-2 usual)")
     mt: float | None = key(POS, None, "upper bound on the complementary sensitivity peak Mt")
     gain_margin: float | None = key(POS, None, "lower bound on the gain margin (factor > 1)")
     phase_margin: float | None = key(POS, None, "lower bound on the phase margin, degrees")
@@ -208,6 +209,11 @@ def parse_tune_table(data, *, plant, controller, has_noise) -> TuneConfig:
                       robustness=_robustness(data.get("robustness", {})), **kw)
 
 
+#: the largest Ms / Mt bound accepted: above it the bound constrains no usable loop (a likely
+#: typo, e.g. 160 for 1.60)
+MAX_PEAK = 10.0
+
+
 def _robustness(data) -> RobustnessConfig:
     rc = RobustnessConfig(**check_table("tune.robustness", data, ROBUSTNESS_KEYS))
     if rc.ms is not None and rc.ms <= 1:
@@ -215,6 +221,13 @@ def _robustness(data) -> RobustnessConfig:
                         f"every loop), got {rc.ms}")
     if rc.mt is not None and rc.mt < 1:
         raise SpecError(f"tune.robustness.mt: must be >= 1, got {rc.mt}")
+    for name in ("ms", "mt"):
+        v = getattr(rc, name)
+        if v is not None and v > MAX_PEAK:
+            raise SpecError(f"tune.robustness.{name}: {v:g} bounds nothing a usable loop "
+                            f"reaches (1.2 - 2.0 is the usual range; a peak of {MAX_PEAK:g} "
+                            f"allows a gain margin of {MAX_PEAK / (MAX_PEAK - 1):.2f}); allowed: "
+                            f"{'1 <' if name == 'ms' else '1 <='} {name} <= {MAX_PEAK:g}")
     if rc.gain_margin is not None and rc.gain_margin <= 1:
         raise SpecError(f"tune.robustness.gain_margin: must be a factor > 1, got "
                         f"{rc.gain_margin}")
