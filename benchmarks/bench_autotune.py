@@ -59,15 +59,15 @@ def measure(label, spec):
     for mode in ("forward", "reverse"):
         p = Problem(dataclasses.replace(spec, tune=dataclasses.replace(spec.tune, mode=mode)))
         z = jnp.asarray(p.project(p.z0))
-        value = jax.jit(lambda zz, p=p: p._objective(zz)[0])
+        value = jax.jit(lambda zz, p=p: p._objective(zz, p._scale_arg())[0])
         t0 = time.perf_counter()
         jax.block_until_ready(value(z))
         compile_value = time.perf_counter() - t0
         t0 = time.perf_counter()
-        jax.block_until_ready(p._grad(z))
+        jax.block_until_ready(p._grad(z, p._scale_arg()))
         compile_grad = time.perf_counter() - t0
         tf = best_time(lambda value=value, z=z: value(z))
-        tg = best_time(lambda p=p, z=z: p._grad(z))
+        tg = best_time(lambda p=p, z=z: p._grad(z, p._scale_arg()))
         out[mode] = (compile_value, compile_grad, tf, tg)
     cv, cgf, tf, tgf = out["forward"]
     _, cgr, _, tgr = out["reverse"]

@@ -43,7 +43,8 @@ Z = np.log([3.0, 15.0])
 def _evaluate(p, z):
     """Value-and-gradient and the batched values of one and of two points (numpy)."""
     z = jnp.asarray(z)
-    out = [p._grad(z), p._value_batch(z[None]), p._value_batch(jnp.stack([z, z + 0.1]))]
+    s = p._scale_arg()
+    out = [p._grad(z, s), p._value_batch(z[None], s), p._value_batch(jnp.stack([z, z + 0.1]), s)]
     return [np.asarray(a) for a in jax.tree.leaves(out)]
 
 
@@ -102,7 +103,7 @@ def test_a_kept_program_is_loaded_not_traced_and_gives_the_same_numbers(kept, mo
         np.testing.assert_array_equal(a, b)
     assert sorted(kept.iterdir()) == files
     # the L-BFGS step reads the output types from the kept program
-    shapes = again._grad.eval_shape(jnp.asarray(z))
+    shapes = again._grad.eval_shape(jnp.asarray(z), again.scale_struct())
     assert jax.tree.structure(shapes) == jax.tree.structure(again._grad.fn.eval_shape(
         jnp.asarray(z)))
 
@@ -124,16 +125,19 @@ def test_anything_changed_after_parsing_is_traced_again_never_served_stale(kept)
     assert len(list(kept.iterdir())) == 2 * n  # its own programs
     assert not np.array_equal(got[0], base[0])  # another value
     for a, b in zip(got, [np.asarray(x) for x in jax.tree.leaves(
-            [p._grad.fn(jnp.asarray(z)), p._value_batch.fn(jnp.asarray(z)[None]),
-             p._value_batch.fn(jnp.stack([jnp.asarray(z), jnp.asarray(z) + 0.1]))])]):
+            [p._grad.fn(jnp.asarray(z), p._scale_arg()),
+             p._value_batch.fn(jnp.asarray(z)[None], p._scale_arg()),
+             p._value_batch.fn(jnp.stack([jnp.asarray(z), jnp.asarray(z) + 0.1]),
+                               p._scale_arg())])]):
         np.testing.assert_array_equal(a, b)  # the values of its own trace
     # float32 instead of float64: other programs again
     with jax.enable_x64(False):
         p32 = Problem(parse_spec(_data()))
-        v32 = np.asarray(p32._value_batch(jnp.asarray(z, jnp.float32)[None])[0])
+        v32 = np.asarray(p32._value_batch(jnp.asarray(z, jnp.float32)[None],
+                                          p32._scale_arg())[0])
     assert v32.dtype == np.float32 and len(list(kept.iterdir())) == 2 * n + 1
-    np.testing.assert_allclose(v32, np.asarray(base_p._value_batch(jnp.asarray(z)[None])[0]),
-                               rtol=1e-4)
+    v64 = base_p._value_batch(jnp.asarray(z)[None], base_p._scale_arg())[0]
+    np.testing.assert_allclose(v32, np.asarray(v64), rtol=1e-4)
 
 
 def test_a_corrupt_or_foreign_file_is_replaced(kept):

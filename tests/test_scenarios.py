@@ -91,23 +91,37 @@ def test_scenario_list_errors_name_the_key(text, match):
         _spec(text)
 
 
-def test_objective_is_the_weighted_sum_of_single_scenario_objectives_and_gradients():
+@pytest.mark.parametrize("normalize", ["start", "none"])
+def test_objective_is_the_weighted_sum_of_single_scenario_objectives_and_gradients(normalize):
     """Two scenarios (an ISE setpoint step, an IAE load step with weight 0.5) in one objective
-    equal the two single-scenario objectives summed with the weights, value and gradient."""
-    multi = Problem(_spec(_two()))
+    equal the two single-scenario objectives, each divided by its value at the start point
+    (normalize = "start", the default) or not ("none"), summed with the weights: value and
+    gradient."""
+    tune = TUNE + f'normalize = "{normalize}"\n'
+    multi = Problem(_spec(_two(tune=tune)))
     a = Problem(_spec(HEAD + "[scenario]\n" + SETPOINT + TUNE))
     b = Problem(_spec(HEAD + "[scenario]\n" + LOAD + TUNE.replace('"ise"', '"iae"')))
     assert multi.sims_per_eval == a.sims_per_eval + b.sims_per_eval
+    Ta, Tb = (a.value(a.z0)[0], b.value(b.z0)[0]) if normalize == "start" else (1.0, 1.0)
+    np.testing.assert_allclose(multi.tracking_scale(), [Ta, Tb], rtol=1e-10)
+    assert multi.tracking_scale_note == ("start" if normalize == "start" else "raw")
+    if normalize == "start":  # every scenario's term starts at its weight
+        assert multi.value(multi.z0)[0] == pytest.approx(1.0 + 0.5, rel=1e-10)
+        assert Ta > 10 * Tb  # the raw sum would be the setpoint step's alone
     for z in (multi.z0, multi.z0 + np.array([0.3, -0.2])):
         Jm, sm, gm = multi.value_and_grad(z)
         Ja, sa, ga = a.value_and_grad(z)
         Jb, sb, gb = b.value_and_grad(z)
-        assert Jm == pytest.approx(Ja + 0.5 * Jb, rel=1e-10)
-        np.testing.assert_allclose(gm, ga + 0.5 * gb, rtol=1e-8)
+        assert Jm == pytest.approx(Ja / Ta + 0.5 * Jb / Tb, rel=1e-10)
+        np.testing.assert_allclose(gm, ga / Ta + 0.5 * gb / Tb, rtol=1e-8)
         assert sm["scenario_tracking"] == pytest.approx([sa["tracking"], sb["tracking"]],
                                                          rel=1e-10)
-        assert sm["tracking"] == pytest.approx(sa["tracking"] + 0.5 * sb["tracking"], rel=1e-10)
+        assert sm["tracking"] == pytest.approx(sa["tracking"] / Ta + 0.5 * sb["tracking"] / Tb,
+                                               rel=1e-10)
         assert multi.value(z)[0] == pytest.approx(Jm, rel=1e-10)  # the batched program too
+    # the divisors are an argument of the programs: one compiled batch program serves the
+    # start's evaluation (with divisors 1) and every later one
+    assert multi._value_batch.fn._cache_size() == 1
     # the gradient against central differences of the objective
     z, h = multi.z0, 1e-5
     fd = [(multi.value(z + e)[0] - multi.value(z - e)[0]) / (2 * h) for e in np.eye(2) * h]
@@ -125,6 +139,27 @@ def test_a_diverging_scenario_costs_the_penalty_for_the_whole_point():
     assert J == p.cfg.cost.diverged_penalty
     healthy = Problem(_spec(HEAD + "[scenario]\n" + SETPOINT + TUNE))
     assert healthy.value(healthy.z0)[0] < J
+
+
+def test_a_scenario_weight_scales_its_tracking_term_alone():
+    """Doubling the noisy scenario's weight adds its normalized tracking term once more and
+    leaves the noise term as it was (the weight is the tracking term's alone)."""
+    noisy = '[scenario.noise]\nstd = 0.01\n'
+
+    def problem(w):
+        return Problem(_spec(HEAD + f'[[scenario]]\nname = "setpoint"\nweight = {w}\n'
+                             + SETPOINT + noisy + '[[scenario]]\nname = "load"\n' + LOAD + TUNE
+                             + "noise_weight = 1.0\n"))
+
+    one, two = problem(1.0), problem(2.0)
+    z = one.z0 + np.array([0.2, 0.1])
+    J1, s1 = one.value(z)
+    J2, s2 = two.value(z)
+    np.testing.assert_allclose(two.tracking_scale(), one.tracking_scale(), rtol=1e-12)
+    assert s1["noise"] == s2["noise"] > 0
+    term = s1["scenario_tracking"][0] / one.tracking_scale()[0]
+    assert J2 - J1 == pytest.approx(term, rel=1e-9)
+    assert J1 == pytest.approx(s1["tracking"] + s1["noise"], rel=1e-12)
 
 
 def test_noise_twin_only_in_the_scenario_with_noise():
@@ -185,10 +220,16 @@ def test_autotune_and_simulate_write_each_scenario(tmp_path):
         sc = e["scenarios"]
         assert list(sc) == ["setpoint", "load"]
         assert sc["load"]["measure"] == "iae" and sc["setpoint"]["measure"] == "ise"
-        assert e["tracking"] == pytest.approx(sc["setpoint"]["tracking"]
-                                              + 0.5 * sc["load"]["tracking"], rel=1e-6)
+        assert e["tracking"] == pytest.approx(
+            sc["setpoint"]["tracking"] / sc["setpoint"]["scale"]
+            + 0.5 * sc["load"]["tracking"] / sc["load"]["scale"], rel=1e-5)
+    # normalized by the start's values: the start costs the sum of the weights
+    assert d["initial"]["tracking"] == pytest.approx(1.5, rel=1e-5)
+    for n in ("setpoint", "load"):
+        assert d["final"]["scenarios"][n]["scale"] == pytest.approx(
+            d["initial"]["scenarios"][n]["tracking"], rel=1e-6)
     rep = (out / "report.md").read_text()
-    assert "| method | setpoint (ISE, weight 1) | load (IAE, weight 0.5) |" in rep
+    assert "| method | setpoint (ISE, weight 1, / " in rep and "load (IAE, weight 0.5, / " in rep
     assert (out / "responses.png").stat().st_size > 0
     assert (out / "responses.load.png").stat().st_size > 0
     sim = tmp_path / "sim"

@@ -22,9 +22,13 @@ def scenarios_md(rows) -> list:
     if not have:
         return []
     scs = have[0][1]["scenarios"]
+    normalized = any(s.get("scale", 1.0) != 1.0 for s in scs.values())
     lines = ["", "Per scenario (batch mean of each scenario's own measure, unweighted; the "
-             "objective weighs them by the weights in the header):", "",
-             "| method | " + " | ".join(f"{n} ({s['measure'].upper()}, weight {s['weight']:g})"
+             "objective counts each as weight x measure" + (" / its value at the start (the "
+                                                            "divisor in the header)"
+                                                            if normalized else "") + "):", "",
+             "| method | " + " | ".join(f"{n} ({s['measure'].upper()}, weight {s['weight']:g}"
+                                       + (f", / {s['scale']:.4g}" if normalized else "") + ")"
                                        for n, s in scs.items()) + " |",
              "|---" * (len(scs) + 1) + "|"]
     for name, d in have:
@@ -41,8 +45,9 @@ def scenarios_md(rows) -> list:
             if a > b:
                 lines += ["", f"Warning: scenario {n!r} ends worse than at the start "
                           f"({scs[n]['measure'].upper()} {a:.5g} against {b:.5g}): the "
-                          "objective traded it for the others; raise its weight or normalize "
-                          "the scenarios."]
+                          "objective traded it for the others; raise its weight"
+                          + ("" if normalized else " or normalize the scenarios ([tune.cost] "
+                             "normalize = \"start\")") + "."]
     return lines
 
 

@@ -53,6 +53,9 @@ class CostConfig:
     saturation_weight: float = key(NONNEG, 0.0, "weight of the time in saturation")
     overshoot_weight: float = key(NONNEG, 0.0, "weight of the overshoot (fraction)")
     diverged_penalty: float = key(POS, 100.0, "cost of a diverged run")
+    normalize: str = key(Choice("start", "none"), "start",
+                         "with several scenarios: each scenario's tracking term divided by its "
+                         "value at the start point (\"none\": raw sums)")
 
 
 @dataclass(frozen=True)

@@ -120,7 +120,8 @@ class LbfgsStep:
 
     def _update(self, z, state):
         p = self.problem
-        shapes = p._grad.eval_shape(z)  # ((J, aux), g): the jit's own trace or the kept program
+        # ((J, aux), g): the jit's own trace or the kept program
+        shapes = p._grad.eval_shape(z, p.scale_struct())
         if p.cfg.robustness.active:  # (the problem may still be building its constraints)
             k = len(p.cfg.robustness.active)
             shapes = ((shapes[0][0], {**shapes[0][1],

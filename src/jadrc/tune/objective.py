@@ -4,12 +4,18 @@ The objective of a parameter vector ``theta`` (optimized as ``z = log theta``) i
 
     J(theta) = aggregate_i  c(theta; plant_i, key_i)
 
-over a batch of plant variations (vmapped), with per-plant cost the weighted sum over the
-spec's scenarios (one ``[scenario]``, or a ``[[scenario]]`` list: e.g. a setpoint step and a
-load step measured apart, each with its own tracking measure) ``c = sum_s weight_s c_s`` of
+over a batch of plant variations (vmapped), with per-plant cost the sum over the spec's
+scenarios (one ``[scenario]``, or a ``[[scenario]]`` list: e.g. a setpoint step and a load step
+measured apart, each with its own tracking measure) ``c = sum_s c_s`` of
 
-    c_s = w_track * tracking + w_effort * effort + w_noise * noise + w_h2 * sigma^2 Var_h2(u)
-        + w_sat * time_saturated + w_over * overshoot
+    c_s = w_track * weight_s * tracking_s / T_s + w_effort * effort + w_noise * noise
+        + w_h2 * sigma^2 Var_h2(u) + w_sat * time_saturated + w_over * overshoot
+
+The scenario's ``weight`` scales its tracking term alone.  ``T_s`` normalizes the scenarios
+against each other: with several scenarios (and ``[tune.cost] normalize = "start"``, the
+default) it is the scenario's tracking measure at the start point (the mean over the plant
+batch, noise-free), so that every scenario's term starts at its weight and a setpoint step
+cannot drown a load step by its units; with one scenario, or ``normalize = "none"``, ``T_s = 1``.
 
 where ``tracking`` is the ISE / IAE / ITAE of the *noise-free* run (optionally in a time
 window), ``noise`` the variance (or total variation) of the noise-induced control
@@ -118,13 +124,20 @@ class Problem:
         self.sims_per_eval = self.S * sum(2 * cfg.cost.noise_keys if sc.twin else 1
                                           for sc in self.scenarios)
         self.robustness = None
+        #: ``T_s``: each scenario's tracking divisor (see the module), fixed at the first
+        #: evaluation (:meth:`tracking_scale`); a program input, so no program is compiled again
+        self._scale = None if len(self.scenarios) > 1 and cfg.cost.normalize == "start" \
+            else np.ones(len(self.scenarios))
+        self._scale_note = "" if self._scale is None else "raw"
+        self._scale_lock = __import__("threading").Lock()
         # kept across runs where the command line keeps programs (jadrc.io.programs), by the
         # value of everything they are traced from: every attribute _objective reads is here
         def context():
             return (type(self), self.spec, self.cfg, self.names, self.S, self.plants,
                     self.scenarios)
 
-        self._value_batch = Program(jax.jit(jax.vmap(self._objective)), "value_batch", context)
+        self._value_batch = Program(jax.jit(jax.vmap(self._objective, in_axes=(0, None))),
+                                    "value_batch", context)
         #: rows per batched evaluation (one compiled program for every batch size)
         self.block = max(1, cfg.baselines.rule_grid)
         if cfg.mode == "forward":
@@ -132,7 +145,7 @@ class Problem:
         else:
             self._grad_fn = jax.value_and_grad(self._objective, has_aux=True)
         self._grad = Program(jax.jit(self._grad_fn), f"value_and_grad_{cfg.mode}", context)
-        self._grad_batch = Program(jax.jit(jax.vmap(self._grad_fn)),
+        self._grad_batch = Program(jax.jit(jax.vmap(self._grad_fn, in_axes=(0, None))),
                                    f"value_and_grad_batch_{cfg.mode}", context)
         local_lbfgs = cfg.optimizer == "lbfgs" or (cfg.optimizer == "auto"
                                                    and not cfg.robustness.active)
@@ -148,21 +161,25 @@ class Problem:
         c = self.spec.controller
         return set_params(c, self.names, [theta[i] for i in range(len(self.names))])
 
-    def per_plant(self, theta, plant, keys):
-        """The cost of ``theta`` on one plant: the weighted sum over the scenarios (``keys``:
-        one PRNG key per scenario); the penalty when any scenario diverged."""
+    def per_plant(self, theta, plant, keys, scale):
+        """The cost of ``theta`` on one plant: the sum over the scenarios of each one's
+        weighted, normalized tracking term (``scale``: the divisors ``T_s``) and its other
+        terms (``keys``: one PRNG key per scenario); the penalty when any scenario
+        diverged."""
         ctrl = self.controller(theta)
         total, diverged, per = 0.0, False, []
-        for sc, key in zip(self.scenarios, keys):
-            c, d, aux = self._scenario_cost(sc, ctrl, plant, key)
-            total = total + sc.weight * c
+        w = [sc.weight / scale[s] for s, sc in enumerate(self.scenarios)] \
+            if len(self.scenarios) > 1 else [self.scenarios[0].weight]
+        for wi, sc, key in zip(w, self.scenarios, keys):
+            track, rest, d, aux = self._scenario_cost(sc, ctrl, plant, key)
+            total = total + wi * track + rest
             diverged = diverged | d
             per.append(aux)
         pen = self.cfg.cost.diverged_penalty
         total = jnp.where(diverged | ~jnp.isfinite(total), pen, total)
-        w = [sc.weight for sc in self.scenarios]
-        aux = {k: sum(wi * a[k] for wi, a in zip(w, per)) if len(per) > 1 else per[0][k]
-               for k in ("tracking", "noise", "effort")}
+        # the tracking term as the cost counts it (weighted and normalized), the others summed
+        aux = {"tracking": sum(wi * a["tracking"] for wi, a in zip(w, per))}
+        aux.update({k: sum(a[k] for a in per) for k in ("noise", "effort")})
         aux["diverged"] = diverged
         aux["saturated"] = sum(a["saturated"] for a in per)  # s, over the scenarios
         if len(per) > 1:  # each scenario's own measures (unweighted), for the report
@@ -188,7 +205,8 @@ class Problem:
             per_loop = per_loop * jnp.asarray(cfg.loop_weights, per_loop.dtype)
         tracking = jnp.sum(per_loop)
         noise = jnp.sum(noise_var if cfg.noise_measure == "variance" else noise_tv)
-        c = cfg.tracking_weight * tracking
+        track = cfg.tracking_weight * tracking
+        c = 0.0
         if cfg.effort_weight:
             c = c + cfg.effort_weight * jnp.sum(m.effort)
         if sc.twin:
@@ -199,7 +217,7 @@ class Problem:
             c = c + cfg.overshoot_weight * jnp.sum(m.overshoot)
         # time at a limit (the worst loop's), s: the report says how long each scenario
         # saturated
-        return c, m.diverged, dict(tracking=tracking, noise=noise, effort=jnp.sum(m.effort),
+        return track, c, m.diverged, dict(tracking=tracking, noise=noise, effort=jnp.sum(m.effort),
                                    saturated=jnp.max(m.time_saturated))
 
     def aggregate(self, c):
@@ -212,10 +230,11 @@ class Problem:
         scale = jax.lax.stop_gradient(jnp.mean(jnp.abs(c))) * r.temperature + 1e-12
         return scale * (jax.scipy.special.logsumexp(c / scale) - math.log(c.shape[0]))
 
-    def _objective(self, z):
+    def _objective(self, z, scale):
         theta = jnp.exp(z)
         keys = [sc.keys for sc in self.scenarios]
-        costs, aux = jax.vmap(self.per_plant, in_axes=(None, 0, 0))(theta, self.plants, keys)
+        costs, aux = jax.vmap(self.per_plant, in_axes=(None, 0, 0, None))(theta, self.plants,
+                                                                        keys, scale)
         J = self.aggregate(costs)
         if self.cfg.cost.h2_weight:
             sigma2 = self.noise.sample_std(self.spec.controller.dt) ** 2 if self.noise else 1.0
@@ -225,10 +244,10 @@ class Problem:
         aux = dict(aux, costs=costs)
         return J, aux  # the [tune.robustness] penalty is added on the host (_penalized)
 
-    def _value_and_grad_fwd(self, z):
+    def _value_and_grad_fwd(self, z, scale):
         """Value and gradient by forward mode: one jvp per parameter, vmapped (jacfwd)."""
         def f(zz):
-            J, aux = self._objective(zz)
+            J, aux = self._objective(zz, scale)
             return J, (J, aux)
 
         g, (J, aux) = jax.jacfwd(f, has_aux=True)(z)
@@ -275,8 +294,8 @@ class Problem:
     def _values(self, Z, n=None):
         """``(J, aux)`` of the first ``n`` rows (default all) of ``Z`` (one block) as numpy,
         penalty included (padding rows past ``n`` are simulated but not analysed)."""
-        out = self._value_batch(jnp.asarray(Z))  # dispatched: it runs during the analysis
-        if self.robustness is None:
+        out = self._value_batch(jnp.asarray(Z), self._scale_arg())  # dispatched: it runs
+        if self.robustness is None:  # during the analysis
             return jax.tree.map(lambda a: np.asarray(a)[:n], out)
         pens = [self._penalty(z) for z in np.asarray(Z)[:n]]
         J, aux = jax.tree.map(lambda a: np.asarray(a)[:n], out)
@@ -286,10 +305,61 @@ class Problem:
                 jax.tree.map(lambda *a: np.stack(a), *[r[1] for r in rows]))
 
     def _value_and_grad(self, z):
-        out = self._grad(jnp.asarray(z))  # dispatched: it runs during the analysis
-        pen = self._penalty(z, grad=True)
+        out = self._grad(jnp.asarray(z), self._scale_arg())  # dispatched: it runs during the
+        pen = self._penalty(z, grad=True)  # analysis
         (J, aux), g = jax.tree.map(np.asarray, out)
         return self._penalized(z, J, aux, g, penalty=pen)
+
+    def _scale_arg(self):
+        """The divisors ``T_s`` as the programs' argument (fixed at the first call)."""
+        return jnp.asarray(self.tracking_scale())
+
+    def scale_struct(self):
+        """The shape and type of the programs' ``scale`` argument (for a trace)."""
+        return jax.ShapeDtypeStruct((len(self.scenarios),), jnp.result_type(float))
+
+    def tracking_scale(self):
+        """``T_s`` of each scenario (numpy; see the module): with several scenarios and
+        ``normalize = "start"``, the batch mean of each scenario's noise-free tracking measure
+        at the start point (the plants on which it did not diverge), computed once, through
+        the same compiled program as every batch; 1 for a scenario whose start value is not
+        a positive finite number (:attr:`tracking_scale_note` says so)."""
+        if self._scale is not None:
+            return self._scale
+        with self._scale_lock:
+            if self._scale is None:
+                one = np.ones(len(self.scenarios))
+                Z = np.repeat(self.project(self.z0)[None], self.block, axis=0)
+                _, aux = jax.tree.map(np.asarray,
+                                      self._value_batch(jnp.asarray(Z), jnp.asarray(one)))
+                track = np.asarray(aux["scenario_tracking"][0], dtype=float)  # (S, n_sc)
+                ok = ~np.asarray(aux["diverged"][0], dtype=bool)
+                scale, bad = one.copy(), []
+                for s in range(len(self.scenarios)):
+                    v = float(np.mean(track[ok, s])) if ok.any() else math.nan
+                    if math.isfinite(v) and v > 0:
+                        scale[s] = v
+                    else:
+                        bad.append(self.scenarios[s].name)
+                self._scale_note = "start" + (
+                    f" (1 for {', '.join(bad)}: no positive finite start value)" if bad else "")
+                self._scale = scale
+        return self._scale
+
+    def set_tracking_scale(self, scale, note="given"):
+        """Use ``scale`` as ``T_s`` (e.g. the ADRC problem's, for a PID reference on the same
+        objective); before the first evaluation."""
+        scale = np.asarray(scale, dtype=float)
+        if scale.shape != (len(self.scenarios),) or not np.all(np.isfinite(scale) & (scale > 0)):
+            raise ValueError(f"tracking scale: {len(self.scenarios)} positive finite numbers "
+                             f"needed, got {scale.tolist()}")
+        self._scale, self._scale_note = scale, note
+
+    @property
+    def tracking_scale_note(self):
+        """How :meth:`tracking_scale` was set: ``"raw"`` (no normalization), ``"start"``,
+        ``"given"``."""
+        return self._scale_note
 
     # -- public
     def project(self, z):
@@ -310,14 +380,14 @@ class Problem:
         """The simulated objective of every row of ``Z`` and its aux (numpy), in one batched
         program of ``len(Z)`` rows, without the ``[tune.robustness]`` penalty (the global
         stage analyses only the candidates its ranking needs: jadrc.tune.search)."""
-        out = self._value_batch(jnp.asarray(np.asarray(Z, dtype=float)))
+        out = self._value_batch(jnp.asarray(np.asarray(Z, dtype=float)), self._scale_arg())
         return jax.tree.map(np.asarray, out)
 
     def value_and_grad_batch(self, Z):
         """``(J, summaries, G)`` of every row of ``Z``: penalized costs, their summaries and
         gradients, simulated in one batched program (the polish of jadrc.tune.search)."""
         Z = np.asarray(Z, dtype=float)
-        out = self._grad_batch(jnp.asarray(Z))  # dispatched: it runs during the analysis
+        out = self._grad_batch(jnp.asarray(Z), self._scale_arg())  # dispatched: it runs
         pens = [self._penalty(z, grad=True) for z in Z] if self.robustness is not None \
             else [None] * len(Z)
         (J, aux), G = jax.tree.map(np.asarray, out)
@@ -362,7 +432,7 @@ class Problem:
         """``(J, g, J_penalized, summary)``: the simulated objective and its gradient without
         the ``[tune.robustness]`` penalty (for an optimizer that takes the constraints as
         constraints), and the penalized cost and summary (violation included) of the point."""
-        (J, aux), g = jax.tree.map(np.asarray, self._grad(jnp.asarray(z)))
+        (J, aux), g = jax.tree.map(np.asarray, self._grad(jnp.asarray(z), self._scale_arg()))
         Jp, auxp, _ = self._penalized(z, J, aux)
         return float(J), np.asarray(g, dtype=float), float(Jp), summarize_aux(auxp)
 

@@ -110,7 +110,10 @@ def _pid_problem(problem, gains: dict):
         bounds={n: (gains[n] / 30.0, gains[n] * 30.0) for n in names}, constraints=[],
         multi_start=1, baselines=BaselineConfig(hand=None, rule_k=[], random_search=False,
                                                 nelder_mead=False))
-    return Problem(spec2, cfg2)
+    p2 = Problem(spec2, cfg2)
+    # the same objective: the ADRC start's divisors of the scenarios' tracking terms
+    p2.set_tracking_scale(problem.tracking_scale(), problem.tracking_scale_note)
+    return p2
 
 
 def pid_references(problem, *, tuned: bool = True):

@@ -58,10 +58,13 @@ def entry(problem, z, J, summ, sims=None):
         d["saturated_s"] = summ["saturated"]
     if "scenario_tracking" in summ:  # a [[scenario]] list: each scenario's own measures
         sat = summ.get("scenario_saturated") or [None] * len(problem.scenarios)
+        # scale: the divisor of the scenario's tracking term in the cost (its start value)
         d["scenarios"] = {sc.name: {"weight": sc.weight, "measure": sc.tracking,
-                                    "tracking": t, "noise": n, "saturated_s": ts}
-                          for sc, t, n, ts in zip(problem.scenarios, summ["scenario_tracking"],
-                                                  summ["scenario_noise"], sat)}
+                                    "scale": float(T), "tracking": t, "noise": n,
+                                    "saturated_s": ts}
+                          for sc, T, t, n, ts in zip(problem.scenarios, problem.tracking_scale(),
+                                                     summ["scenario_tracking"],
+                                                     summ["scenario_noise"], sat)}
     if sims is not None:
         d["simulations"] = sims
     return d
