@@ -105,7 +105,7 @@ def test_a_kept_program_is_loaded_not_traced_and_gives_the_same_numbers(kept, mo
     # the L-BFGS step reads the output types from the kept program
     shapes = again._grad.eval_shape(jnp.asarray(z), again.scale_struct())
     assert jax.tree.structure(shapes) == jax.tree.structure(again._grad.fn.eval_shape(
-        jnp.asarray(z)))
+        jnp.asarray(z), again.scale_struct()))
 
 
 def test_anything_changed_after_parsing_is_traced_again_never_served_stale(kept):
@@ -155,8 +155,8 @@ def test_a_corrupt_or_foreign_file_is_replaced(kept):
 def test_a_context_it_cannot_encode_is_traced_as_usual(kept):
     p = Problem(parse_spec(_data()))
     f = programs.Program(p._grad.fn, "closure", lambda: (p.spec, lambda: None))
-    z = jnp.asarray(Z)
-    np.testing.assert_array_equal(np.asarray(f(z)[0][0]), np.asarray(p._grad.fn(z)[0][0]))
+    z, s = jnp.asarray(Z), p._scale_arg()
+    np.testing.assert_array_equal(np.asarray(f(z, s)[0][0]), np.asarray(p._grad.fn(z, s)[0][0]))
     assert not any(kept.glob("closure-*"))
     assert f._cache_size() == 1  # the jit's own program
     g = copy.copy(f)  # a copy is the same program (its attribute lookups do not recurse)

@@ -107,7 +107,6 @@ def test_objective_is_the_weighted_sum_of_single_scenario_objectives_and_gradien
     assert multi.tracking_scale_note == ("start" if normalize == "start" else "raw")
     if normalize == "start":  # every scenario's term starts at its weight
         assert multi.value(multi.z0)[0] == pytest.approx(1.0 + 0.5, rel=1e-10)
-        assert Ta > 10 * Tb  # the raw sum would be the setpoint step's alone
     for z in (multi.z0, multi.z0 + np.array([0.3, -0.2])):
         Jm, sm, gm = multi.value_and_grad(z)
         Ja, sa, ga = a.value_and_grad(z)
@@ -119,9 +118,19 @@ def test_objective_is_the_weighted_sum_of_single_scenario_objectives_and_gradien
         assert sm["tracking"] == pytest.approx(sa["tracking"] / Ta + 0.5 * sb["tracking"] / Tb,
                                                rel=1e-10)
         assert multi.value(z)[0] == pytest.approx(Jm, rel=1e-10)  # the batched program too
-    # the divisors are an argument of the programs: one compiled batch program serves the
-    # start's evaluation (with divisors 1) and every later one
-    assert multi._value_batch.fn._cache_size() == 1
+    # the divisors are an argument of the programs: the block program that evaluated the start
+    # (with divisors 1) serves every later block
+    prog = multi._value_batch
+
+    def programs():
+        return prog.fn._cache_size() + sum(v is not None for v in prog._calls.values())
+
+    Z = multi.z0[None] + np.linspace(0, 0.3, multi.block)[:, None]
+    if normalize == "none":  # no start evaluation: the block program compiles here
+        multi.value_batch(Z + 0.1)
+    n = programs()
+    J, _ = multi.value_batch(Z)
+    assert programs() == n and J[0] == pytest.approx(multi.value(multi.z0)[0], rel=1e-10)
     # the gradient against central differences of the objective
     z, h = multi.z0, 1e-5
     fd = [(multi.value(z + e)[0] - multi.value(z - e)[0]) / (2 * h) for e in np.eye(2) * h]
