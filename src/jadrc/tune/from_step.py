@@ -3,13 +3,18 @@
 :func:`spec_from_fit` writes the TOML a control engineer would write by hand from the model of
 :func:`jadrc.analysis.process_id.identify_process`:
 
-* ``[plant]``: the ``process`` plant with the identified ``K``, lags and dead time;
+* ``[plant]``: the ``process`` plant with the identified ``K``, lags and dead time, and the
+  record's operating point ``u_op`` / ``y_op`` (the model works in deviations from it);
 * ``[controller]``: LADRC of the model's order (or ``order``), ``b0`` from the model (tuned),
   the dead time in the delayed-input ESO (whole samples), and a start that is equivalent to
-  Skogestad's SIMC PI for order 1 (``tau_c = theta``: a stable, Ms ~ 1.6 - 1.8 start);
+  Skogestad's SIMC PI for order 1 (``tau_c = theta``: a stable, Ms ~ 1.6 - 1.8 start); with
+  the actuator's range (``u_range``, ``--u-range``) the limits ``u_min`` / ``u_max`` as
+  deviations from ``u_op``, so that the tuned loop saturates where the real one will
+  (``jadrc export`` writes them back in absolute terms);
 * ``[[scenario]]``: a unit setpoint step and, apart, a load step at the plant input (``1 / |K|``:
-  it would move the open-loop output by one setpoint step), measurement noise at the level
-  estimated from the record;
+  it would move the open-loop output by one setpoint step), both scaled down to 80 % of the
+  actuator's room where a unit step would saturate it (:func:`step_sizes`), measurement noise
+  at the level estimated from the record;
 * ``[tune]``: ``wc``, ``wo``, ``b0`` and the setpoint path's ``r_tau`` by the default tuner on
   the IAE of both steps plus the noise term,
   ``[tune.robustness] ms`` enforced on every plant of a robust batch that varies ``K``, the
