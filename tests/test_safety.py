@@ -224,6 +224,12 @@ def test_from_step_spec_carries_the_actuator_range_in_deviation_terms(tmp_path):
     for bad, why in (((100.0, 0.0), "LO < HI"), ((50.0, 100.0), "lies outside it")):
         with pytest.raises(ValueError, match=why):
             spec_from_fit(fit, u_range=bad)
+    # on the command line, a malformed range is refused before the identification runs
+    data = Path(__file__).resolve().parents[1] / "docs" / "data" / "step_test.csv"
+    p = _cli(["autotune", "--from-step", str(data), "--columns", "time,valve,level",
+              "--u-range", "0;100", "--out", "o"], tmp_path)
+    assert p.returncode == 2 and "--u-range: give LO,HI" in p.stderr, p.stderr
+    assert "chosen" not in p.stdout and not (tmp_path / "o" / "spec.toml").exists()
 
 
 @pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 import tomllib
 from functools import partial
@@ -258,6 +259,9 @@ def _u_range(text, u):
     except ValueError:
         raise ValueError(f"--u-range: give LO,HI (two numbers in the record's input units, "
                          f"e.g. 0,100), got {text!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise ValueError(f"--u-range: give LO,HI with LO < HI (the actuator's range in the "
+                         f"record's input units), got {text}")
     return lo, hi
 
 
@@ -278,6 +282,8 @@ def _from_step(args, out):
     if args.sample_time is not None and not args.sample_time > 0:
         raise ValueError(f"--sample-time must be > 0 s, got {args.sample_time}")
     order = None if args.order == "auto" else int(args.order)
+    if args.u_range is not None:  # its form, before the identification (its values after)
+        _u_range(args.u_range, None)
     ia = SimpleNamespace(data=args.from_step, model=args.model, order=None, dt=args.dt,
                          columns=args.columns, no_delay=False, min_fit=0.8, settling_time=None,
                          wo_ratio=5.0)
