@@ -317,3 +317,27 @@ def test_small_things_a_new_user_met():
     fig = plotting.plot_response({"LADRC": run}, title=long)
     assert "\n" in fig._suptitle.get_text()
     assert fig.axes[1].get_ylabel() == "error r - y (plant units)"
+
+
+def test_report_flags_a_scenario_that_ends_worse_than_at_the_start():
+    from jadrc.io.reports import scenarios_md
+
+    def point(sp, ld, scale=(1.0, 1.0), sat=0.0):
+        return {"scenarios": {
+            "setpoint": {"weight": 1.0, "measure": "iae", "scale": scale[0], "tracking": sp,
+                         "noise": 0.0, "saturated_s": sat},
+            "load": {"weight": 1.0, "measure": "iae", "scale": scale[1], "tracking": ld,
+                     "noise": 0.0, "saturated_s": 0.0}}}
+
+    # the issue's raw sums: the setpoint term dominated and the load IAE got worse
+    text = "\n".join(scenarios_md([("final (gradient, auto)", point(0.5, 0.0028, sat=0.3), 1),
+                                   ("initial", point(0.9, 0.0011), 1)]))
+    assert "Warning: scenario 'load' ends worse than at the start (IAE 0.0028 against 0.0011)" \
+        in text
+    assert "setpoint' ends worse" not in text and 'normalize = "start"' in text
+    assert "0.5 (sat. 0.3 s)" in text  # the time at a control limit
+    # normalized: the header gives each divisor, and no advice to normalize
+    text = "\n".join(scenarios_md([("final (gradient, auto)", point(0.5, 0.0028, (0.9, 0.0011)),
+                                    1), ("initial", point(0.9, 0.0011, (0.9, 0.0011)), 1)]))
+    assert "load (IAE, weight 1, / 0.0011)" in text and "normalize =" not in text
+    assert "ends worse" in text

@@ -33,16 +33,13 @@ optional multi-start.  Gradients by reverse mode (default: measured at 0.9-1.5x 
 evaluation on this machine, against 1.7-1.9x for forward mode with 2-3 parameters, see
 ``benchmarks/bench_autotune.py``) or forward mode (``jacfwd``).
 
-Baselines, on the same objective, plant batch and noise keys: the initial parameters, the
-dissertation's hand tuning (when the spec names it), the rule of thumb ``wo = k wc`` with the
-best ``wc`` on a grid for each ``k``, random search and Nelder-Mead (scipy) given as many
-simulations as the gradient run.
+Baselines on the same objective, plant batch and noise keys: :mod:`jadrc.tune.baselines`.
 """
 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+import threading
 
 import equinox as eqx
 import jax
@@ -50,28 +47,20 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._params import set_params
-from .._sampling import transform
 from ..analysis.linear import noise_to_control_variance
 from ..io.programs import Program
 from ..sim.closed_loop import simulate
 from .config import TuneConfig
 from .lbfgs import LbfgsStep
+from .terms import (
+    TuneScenario,
+    default_scenario,
+    sample_variations,
+    start_divisors,
+    summarize_aux,
+)
 
 __all__ = ["Problem", "sample_variations", "summarize_aux"]
-
-
-def sample_variations(cfg: TuneConfig):
-    """Plant parameter values (S each), seeded; the nominal plant when nothing varies."""
-    S = cfg.robust.samples if cfg.robust.vary else 1
-    key = jax.random.PRNGKey(cfg.seed)
-    vals = {}
-    for i, (name, d) in enumerate(sorted(cfg.robust.vary.items())):
-        k = jax.random.fold_in(key, 1000 + i)
-        if d["dist"] == "normal":
-            vals[name] = transform(d, None, jax.random.normal(k, (S,)))
-        else:
-            vals[name] = transform(d, jax.random.uniform(k, (S,)), None)
-    return S, vals
 
 
 class Problem:
@@ -101,7 +90,7 @@ class Problem:
             vals) if vals else jax.tree.map(lambda a: jnp.asarray(a)[None], spec.plant)
         self.keys = jax.vmap(lambda i: jax.random.fold_in(spec.sim_kwargs["key"], i))(
             jnp.arange(self.S))
-        scenarios = spec.scenarios or (_default_scenario(spec),)
+        scenarios = spec.scenarios or (default_scenario(spec),)
         self.scenarios = []
         for j, sc in enumerate(scenarios):
             kw = dict(sc.sim_kwargs)
@@ -116,7 +105,7 @@ class Problem:
             kj = jax.random.fold_in(key, 7919 + j)
             keys = self.keys if j == 0 else jax.vmap(
                 lambda i, kj=kj: jax.random.fold_in(kj, i))(jnp.arange(self.S))
-            self.scenarios.append(_TuneScenario(sc.name, sc.weight,
+            self.scenarios.append(TuneScenario(sc.name, sc.weight,
                                                 sc.tracking or cfg.cost.tracking, kw, twin,
                                                 noise, keys))
         first = self.scenarios[0]
@@ -129,7 +118,7 @@ class Problem:
         self._scale = None if len(self.scenarios) > 1 and cfg.cost.normalize == "start" \
             else np.ones(len(self.scenarios))
         self._scale_note = "" if self._scale is None else "raw"
-        self._scale_lock = __import__("threading").Lock()
+        self._scale_lock = threading.Lock()
         # kept across runs where the command line keeps programs (jadrc.io.programs), by the
         # value of everything they are traced from: every attribute _objective reads is here
         def context():
@@ -319,11 +308,8 @@ class Problem:
         return jax.ShapeDtypeStruct((len(self.scenarios),), jnp.result_type(float))
 
     def tracking_scale(self):
-        """``T_s`` of each scenario (numpy; see the module): with several scenarios and
-        ``normalize = "start"``, the batch mean of each scenario's noise-free tracking measure
-        at the start point (the plants on which it did not diverge), computed once, through
-        the same compiled program as every batch; 1 for a scenario whose start value is not
-        a positive finite number (:attr:`tracking_scale_note` says so)."""
+        """``T_s`` of each scenario (numpy; see the module and
+        :func:`jadrc.tune.terms.start_divisors`), computed once, by the block program."""
         if self._scale is not None:
             return self._scale
         with self._scale_lock:
@@ -332,18 +318,8 @@ class Problem:
                 Z = np.repeat(self.project(self.z0)[None], self.block, axis=0)
                 _, aux = jax.tree.map(np.asarray,
                                       self._value_batch(jnp.asarray(Z), jnp.asarray(one)))
-                track = np.asarray(aux["scenario_tracking"][0], dtype=float)  # (S, n_sc)
-                ok = ~np.asarray(aux["diverged"][0], dtype=bool)
-                scale, bad = one.copy(), []
-                for s in range(len(self.scenarios)):
-                    v = float(np.mean(track[ok, s])) if ok.any() else math.nan
-                    if math.isfinite(v) and v > 0:
-                        scale[s] = v
-                    else:
-                        bad.append(self.scenarios[s].name)
-                self._scale_note = "start" + (
-                    f" (1 for {', '.join(bad)}: no positive finite start value)" if bad else "")
-                self._scale = scale
+                self._scale, self._scale_note = start_divisors(
+                    aux, [sc.name for sc in self.scenarios])
         return self._scale
 
     def set_tracking_scale(self, scale, note="given"):
@@ -357,8 +333,7 @@ class Problem:
 
     @property
     def tracking_scale_note(self):
-        """How :meth:`tracking_scale` was set: ``"raw"`` (no normalization), ``"start"``,
-        ``"given"``."""
+        """How :meth:`tracking_scale` was set: ``"raw"``, ``"start"`` or ``"given"``."""
         return self._scale_note
 
     # -- public
@@ -441,37 +416,3 @@ class Problem:
 
     def z_of(self, params):
         return np.log([params.get(n, self.cfg.init[n]) for n in self.names])
-
-
-class _TuneScenario(NamedTuple):
-    name: str
-    weight: float
-    tracking: str
-    kw: dict  # simulate keywords (no key)
-    twin: bool
-    noise: object
-    keys: jax.Array  # (S,) PRNG keys, one per plant of the batch
-
-
-def _default_scenario(spec):
-    """The one scenario of a spec built without a scenario list (``spec.sim_kwargs``)."""
-    from types import SimpleNamespace
-
-    return SimpleNamespace(name="scenario", weight=1.0, tracking=None,
-                           sim_kwargs=spec.sim_kwargs)
-
-
-def summarize_aux(aux):
-    out = {"tracking": float(np.mean(aux["tracking"])), "noise": float(np.mean(aux["noise"])),
-           "diverged": int(np.sum(aux["diverged"])), "effort": float(np.mean(aux["effort"]))}
-    if "saturated" in aux:  # the batch's longest time at a limit, s
-        out["saturated"] = float(np.max(np.asarray(aux["saturated"])))
-    if "scenario_tracking" in aux:  # (S, n_scenarios): the batch mean of each scenario
-        out["scenario_tracking"] = np.mean(np.asarray(aux["scenario_tracking"]), 0).tolist()
-        out["scenario_noise"] = np.mean(np.asarray(aux["scenario_noise"]), 0).tolist()
-        out["scenario_saturated"] = np.max(np.asarray(aux["scenario_saturated"]), 0).tolist()
-    if "h2" in aux:
-        out["h2"] = float(aux["h2"])
-    if "robust_g" in aux:  # the worst relative violation of [tune.robustness] (0: all met)
-        out["violation"] = float(max(0.0, float(np.max(np.asarray(aux["robust_g"])))))
-    return out
