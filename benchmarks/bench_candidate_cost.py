@@ -7,7 +7,8 @@ candidate evaluated alone (``Problem.value``, a batch of one, as the sequential 
 the baselines evaluate) and per candidate of a population evaluated as one batched program
 (``Problem.value_batch_unpenalized``, as :class:`jadrc.tune.search.GlobalSearch` evaluates it),
 each the best of five runs after a warm-up call (compilation excluded and printed apart).
-Prints the ratio; the issue's goal is 1/20 or less at the default population.  No assertions.
+Prints both ratios: per candidate against one candidate alone (whose 16 simulations already
+run as one batch), and per simulation against one simulation alone.  No assertions.
 """
 
 import argparse
@@ -45,9 +46,17 @@ def main():
     p.value(z)
     c1 = time.perf_counter() - t0
     one = best(lambda: p.value(z))
+    from jadrc import simulate
+
+    kw = dict(spec.sim_kwargs, save="metrics")
+    simulate(spec.plant, spec.controller, **kw).metrics.ise.block_until_ready()
+    sim1 = best(lambda: simulate(spec.plant, spec.controller,
+                                 **kw).metrics.ise.block_until_ready())
     print(f"{spec.source}: {len(p.names)} parameters, {p.sims_per_eval} simulations per "
           f"candidate ({p.S} plant(s)), auto population {pop}")
-    print(f"  one candidate alone: {one * 1e3:8.2f} ms  (compile {c1:.2f} s)")
+    print(f"  one simulation alone (simulate, metrics only): {sim1 * 1e3:8.2f} ms")
+    print(f"  one candidate alone: {one * 1e3:8.2f} ms, {one / p.sims_per_eval * 1e3:.3f} ms "
+          f"per simulation  (compile {c1:.2f} s)")
     d = len(p.names)
     for n in sizes:
         Z = p.lo + halton(n, d, 0) * (p.hi - p.lo)
@@ -56,9 +65,11 @@ def main():
         cn = time.perf_counter() - t0
         tb = best(lambda Z=Z: p.value_batch_unpenalized(Z))
         per = tb / n
+        per_sim = per / p.sims_per_eval
         print(f"  batch of {n:5d}: {tb * 1e3:9.1f} ms, {per * 1e3:7.3f} ms per candidate "
-              f"({per / p.sims_per_eval * 1e3:.3f} ms per simulation), 1/{one / per:.1f} of "
-              f"one alone  (compile {cn:.2f} s)")
+              f"(1/{one / per:.1f} of one candidate alone), {per_sim * 1e3:.3f} ms per "
+              f"simulation (1/{sim1 / per_sim:.1f} of one simulation alone)  "
+              f"(compile {cn:.2f} s)")
 
 
 if __name__ == "__main__":
