@@ -1,0 +1,63 @@
+"""The public API as a user reaches it: after ``import jadrc`` alone, the subpackages the README
+names are attributes (imported on first use), and every ``jadrc.*`` name the README writes
+resolves."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+# a fresh interpreter: nothing imported before ``import jadrc`` (the suite imports everything)
+PROBE = r"""
+import sys
+import jadrc
+eager = sorted(m for m in ("jadrc.tune", "jadrc.sweep", "jadrc.config", "jadrc.export")
+               if m in sys.modules)
+print("eager", eager)
+import importlib
+names = sys.argv[1:]
+bad = []
+for n in names:
+    parts = n.split(".")
+    obj = jadrc
+    try:
+        for i, p in enumerate(parts[1:], 1):
+            try:
+                obj = getattr(obj, p)
+            except AttributeError:  # a module its package does not import: import it
+                obj = importlib.import_module(".".join(parts[: i + 1]))
+    except Exception as e:
+        bad.append(f"{n}: {type(e).__name__}: {e}")
+print("bad", bad)
+print("calls", callable(jadrc.tune.autotune), callable(jadrc.config.load_spec),
+      callable(jadrc.sweep.run_sweep), jadrc.PID is jadrc.control.PID,
+      hasattr(jadrc.export, "load_checked"))
+"""
+
+
+def test_import_jadrc_reaches_every_name_the_readme_uses():
+    text = README.read_text()
+    names = sorted({n for n in re.findall(r"\bjadrc(?:\.[A-Za-z_][A-Za-z0-9_]*)+", text)
+                    if n != "jadrc.controller"})  # jadrc.controller/1: a schema id
+    assert len(names) > 20
+    p = subprocess.run([sys.executable, "-c", PROBE, *names], capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 0, p.stderr
+    out = dict(line.split(" ", 1) for line in p.stdout.splitlines())
+    assert out["eager"] == "[]"  # the heavy subpackages wait for their first use
+    assert out["bad"] == "[]", out["bad"]
+    assert out["calls"] == "True True True True True"  # the README's Python calls
+
+
+def test_an_unknown_attribute_is_a_clear_error():
+    import jadrc
+
+    try:
+        jadrc.tunes  # noqa: B018
+    except AttributeError as e:
+        assert "no attribute 'tunes'" in str(e)
+    else:
+        raise AssertionError("jadrc.tunes resolved")
+    assert {"tune", "sweep", "config", "export"} <= set(dir(jadrc))
