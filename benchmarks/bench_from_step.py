@@ -29,7 +29,7 @@ from scipy import signal  # noqa: E402
 
 import jadrc  # noqa: E402
 from jadrc.analysis.process_id import identify_process  # noqa: E402
-from jadrc.analysis.robustness import robustness  # noqa: E402
+from jadrc.analysis.robustness import robustness_report  # noqa: E402
 from jadrc.config.spec import parse_spec  # noqa: E402
 from jadrc.plants import ProcessPlant  # noqa: E402
 from jadrc.tune import Problem, autotune  # noqa: E402
@@ -102,7 +102,7 @@ def main():
             problem = Problem(spec)
             ctrl = problem.controller(np.exp(np.asarray(problem.z_of(res.final["params"]))))
             true = ProcessPlant(K=K, tau=tau, tz=tz, dead_time=L, integrating=integ, dt=DT)
-            rt = robustness(ctrl, true)
+            rt = robustness_report(ctrl, true)
             kw = dict(spec.sim_kwargs)
             kw.pop("noise", None)
             iae = float(jadrc.simulate(true, ctrl, **kw).metrics.iae[0])

@@ -161,11 +161,12 @@ def main():
         if a.only and name != a.only:
             continue
         p = ProcessPlant(**plant, dt=dt)
-        from jadrc.analysis import robustness
+        from jadrc.analysis import robustness_report
         from jadrc.control import PID
 
         rule = simc(p, dt)
-        ms_simc = robustness(PID(kp=rule["kp"], ki=rule["ki"], kd=rule["kd"], dt=dt), p)["ms"]
+        pid = PID(kp=rule["kp"], ki=rule["ki"], kd=rule["kd"], dt=dt)
+        ms_simc = robustness_report(pid, p)["ms"]
         text, _ = spec_text(plant, dt, t_final, round(ms_simc, 4), a.iterations, a.starts,
                             a.optimizer)
         spec = parse_spec(tomllib.loads(text), f"<{name}>")

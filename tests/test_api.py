@@ -61,3 +61,29 @@ def test_an_unknown_attribute_is_a_clear_error():
     else:
         raise AssertionError("jadrc.tunes resolved")
     assert {"tune", "sweep", "config", "export"} <= set(dir(jadrc))
+
+
+def test_the_robustness_module_is_a_module_and_its_old_call_is_deprecated():
+    """``import jadrc.analysis.robustness`` gives the module (it gave the function of that
+    name); calling the module, or the old function, still works with a DeprecationWarning."""
+    import importlib
+    import types
+    import warnings
+
+    import jadrc
+    import jadrc.analysis.robustness as m
+    from jadrc.plants import LTIPlant
+
+    assert isinstance(m, types.ModuleType) and m is importlib.import_module(m.__name__)
+    assert jadrc.analysis.robustness is m and callable(m.robustness_report)
+    assert jadrc.analysis.robustness_report is m.robustness_report
+    ctrl = jadrc.LADRC(1, 1.0, 2.0, 10.0, dt=0.01)
+    plant = LTIPlant.from_tf([1.0], [1.0, 1.0])
+    new = m.robustness_report(ctrl, plant)
+    for old in (jadrc.analysis.robustness, m.robustness):
+        with warnings.catch_warnings(record=True) as w:
+            warnings.simplefilter("always")
+            got = old(ctrl, plant)
+        assert got == new
+        assert [x.category for x in w] == [DeprecationWarning]
+        assert "robustness_report" in str(w[0].message)

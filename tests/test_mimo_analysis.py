@@ -15,7 +15,7 @@ import jadrc
 from jadrc._rk4 import rk4
 from jadrc.analysis.linear import loop_analysis
 from jadrc.analysis.mimo import _element_response, ddc_loop_analysis, plant_elements, worst_case
-from jadrc.analysis.robustness import robustness
+from jadrc.analysis.robustness import robustness_report
 from jadrc.control import DDC
 from jadrc.plants import LTIPlant, WoodBerry
 
@@ -98,7 +98,7 @@ def test_robustness_report_and_tuning_constraint_of_a_ddc():
     from jadrc.config.spec import parse_spec
 
     spec = parse_spec(raw)
-    info = robustness(spec.controller, spec.plant)
+    info = robustness_report(spec.controller, spec.plant)
     assert info["available"] and info["mimo"] and info["stable"]
     assert info["ms"] >= info["multivariable"]["ms"] > 1.0
     assert len(info["loops"]) == 2 and info["phase_margin"] == min(

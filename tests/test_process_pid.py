@@ -14,7 +14,7 @@ import pytest
 
 import jadrc
 from jadrc import signals
-from jadrc.analysis import loop_analysis, robustness
+from jadrc.analysis import loop_analysis, robustness_report
 from jadrc.analysis.linear import controller_polynomials, plant_polynomials
 from jadrc.config.spec import SpecError, parse_spec
 from jadrc.control import PID
@@ -116,9 +116,9 @@ def test_margins_read_every_gain_crossover_as_python_control_does():
 
 def test_process_analysis_is_float64_in_the_default_float32():
     with jax.enable_x64(False):
-        r32 = robustness(PID(kp=2.0, ki=0.2, kd=1.0, dt=0.1),
+        r32 = robustness_report(PID(kp=2.0, ki=0.2, kd=1.0, dt=0.1),
                          ProcessPlant(K=1.0, tau=[10.0, 2.0], dead_time=1.55, dt=0.1))
-    r64 = robustness(PID(kp=2.0, ki=0.2, kd=1.0, dt=0.1),
+    r64 = robustness_report(PID(kp=2.0, ki=0.2, kd=1.0, dt=0.1),
                      ProcessPlant(K=1.0, tau=[10.0, 2.0], dead_time=1.55, dt=0.1))
     for k in ("ms", "mt", "gain_margin", "phase_margin", "delay_margin", "noise_gain"):
         assert r32[k] == pytest.approx(r64[k], rel=1e-4), k
@@ -367,8 +367,8 @@ def test_delayed_input_eso_transfer_function_is_the_simulated_loop(form, disc):
     res = simulate(p, ctrl, reference=signals.Step(0.0), t_final=15.0, substeps=4)
     np.testing.assert_allclose(np.asarray(res.y)[:, 0], y, atol=1e-8)
     # without the delay in the analysis the loop would differ (the delay is not dropped)
-    r = robustness(ctrl, p)
-    r0 = robustness(jadrc.LADRC(order=1, b0=1.0, wc=1.0, wo=6.0, dt=dt, form=form,
+    r = robustness_report(ctrl, p)
+    r0 = robustness_report(jadrc.LADRC(order=1, b0=1.0, wc=1.0, wo=6.0, dt=dt, form=form,
                                 discretization=disc), p)
     assert r["available"] and abs(r["ms"] - r0["ms"]) > 1e-3
 
@@ -409,5 +409,5 @@ def test_shipped_process_spec_parses_and_its_references_exist():
     assert spec.tune.params == ["wc", "wo", "b0"]
     rule = simc(spec.plant, spec.controller.dt)
     assert rule["form"] == "PID" and rule["theta"] == pytest.approx(1.5 + 0.05)
-    r = robustness(spec.controller, spec.plant)
+    r = robustness_report(spec.controller, spec.plant)
     assert r["available"] and r["stable"] and r["ms"] < 1.6  # a feasible start

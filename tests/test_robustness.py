@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import jadrc
-from jadrc.analysis import linearize, loop_analysis, robustness
+from jadrc.analysis import linearize, loop_analysis, robustness_report
 from jadrc.plants import InputDelay, LTIPlant, MotionStage, Nonlinear37
 
 PLANT = LTIPlant.from_tf([2.0], [1.0, 3.0, 2.0])
@@ -18,7 +18,7 @@ PLANT = LTIPlant.from_tf([2.0], [1.0, 3.0, 2.0])
 def test_robustness_of_an_lti_loop_is_the_loop_analysis_in_both_precisions(x64):
     with jax.enable_x64(x64):
         ctrl = jadrc.LADRC(2, 2.0, 5.0, 25.0, dt=1e-3)
-        r = robustness(ctrl, PLANT)
+        r = robustness_report(ctrl, PLANT)
     with jax.enable_x64(True):
         la = loop_analysis(jadrc.LADRC(2, 2.0, 5.0, 25.0, dt=1e-3), PLANT)
     assert r["available"] and r["stable"] and r["plant_stable"] and not r["linearized"]
@@ -37,7 +37,7 @@ def test_nonlinear_plant_is_linearized_at_the_final_reference():
     assert float(u_op[0]) == pytest.approx(-0.5 * 1.5 / 2.0, rel=1e-12)
     np.testing.assert_allclose(np.asarray(lti.A), [[0.0, 1.0], [0.5, 0.0]], atol=1e-12)
     np.testing.assert_allclose(np.asarray(lti.B), [[0.0], [2.0]], atol=1e-12)
-    r = robustness(jadrc.LADRC(2, 2.0, 4.5, 20.0, dt=1e-3), Nonlinear37(a1=0.5, b=2.0), 1.5)
+    r = robustness_report(jadrc.LADRC(2, 2.0, 4.5, 20.0, dt=1e-3), Nonlinear37(a1=0.5, b=2.0), 1.5)
     assert r["linearized"] and not r["plant_stable"] and r["stable"]
     assert r["operating_point"]["u"] == pytest.approx(-0.375)
     assert r["gain_margin"] < 1  # open-loop unstable: a lower gain margin
@@ -46,15 +46,15 @@ def test_nonlinear_plant_is_linearized_at_the_final_reference():
 def test_dead_time_is_kept_and_degenerate_linearizations_are_refused():
     dt = 1e-2
     ctrl = jadrc.LADRC(1, 1.0, 1.0, 5.0, dt=dt)
-    plain = robustness(ctrl, LTIPlant.from_tf([1.0], [1.0, 1.0]))
-    delayed = robustness(ctrl, InputDelay(LTIPlant.from_tf([1.0], [1.0, 1.0]), 0.1, dt))
+    plain = robustness_report(ctrl, LTIPlant.from_tf([1.0], [1.0, 1.0]))
+    delayed = robustness_report(ctrl, InputDelay(LTIPlant.from_tf([1.0], [1.0, 1.0]), 0.1, dt))
     assert delayed["delay_margin"] == pytest.approx(plain["delay_margin"] - 0.1, abs=1e-9)
     assert delayed["ms"] > plain["ms"]
-    r = robustness(jadrc.LADRC(2, 25.0, 20.0, 80.0, dt=1e-3), MotionStage(), 0.0)
+    r = robustness_report(jadrc.LADRC(2, 25.0, 20.0, 80.0, dt=1e-3), MotionStage(), 0.0)
     assert not r["available"] and "no gain from u to y" in r["reason"]
-    r = robustness(jadrc.LADRC(2, 1.0, 4.5, 20.0, dt=1e-3, td_speed=50.0), PLANT)
+    r = robustness_report(jadrc.LADRC(2, 1.0, 4.5, 20.0, dt=1e-3, td_speed=50.0), PLANT)
     assert not r["available"] and "tracking differentiator" in r["reason"]
-    unstable = robustness(jadrc.LADRC(2, -1.0, 4.5, 20.0, dt=1e-3), PLANT)
+    unstable = robustness_report(jadrc.LADRC(2, -1.0, 4.5, 20.0, dt=1e-3), PLANT)
     assert not unstable["stable"] and unstable["phase_margin"] is None  # meaningless: None
 
 

@@ -12,7 +12,7 @@ import jax
 import numpy as np
 import pytest
 
-from jadrc.analysis.robustness import b0_sign_problem, input_gain_sign, robustness
+from jadrc.analysis.robustness import b0_sign_problem, input_gain_sign, robustness_report
 from jadrc.control import LADRC
 from jadrc.export import load_checked
 from jadrc.plants import LTIPlant, ProcessPlant
@@ -82,7 +82,7 @@ def test_input_gain_sign_of_stable_unstable_and_nonminimum_phase_plants():
         bad = LADRC(1, -2.0, 2.0, 10.0, dt=0.01)
         assert "opposite sign" in b0_sign_problem(bad, plant)
         assert b0_sign_problem(LADRC(1, 2.0, 2.0, 10.0, dt=0.01), plant) is None
-        assert not robustness(bad, plant)["stable"]
+        assert not robustness_report(bad, plant)["stable"]
 
 
 def test_export_refuses_an_unsafe_controller_and_force_writes_the_reasons(tmp_path):
@@ -117,7 +117,7 @@ def test_export_checks_read_the_tuning_and_state_the_real_loop(tmp_path):
     assert "ms <= 1.6 (reached 2.29)" in checks["unsafe"][1]
     assert "ms" not in tuning  # the loop's numbers are recomputed, never copied
     with jax.enable_x64(True):
-        ms = robustness(ctrl, ProcessPlant(K=2.0, tau=[1.0], dead_time=0.2, dt=0.05))["ms"]
+        ms = robustness_report(ctrl, ProcessPlant(K=2.0, tau=[1.0], dead_time=0.2, dt=0.05))["ms"]
     assert f"stable, Ms = {ms:.4g}" in checks["loop"]
     _, _, _, checks = load_checked(rj, "initial")  # the same loop, healthy records
     assert checks["unsafe"] == [] and f"Ms = {ms:.4g}" in checks["loop"]
@@ -178,7 +178,7 @@ def test_all_diverged_with_a_stable_linear_loop_suggests_substeps():
         plant = LTIPlant(np.array([[0.0, 1.0], [0.0, -200.0]]), np.array([[0.0], [200.0]]),
                          np.array([[1.0, 0.0]]))
         ctrl = LADRC(2, 200.0, 2.0, 10.0, dt=0.02)
-        assert robustness(ctrl, plant)["stable"]
+        assert robustness_report(ctrl, plant)["stable"]
         kw = dict(t_final=2.0, reference=1.0)
         assert bool(np.any(simulate(plant, ctrl, substeps=1, **kw).metrics.diverged))
         assert not bool(np.any(simulate(plant, ctrl, substeps=10, **kw).metrics.diverged))

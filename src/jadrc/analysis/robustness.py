@@ -4,13 +4,20 @@ reads them, for the reports of ``autotune`` (computed in float64 on the host).
 :func:`linearize` gives the LTI model of a plant at the equilibrium where its output equals a
 reference (Newton on ``dynamics = 0``, ``output = r``, with ``jax.jacfwd`` Jacobians, disturbance
 0); an :class:`~jadrc.plants.InputDelay` keeps its dead time (``z^-d`` in the sampled loop).
-:func:`robustness` is :func:`jadrc.analysis.loop_analysis` of the controller with the plant (LTI
-plants exactly, nonlinear plants at that operating point, stated in the result).
+:func:`robustness_report` is :func:`jadrc.analysis.loop_analysis` of the controller with the
+plant (LTI plants exactly, nonlinear plants at that operating point, stated in the result).
+
+The module itself stays callable as the function it was named for (``robustness(ctrl, plant)``,
+deprecated: a ``DeprecationWarning``; call :func:`robustness_report`), so that
+``import jadrc.analysis.robustness`` gives this module, not a function.
 """
 
 from __future__ import annotations
 
 import math
+import sys
+import types
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -18,9 +25,9 @@ import numpy as np
 
 from .linear import loop_analysis, to_float64
 
-__all__ = ["linearize", "robustness", "analyse", "ROBUSTNESS_KEYS"]
+__all__ = ["linearize", "robustness_report", "analyse", "ROBUSTNESS_KEYS"]
 
-#: the quantities of :func:`robustness`, with their units
+#: the quantities of :func:`robustness_report`, with their units
 ROBUSTNESS_KEYS = {"ms": "peak |S|", "mt": "peak |T|", "gain_margin": "factor",
                    "phase_margin": "deg", "delay_margin": "s", "noise_gain": "peak |C S|",
                    "w_gain_crossover": "rad/s", "stable": "closed-loop poles"}
@@ -153,9 +160,30 @@ def b0_sign_problem(ctrl, plant, r_op: float = 0.0):
             f"pushes the wrong way and the loop is unstable; give b0 the plant's sign")
 
 
-def robustness(ctrl, plant, r_op: float = 0.0) -> dict:
+def robustness_report(ctrl, plant, r_op: float = 0.0) -> dict:
     """See :func:`analyse` (this is its dict)."""
     return analyse(ctrl, plant, r_op)[1]
+
+
+def robustness(ctrl, plant, r_op: float = 0.0) -> dict:
+    """Deprecated name of :func:`robustness_report` (kept for one minor version)."""
+    warnings.warn("jadrc.analysis.robustness(...) is deprecated: call "
+                  "jadrc.analysis.robustness_report(...) (the name robustness is the module)",
+                  DeprecationWarning, stacklevel=2)
+    return robustness_report(ctrl, plant, r_op)
+
+
+class _CallableModule(types.ModuleType):
+    """This module, callable as the deprecated function :func:`robustness`."""
+
+    def __call__(self, ctrl, plant, r_op: float = 0.0) -> dict:
+        warnings.warn("jadrc.analysis.robustness(...) is deprecated: call "
+                      "jadrc.analysis.robustness_report(...) (the name robustness is the "
+                      "module)", DeprecationWarning, stacklevel=2)
+        return robustness_report(ctrl, plant, r_op)
+
+
+sys.modules[__name__].__class__ = _CallableModule
 
 
 def analyse(ctrl, plant, r_op: float = 0.0):

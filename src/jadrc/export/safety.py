@@ -2,7 +2,7 @@
 
 :func:`assess` recomputes the closed loop of the controller with the spec's nominal plant
 (the exact float64 linear analysis, linearized at the scenario's final reference for a
-nonlinear plant: :func:`jadrc.analysis.robustness.robustness`) and reads what the tuning
+nonlinear plant: :func:`jadrc.analysis.robustness.robustness_report`) and reads what the tuning
 recorded of the exported point.  A point is unsafe when:
 
 * the linear analysis calls the closed loop unstable;
@@ -24,19 +24,19 @@ __all__ = ["assess", "loop_line"]
 
 def assess(spec, ctrl, entry: dict | None = None) -> tuple[dict, list[str]]:
     """``(loop, problems)``: the loop's analysis (``{available, stable, ms, gain_margin,
-    phase_margin, ...}`` of :func:`~jadrc.analysis.robustness.robustness`) and one sentence
+    phase_margin, ...}`` of :func:`~jadrc.analysis.robustness.robustness_report`) and one sentence
     per reason the point is unsafe (see the module; empty: none found).  ``entry``: the point
     as ``result.json`` records it (``diverged_runs``, ``constraints``, ``cost``), or None for a
     spec's own ``[controller]``."""
     import jax
 
-    from ..analysis.robustness import b0_sign_problem, robustness
+    from ..analysis.robustness import b0_sign_problem, robustness_report
     from ..tune.result import operating_reference
 
     problems = []
     with jax.enable_x64(True):
         r_op = operating_reference(spec)
-        loop = robustness(ctrl, spec.plant, r_op)
+        loop = robustness_report(ctrl, spec.plant, r_op)
         sign = b0_sign_problem(ctrl, spec.plant, r_op)
     if sign:
         problems.append(sign)

@@ -63,7 +63,7 @@ def feasible_start(model, start: dict, order: int, dt: float, delay: float, ms: 
     with the model (:func:`jadrc.analysis.robustness.robustness`)."""
     import jax
 
-    from ..analysis.robustness import robustness
+    from ..analysis.robustness import robustness_report
     from ..control import LADRC
     from ..plants import ProcessPlant
 
@@ -74,7 +74,7 @@ def feasible_start(model, start: dict, order: int, dt: float, delay: float, ms: 
         info = None
         for _ in range(12):
             ctrl = LADRC(order, s["b0"], s["wc"], s["wo"], dt=dt, input_delay=delay)
-            info = robustness(ctrl, plant)
+            info = robustness_report(ctrl, plant)
             if info.get("available") and info["stable"] and info["ms"] <= ms:
                 return s, info["ms"]
             s = {"wc": 0.75 * s["wc"], "wo": 0.75 * s["wo"], "b0": s["b0"]}

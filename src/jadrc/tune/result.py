@@ -92,10 +92,10 @@ def add_robustness(problem, entries) -> None:
     final reference's equilibrium for nonlinear ones: :func:`jadrc.analysis.robustness`)."""
     import numpy as np
 
-    from ..analysis.robustness import robustness
+    from ..analysis.robustness import robustness_report
 
     spec = problem.spec
     r_op = operating_reference(spec)
     for e in entries:
         ctrl = problem.controller(np.exp(np.asarray(problem.z_of(e["params"]))))
-        e["robustness"] = robustness(ctrl, spec.plant, r_op)
+        e["robustness"] = robustness_report(ctrl, spec.plant, r_op)
