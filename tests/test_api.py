@@ -87,3 +87,33 @@ def test_the_robustness_module_is_a_module_and_its_old_call_is_deprecated():
         assert got == new
         assert [x.category for x in w] == [DeprecationWarning]
         assert "robustness_report" in str(w[0].message)
+
+
+def test_tune_result_controller_takes_a_reference_point_from_its_own_problem():
+    """A PID reference's point is built by the PID's problem (not the ADRC's); a result read
+    back without a problem says what to use instead."""
+    from types import SimpleNamespace
+
+    import numpy as np
+    import pytest
+
+    from jadrc.tune.result import TuneResult
+
+    def problem(kind):
+        return SimpleNamespace(z_of=lambda p: np.log([p[k] for k in sorted(p)]),
+                               controller=lambda theta: (kind, np.round(theta, 12).tolist()))
+
+    res = TuneResult(names=["wc"], initial={"params": {"wc": 1.0}},
+                     final={"params": {"wc": 2.0}}, baselines={"nelder_mead":
+                                                               {"params": {"wc": 3.0}}},
+                     history=[], simulations=0, wall_s=0.0,
+                     references={"tuned_pid": {"params": {"ki": 0.5, "kp": 4.0}}},
+                     reference_problem=problem("pid"), problem=problem("adrc"))
+    assert res.controller() == ("adrc", [2.0])
+    assert res.controller("nelder_mead") == ("adrc", [3.0])
+    assert res.controller("tuned_pid") == ("pid", [0.5, 4.0])
+    with pytest.raises(ValueError, match="'tuned_pid'"):
+        res.controller("simc_pid")
+    res.problem = None
+    with pytest.raises(ValueError, match="load_controller"):
+        res.controller()

@@ -41,6 +41,13 @@ def test_lands_on_closed_form_optimum(optimizer, iterations, tol):
     J_closed = 1 / (2 * wc) + LAM * wc / (2 * B**2)
     assert res.final["cost"] == pytest.approx(J_closed, rel=2e-3)
     assert res.final["cost"] < res.initial["cost"]
+    # the tuned controller back from the result, ready to simulate
+    ctrl = res.controller()
+    assert float(ctrl.wc) == pytest.approx(wc, rel=1e-12)
+    assert float(res.controller("initial").wc) == pytest.approx(res.initial["params"]["wc"])
+    assert type(ctrl) is type(spec.controller)
+    with pytest.raises(ValueError, match=r"no point 'best'; the points are 'final', 'initial'"):
+        res.controller("best")
 
 
 def _short_default(**tune_over):

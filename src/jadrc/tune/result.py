@@ -39,6 +39,25 @@ class TuneResult:
     #: the auto tuner's stages (search, polish, local): counts, costs, seconds
     stages: dict = field(default_factory=dict)
 
+    def controller(self, point: str = "final"):
+        """The controller of ``point`` ("final", "initial", a baseline's or a PID reference's
+        name), ready for :func:`jadrc.simulate`, :mod:`jadrc.analysis` and :mod:`jadrc.export`:
+        the spec's controller with that point's tuned parameters."""
+        import numpy as np
+
+        named = {"final": self.final, "initial": self.initial, **self.baselines}
+        problem = self.problem
+        if point in self.references:
+            named, problem = self.references, self.reference_problem
+        if point not in named:
+            raise ValueError(f"TuneResult.controller: no point {point!r}; the points are "
+                             + ", ".join(repr(k) for k in [*named, *self.references]))
+        if problem is None:
+            raise ValueError("TuneResult.controller: this result holds no problem to build "
+                             "the controller from (a result read back from JSON: use "
+                             "jadrc.export.load_controller)")
+        return problem.controller(np.exp(np.asarray(problem.z_of(named[point]["params"]))))
+
     def as_json(self):
         return {**self.extra, "initial": self.initial, "final": self.final,
                 "baselines": self.baselines,
