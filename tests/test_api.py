@@ -117,3 +117,35 @@ def test_tune_result_controller_takes_a_reference_point_from_its_own_problem():
     res.problem = None
     with pytest.raises(ValueError, match="load_controller"):
         res.controller()
+
+
+def test_renamed_names_work_for_now_with_a_deprecation_warning():
+    """RobustConfig / RobustnessConfig are the plant batch and the loop constraints;
+    ROBUSTNESS_KEYS of the analysis meant units; Plant was AbstractPlant.  The old names give
+    the new objects with a DeprecationWarning; the *_KEYS tables are not in __all__."""
+    import warnings
+
+    import pytest
+
+    import jadrc.analysis.robustness as rob
+    import jadrc.plants
+    import jadrc.tune
+    import jadrc.tune.config as cfg
+
+    old_new = [(jadrc.tune, "RobustConfig", jadrc.tune.PlantBatchConfig),
+               (jadrc.tune, "RobustnessConfig", jadrc.tune.LoopConstraintsConfig),
+               (cfg, "RobustConfig", cfg.PlantBatchConfig),
+               (cfg, "RobustnessConfig", cfg.LoopConstraintsConfig),
+               (rob, "ROBUSTNESS_KEYS", rob.ROBUSTNESS_UNITS),
+               (jadrc.plants, "Plant", jadrc.plants.AbstractPlant)]
+    for mod, old, new in old_new:
+        with warnings.catch_warnings(record=True) as w:
+            warnings.simplefilter("always")
+            assert getattr(mod, old) is new
+        assert [x.category for x in w] == [DeprecationWarning], (mod.__name__, old)
+        assert new.__name__ if isinstance(new, type) else True
+        assert old not in mod.__all__
+    with pytest.raises(AttributeError, match="has no attribute 'RobustnesConfig'"):
+        jadrc.tune.RobustnesConfig  # noqa: B018
+    assert not [n for n in jadrc.tune.__all__ if n.endswith("_KEYS")]
+    assert jadrc.tune.TUNE_KEYS  # still importable (the command line's help reads it)

@@ -10,7 +10,7 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "jadrc"
 # part of the same or a lower layer
 LAYERS = {
     "_validate": 0, "_params": 0, "_rk4": 0, "_guard": 0, "_resources": 0, "_sampling": 0,
-    "_schema": 0,
+    "_schema": 0, "_deprecated": 0,
     "signals": 1, "control": 1, "plants": 1, "io": 1,
     "sim": 2,
     "analysis": 3,

@@ -23,12 +23,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._deprecated import aliases
 from .linear import loop_analysis, to_float64
 
-__all__ = ["linearize", "robustness_report", "analyse", "ROBUSTNESS_KEYS"]
+__all__ = ["linearize", "robustness_report", "analyse", "ROBUSTNESS_UNITS"]
 
 #: the quantities of :func:`robustness_report`, with their units
-ROBUSTNESS_KEYS = {"ms": "peak |S|", "mt": "peak |T|", "gain_margin": "factor",
+ROBUSTNESS_UNITS = {"ms": "peak |S|", "mt": "peak |T|", "gain_margin": "factor",
                    "phase_margin": "deg", "delay_margin": "s", "noise_gain": "peak |C S|",
                    "w_gain_crossover": "rad/s", "stable": "closed-loop poles"}
 
@@ -184,6 +185,8 @@ class _CallableModule(types.ModuleType):
 
 
 sys.modules[__name__].__class__ = _CallableModule
+# the name before: it meant units here and spec keys in jadrc.tune (one minor version)
+__getattr__ = aliases(globals(), {"ROBUSTNESS_KEYS": "ROBUSTNESS_UNITS"})
 
 
 def analyse(ctrl, plant, r_op: float = 0.0):

@@ -25,7 +25,7 @@ from ..control.pid import ANTI_WINDUP, PID_FORMS
 from ._build import construct
 from .scenario import SCENARIO_KEYS
 
-__all__ = ["CONTROLLER_KEYS", "PID_KEYS", "DDC_KEYS", "siso_controller", "ddc_controller"]
+__all__ = ["siso_controller", "ddc_controller"]
 
 _TYPE = (Choice("ladrc", "pid"), "ladrc", "ladrc (default) or pid (the reference controller)")
 

@@ -8,7 +8,7 @@ from .._schema import BOOL, MATRIX, NONNEG, NUM, NUMLIST, POS, SpecError, check_
 from ..plants import CSTR, LTIPlant, MotionStage, Nonlinear37, ProcessPlant, WoodBerry
 from ._build import construct
 
-__all__ = ["PLANT_KEYS", "INPUT_DELAY_KEY", "build_plant", "parse_plant"]
+__all__ = ["build_plant", "parse_plant"]
 
 # type -> key -> (kind, default, help); default None means optional / not set
 PLANT_KEYS = {

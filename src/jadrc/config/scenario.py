@@ -11,8 +11,7 @@ from .. import signals as _signals
 from .._schema import BOOL, INT1, NONNEG, NUM, NUMLIST, NUMS, POS, Choice, SpecError, check_table
 from ._build import construct
 
-__all__ = ["SCENARIO_KEYS", "SIGNAL_KEYS", "NOISE_KEYS", "Scenario", "parse_signal",
-           "scenario_items"]
+__all__ = ["Scenario", "parse_signal", "scenario_items"]
 
 SCENARIO_KEYS = {
     "t_final": (POS, 8.0, "horizon, s"),

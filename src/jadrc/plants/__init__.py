@@ -2,7 +2,6 @@
 
 from .base import AbstractPlant as AbstractPlant
 from .base import AbstractSampledPlant as AbstractSampledPlant
-from .base import Plant as Plant
 from .cstr import CSTR as CSTR
 from .delay import InputDelay as InputDelay
 from .distillation import WoodBerry as WoodBerry
@@ -14,6 +13,11 @@ from .nonlinear import Nonlinear37 as Nonlinear37
 from .nonlinear import Nonlinear37Model as Nonlinear37Model
 from .process import ProcessPlant as ProcessPlant
 
-__all__ = ["AbstractPlant", "AbstractSampledPlant", "Plant",
+__all__ = ["AbstractPlant", "AbstractSampledPlant",
            "CSTR", "InputDelay", "LTIPlant", "MEMSGyro", "MotionStage", "ChainPlant",
            "Nonlinear37", "Nonlinear37Model", "ProcessPlant", "WoodBerry"]
+
+from .._deprecated import aliases  # noqa: E402
+
+# the name used before the abstract bases (one minor version, with a DeprecationWarning)
+__getattr__ = aliases(globals(), {"Plant": "AbstractPlant"})

@@ -9,6 +9,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from .._deprecated import aliases
 from .._params import param_names, set_params
 
 
@@ -122,5 +123,5 @@ class AbstractSampledPlant(AbstractPlant):
     def sample_input(self, x: jax.Array, u: jax.Array) -> tuple[jax.Array, jax.Array]: ...
 
 
-#: the name used before the abstract bases
-Plant = AbstractPlant
+# the name used before the abstract bases (one minor version, with a DeprecationWarning)
+__getattr__ = aliases(globals(), {"Plant": "AbstractPlant"})

@@ -26,7 +26,6 @@ from .variations import targets as targets
 from .variations import variation_rows as variation_rows
 from .variations import variation_table as variation_table
 
-__all__ = ["run_sweep", "SweepConfig", "SweepResult", "parse_sweep_table", "summarize",
-           "csv_text", "grid_map", "rank", "trajectories", "variation_table", "chunk_memory",
-           "targets", "apply_variation", "SWEEP_KEYS", "GRID_KEYS", "RANDOM_KEYS", "METRICS",
-           "QUANTILES", "estimate", "variation_rows", "result_bytes"]
+__all__ = ["run_sweep", "SweepConfig", "SweepResult", "parse_sweep_table", "summarize", "csv_text",
+           "grid_map", "rank", "trajectories", "variation_table", "chunk_memory", "targets",
+           "apply_variation", "METRICS", "QUANTILES", "estimate", "variation_rows", "result_bytes"]

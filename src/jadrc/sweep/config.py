@@ -24,8 +24,7 @@ from .._schema import (
 )
 from .variations import check_names, check_values, random_draws
 
-__all__ = ["SweepConfig", "parse_sweep_table", "SWEEP_KEYS", "GRID_KEYS", "RANDOM_KEYS",
-           "METRICS"]
+__all__ = ["SweepConfig", "parse_sweep_table", "METRICS"]
 
 METRICS = ("ise", "iae", "itae", "max_abs_error", "overshoot", "settling_time", "final_error",
            "effort", "total_variation", "peak_u", "time_saturated", "u_var", "u_noise_var")

@@ -5,6 +5,7 @@ cost, aggregate) -> ``optimize`` (the one minimizer) and ``baselines`` -> :class
 :func:`autotune` runs it all.
 """
 
+from .._deprecated import aliases  # noqa: E402
 from .autotune import autotune as autotune
 from .config import BASELINE_KEYS as BASELINE_KEYS
 from .config import COST_KEYS as COST_KEYS
@@ -14,12 +15,18 @@ from .config import TUNE_KEYS as TUNE_KEYS
 from .config import VARY_KEYS as VARY_KEYS
 from .config import BaselineConfig as BaselineConfig
 from .config import CostConfig as CostConfig
-from .config import RobustConfig as RobustConfig
+from .config import LoopConstraintsConfig as LoopConstraintsConfig
+from .config import PlantBatchConfig as PlantBatchConfig
 from .config import TuneConfig as TuneConfig
 from .config import parse_tune_table as parse_tune_table
 from .objective import Problem as Problem
 from .result import TuneResult as TuneResult
 
-__all__ = ["autotune", "Problem", "TuneResult", "TuneConfig", "CostConfig", "RobustConfig",
-           "BaselineConfig", "parse_tune_table", "TUNE_KEYS", "COST_KEYS", "ROBUST_KEYS",
-           "VARY_KEYS", "BASELINE_KEYS", "ROBUSTNESS_KEYS"]
+# the *_KEYS tables (spec keys, for the command line's help and the README) are importable
+# but not public API
+__all__ = ["autotune", "Problem", "TuneResult", "TuneConfig", "CostConfig", "PlantBatchConfig",
+           "LoopConstraintsConfig", "BaselineConfig", "parse_tune_table"]
+
+# the names before (one minor version, with a DeprecationWarning)
+__getattr__ = aliases(globals(), {"RobustConfig": "PlantBatchConfig",
+                                  "RobustnessConfig": "LoopConstraintsConfig"})

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._deprecated import aliases
 from .._params import get_param, param_names
 from .._schema import (
     BOOL,
@@ -29,8 +30,8 @@ from .._schema import (
     keys_of,
 )
 
-__all__ = ["TuneConfig", "CostConfig", "RobustConfig", "BaselineConfig", "parse_tune_table",
-           "TUNE_KEYS", "COST_KEYS", "ROBUST_KEYS", "VARY_KEYS", "BASELINE_KEYS"]
+__all__ = ["TuneConfig", "CostConfig", "PlantBatchConfig", "LoopConstraintsConfig",
+           "BaselineConfig", "parse_tune_table"]
 
 
 @dataclass(frozen=True)
@@ -59,8 +60,9 @@ class CostConfig:
 
 
 @dataclass(frozen=True)
-class RobustConfig:
-    """``[tune.robust]``; ``vary``: plant parameter -> ``{dist, low, high | mean, std}``."""
+class PlantBatchConfig:
+    """``[tune.robust]``: the batch of plant variations the cost is aggregated over; ``vary``:
+    plant parameter -> ``{dist, low, high | mean, std}``."""
 
     samples: int = key(INT1, 1, "plant variations in the batch")
     aggregate: str = key(Choice("mean", "cvar", "smoothmax"), "mean",
@@ -88,8 +90,8 @@ class BaselineConfig:
 
 
 @dataclass(frozen=True)
-class RobustnessConfig:
-    """``[tune.robustness]``: loop-robustness constraints, enforced (worst case over the plant
+class LoopConstraintsConfig:
+    """``[tune.robustness]``: the loop-robustness constraints, enforced (worst case over the plant
     batch, each plant linearized at the final reference's equilibrium).  None: not imposed."""
 
     ms: float | None = key(POS, None, "upper bound on the sensitivity peak Ms (1 < ms <= 10; "
@@ -155,9 +157,9 @@ class TuneConfig:
     rescue_samples: int = key(INT1, 32, "random candidates tried when every run of a start "
                                         "diverges")
     cost: CostConfig = field(default_factory=CostConfig)
-    robust: RobustConfig = field(default_factory=RobustConfig)
+    robust: PlantBatchConfig = field(default_factory=PlantBatchConfig)
     baselines: BaselineConfig = field(default_factory=BaselineConfig)
-    robustness: RobustnessConfig = field(default_factory=RobustnessConfig)
+    robustness: LoopConstraintsConfig = field(default_factory=LoopConstraintsConfig)
 
 
 def population_size(cfg: TuneConfig) -> int:
@@ -167,9 +169,9 @@ def population_size(cfg: TuneConfig) -> int:
 
 
 TUNE_KEYS = keys_of(TuneConfig)
-ROBUSTNESS_KEYS = keys_of(RobustnessConfig)
+ROBUSTNESS_KEYS = keys_of(LoopConstraintsConfig)
 COST_KEYS = keys_of(CostConfig)
-ROBUST_KEYS = keys_of(RobustConfig)
+ROBUST_KEYS = keys_of(PlantBatchConfig)
 VARY_KEYS = DIST_KEYS
 BASELINE_KEYS = keys_of(BaselineConfig)
 
@@ -217,8 +219,8 @@ def parse_tune_table(data, *, plant, controller, has_noise) -> TuneConfig:
 MAX_PEAK = 10.0
 
 
-def _robustness(data) -> RobustnessConfig:
-    rc = RobustnessConfig(**check_table("tune.robustness", data, ROBUSTNESS_KEYS))
+def _robustness(data) -> LoopConstraintsConfig:
+    rc = LoopConstraintsConfig(**check_table("tune.robustness", data, ROBUSTNESS_KEYS))
     if rc.ms is not None and rc.ms <= 1:
         raise SpecError(f"tune.robustness.ms: must be > 1 (|S| >= 1 at some frequency for "
                         f"every loop), got {rc.ms}")
@@ -288,7 +290,7 @@ def _constraints(raw_cons, names):
     return cons
 
 
-def _robust(rdata, plant) -> RobustConfig:
+def _robust(rdata, plant) -> PlantBatchConfig:
     if not isinstance(rdata, dict):
         raise SpecError("tune.robust: must be a table")
     rkw = check_table("tune.robust", {k: v for k, v in rdata.items() if k != "vary"},
@@ -309,7 +311,7 @@ def _robust(rdata, plant) -> RobustConfig:
         _check_bounds(path, pname, vary[pname], plant)
     if vary and rkw["samples"] < 2:
         raise SpecError("tune.robust.samples: must be >= 2 when tune.robust.vary is given")
-    return RobustConfig(vary=vary, **rkw)
+    return PlantBatchConfig(vary=vary, **rkw)
 
 
 def _check_bounds(path, name, d, plant):
@@ -340,3 +342,8 @@ def _baselines(bl, names) -> BaselineConfig:
         if k <= 0:
             raise SpecError(f"tune.baselines.rule_k: ratios must be > 0, got {k}")
     return BaselineConfig(hand=hand, **bkw)
+
+
+# the names before (one minor version, with a DeprecationWarning)
+__getattr__ = aliases(globals(), {"RobustConfig": "PlantBatchConfig",
+                                  "RobustnessConfig": "LoopConstraintsConfig"})
