@@ -350,6 +350,11 @@ def test_autotune_reports_simc_and_tuned_pid_references(tmp_path):
     rep = (out / "report.md").read_text()
     assert "PID references" in rep and "Against simc_pid" in rep and "Against tuned_pid" in rep
     assert "reference simc_pid" in r.stdout
+    # the command line's Ms is the nominal plant's beside the batch's worst, judged on the bound
+    line = next(ln for ln in r.stdout.splitlines() if "reference simc_pid" in ln)
+    worst = simc_e["constraints"]["ms"]["value"]
+    assert f"Ms {simc_e['robustness']['ms']:.3g} nominal, {worst:.3g} worst of the batch" in line
+    assert ("NOT met" in line) == (not simc_e["constraints"]["ms"]["met"])
 
 
 @pytest.mark.parametrize("form", ["positional", "incremental", "transfer_function"])

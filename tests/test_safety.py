@@ -341,3 +341,19 @@ def test_report_flags_a_scenario_that_ends_worse_than_at_the_start():
                                     1), ("initial", point(0.9, 0.0011, (0.9, 0.0011)), 1)]))
     assert "load (IAE, weight 1, / 0.0011)" in text and "normalize =" not in text
     assert "ends worse" in text
+
+
+def test_a_reference_line_states_the_batch_worst_ms_its_bound_is_judged_on():
+    """The thermal case: SIMC at Ms 1.59 on the nominal plant, 1.72 at the batch's worst
+    against a bound of 1.70: the line must not read as healthy."""
+    from jadrc.cli.autotune import _ms_text
+
+    simc = {"robustness": {"ms": 1.59},
+            "constraints": {"ms": {"value": 1.7216, "bound": 1.7, "met": False}}}
+    assert _ms_text(simc) == (", Ms 1.59 nominal, 1.72 worst of the batch > 1.7: the bound is "
+                              "NOT met")
+    ok = {"robustness": {"ms": 1.58}, "constraints": {"ms": {"value": 1.62, "bound": 1.7,
+                                                             "met": True}}}
+    assert _ms_text(ok) == ", Ms 1.58 nominal, 1.62 worst of the batch"
+    assert _ms_text({"robustness": {"ms": 1.4}}) == ", Ms 1.4"
+    assert _ms_text({"robustness": {}}) == ""

@@ -147,10 +147,9 @@ def run(args) -> int:
     for k, b in res.baselines.items():
         print(f"  baseline {k:<16} objective {b['cost']:.6g}  ({b.get('simulations', '')} sims)")
     for k, b in res.references.items():
-        ms = b.get("robustness", {}).get("ms")
         print(f"  reference {k:<15} objective {b['cost']:.6g}  ({b.get('simulations', '')} sims"
-              f"{f', Ms {ms:.3g}' if ms is not None else ''}; "
-              + ", ".join(f"{n}={v:.4g}" for n, v in b["params"].items()) + ")")
+              f"{_ms_text(b)}; " + ", ".join(f"{n}={v:.4g}" for n, v in b["params"].items())
+              + ")")
     if f.get("adopted_from"):
         print(f"jadrc autotune: note: the baseline {f['adopted_from']} beat every point the "
               "tuner evaluated: it is the final point", file=sys.stderr)
@@ -233,6 +232,19 @@ def low_ratio_text(ctrl) -> str:
             f"(>= 2-3 usual; below it the estimate lags the loop it serves: poor margins, "
             "peaking); keep the ratio with [[tune.constraints]] num = \"wo\", den = \"wc\", "
             "min_ratio = 3")
+
+
+def _ms_text(b) -> str:
+    """``", Ms ..."`` of a reference point: the nominal plant's, and where ``[tune.robustness]
+    ms`` is set the batch's worst, which the bound is judged on (and whether it is met)."""
+    ms = (b.get("robustness") or {}).get("ms")
+    c = (b.get("constraints") or {}).get("ms")
+    if ms is None:
+        return ""
+    if c is None or c.get("value") is None:
+        return f", Ms {ms:.3g}"
+    return (f", Ms {ms:.3g} nominal, {c['value']:.3g} worst of the batch"
+            + ("" if c["met"] else f" > {c['bound']:g}: the bound is NOT met"))
 
 
 def _binds(c, rel=0.01):
