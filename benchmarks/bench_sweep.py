@@ -59,7 +59,7 @@ from _baselines import (  # noqa: E402
 
 from jadrc import sweep as sw  # noqa: E402
 from jadrc.config.spec import parse_spec  # noqa: E402
-from jadrc.sweep.run import _auto_chunk  # noqa: E402
+from jadrc.sweep.engine import _auto_chunk  # noqa: E402
 
 SPEC = """
 [plant]
@@ -107,7 +107,7 @@ def loop_fusions(spec, engine):
 
     import jax.numpy as jnp
 
-    from jadrc.sweep.run import _chunk_fn
+    from jadrc.sweep.engine import _chunk_fn
 
     fn, _ = _chunk_fn(spec, spec.sweep, 1, engine)
     n = spec.sweep.size

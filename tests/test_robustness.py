@@ -126,12 +126,11 @@ def test_slsqp_takes_binding_constraints_in_fewer_simulations_than_the_penalty()
 def test_slsqp_keeps_the_bounds_and_ratio_constraints_and_records_its_iterations():
     from jadrc.tune import autotune
     from jadrc.tune.config import TuneConfig
-    from jadrc.tune.optimize import run_first_order, run_lbfgs, run_slsqp
-    from jadrc.tune.search import runner
+    from jadrc.tune.solvers import LBFGS, SLSQP, FirstOrder, solver_for
 
-    # the runner of each optimizer (autotune's gradient run and the tuned PID share it)
-    for opt, run in (("lbfgs", run_lbfgs), ("slsqp", run_slsqp), ("adam", run_first_order)):
-        assert runner(TuneConfig(params=["wc"], optimizer=opt))[0] is run
+    # the solver of each optimizer (autotune's gradient run and the tuned PID share it)
+    for opt, cls in (("lbfgs", LBFGS), ("slsqp", SLSQP), ("adam", FirstOrder)):
+        assert type(solver_for(TuneConfig(params=["wc"], optimizer=opt))) is cls
 
     res = autotune(_lti_spec({"phase_margin": 55.0}, optimizer="slsqp", iterations=8,
                              constraints=[{"num": "wo", "den": "wc", "min_ratio": 3.0}]),

@@ -116,7 +116,7 @@ def test_sweep_metrics_and_engine_keys_are_checked():
 
 
 def test_automatic_chunks_are_whole_vector_lanes_per_device():
-    from jadrc.sweep.run import LANES, _auto_chunk
+    from jadrc.sweep.engine import LANES, _auto_chunk
 
     for n_dev, n in ((1, 1681), (2, 1681), (2, 10**6), (1, 3)):
         c = _auto_chunk(n_dev, n)

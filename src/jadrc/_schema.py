@@ -183,3 +183,37 @@ def format_keys(header: str, keys: dict) -> str:
         d = "" if default is None else f" (default {default})"
         rows.append(f"  {k:<17} {kind!s}{d}  {help_}".rstrip())
     return "\n".join(rows)
+
+
+def _plain(v):
+    """A Python user's value as the TOML parser gives it: numpy scalars as Python numbers,
+    tuples and arrays as lists."""
+    import numpy as np
+
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, tuple):
+        return [_plain(x) for x in v]
+    if isinstance(v, list):
+        return [_plain(x) for x in v]
+    return v
+
+
+def check_fields(obj, path: str, *, skip=()) -> None:
+    """Validate (and normalize, e.g. ``int`` to ``float``) every :func:`key` field of the frozen
+    dataclass ``obj`` whose value is not None, with the messages of :func:`check_table` (``path``
+    the table's key path, e.g. ``"tune.cost"``): a config built in Python is checked like one
+    read from a spec."""
+    for f in dataclasses.fields(obj):
+        kind = f.metadata.get("kind")
+        if kind is None or f.name in skip:
+            continue
+        v = getattr(obj, f.name)
+        if v is None:
+            continue
+        if not isinstance(kind, (Choice, ChoiceList)) and kind not in (
+                NUM, POS, INT1, BOOL, NUMLIST, NONNEG, NUMS, INTS, BOOLPAIR, MATRIX, INT0):
+            continue  # a kind described in words: checked by the class itself
+        object.__setattr__(obj, f.name, check_value(f"{path}.{f.name}", kind, _plain(v)))

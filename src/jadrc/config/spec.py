@@ -131,6 +131,30 @@ def _scenario(path, sc, plant, dt, name) -> Scenario:
     """One scenario table -> :class:`Scenario` (its :func:`jadrc.simulate` keywords)."""
     s = check_table(path, sc, SCENARIO_KEYS, extra=("reference", "disturbance", "noise",
                                                     "name"))
+    reference = parse_signal(f"{path}.reference", sc["reference"]) if "reference" in sc \
+        else _signals.Constant(0.0)
+    disturbance = parse_signal(f"{path}.disturbance", sc["disturbance"]) \
+        if "disturbance" in sc else None
+    noise = None
+    if "noise" in sc:
+        n = check_table(f"{path}.noise", sc["noise"], NOISE_KEYS)
+        if len(n) != 1:
+            raise SpecError(f"{path}.noise: give exactly one of std or psd")
+        (nk, val), = n.items()
+        if min(np.atleast_1d(val)) < 0:
+            raise SpecError(f"{path}.noise.{nk}: must be >= 0, got {val}")
+        if isinstance(val, list) and len(val) != plant.n_outputs:
+            raise SpecError(f"{path}.noise.{nk}: must have {plant.n_outputs} values (one "
+                            f"per output), got {len(val)}")
+        noise = _signals.WhiteNoise(**n)
+    return build_scenario(path, s, plant, dt, name, reference, disturbance, noise)
+
+
+def build_scenario(path, s, plant, dt, name, reference, disturbance=None,
+                   noise=None) -> Scenario:
+    """:class:`Scenario` from the checked keys ``s`` of a scenario table (:data:`SCENARIO_KEYS`
+    with defaults) and its signals (objects of :mod:`jadrc.signals`); ``dt`` the controller's
+    sample time (None: continuous, ``s["dt"]`` integrates)."""
     kw = dict(t_final=s["t_final"], substeps=s["substeps"], settle_band=s["settle_band"])
     if dt is None:
         kw["dt"] = s["dt"]
@@ -148,21 +172,11 @@ def _scenario(path, sc, plant, dt, name) -> Scenario:
             raise SpecError(f"{path}.window: {s['window']} does not overlap the run "
                             f"[0, {s['t_final']:g}) s: every measure would be 0")
         kw["window"] = tuple(s["window"])
-    kw["reference"] = parse_signal(f"{path}.reference", sc["reference"]) if "reference" in sc \
-        else _signals.Constant(0.0)
-    if "disturbance" in sc:
-        kw["disturbance"] = parse_signal(f"{path}.disturbance", sc["disturbance"])
-    if "noise" in sc:
-        n = check_table(f"{path}.noise", sc["noise"], NOISE_KEYS)
-        if len(n) != 1:
-            raise SpecError(f"{path}.noise: give exactly one of std or psd")
-        (nk, val), = n.items()
-        if min(np.atleast_1d(val)) < 0:
-            raise SpecError(f"{path}.noise.{nk}: must be >= 0, got {val}")
-        if isinstance(val, list) and len(val) != plant.n_outputs:
-            raise SpecError(f"{path}.noise.{nk}: must have {plant.n_outputs} values (one "
-                            f"per output), got {len(val)}")
-        kw["noise"] = _signals.WhiteNoise(**n)
+    kw["reference"] = reference
+    if disturbance is not None:
+        kw["disturbance"] = disturbance
+    if noise is not None:
+        kw["noise"] = noise
     kw["key"] = jax.random.PRNGKey(s["seed"])
     if kw["t_final"] < (dt or kw.get("dt")):
         raise SpecError(f"{path}.t_final: must be at least one sample ({dt or kw.get('dt')} s)")

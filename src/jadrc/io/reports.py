@@ -59,7 +59,7 @@ def _scenario_cell(s) -> str:
 def tune_report_md(spec, res, problem) -> str:
     """The ``report.md`` of a tuning run: every method's parameters and costs, the verdict."""
     names = res.names
-    how = res.final.get("adopted_from") or ("gradient, " + problem.cfg.optimizer)
+    how = res.final.get("adopted_from") or ("gradient, " + (res.solver or problem.cfg.optimizer))
     rows = [(f"final ({how})", res.final, res.simulations),
             ("initial", res.initial, problem.sims_per_eval)]
     rows += [(k, v, v.get("simulations", "")) for k, v in res.baselines.items()

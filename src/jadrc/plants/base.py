@@ -30,11 +30,16 @@ class AbstractPlant(eqx.Module):
     divergence_bound = 1e6
     dt = None
 
-    # the sizes: class attributes, static fields or properties of the subclass
-    n_states: eqx.AbstractVar[int]
-    n_inputs: eqx.AbstractVar[int]
-    n_outputs: eqx.AbstractVar[int]
-    n_disturbances: eqx.AbstractVar[int]
+    # the sizes n_states, n_inputs, n_outputs, n_disturbances: class attributes, static fields
+    # or properties of the subclass (not declared here: a declared field would make a plain
+    # class attribute of a subclass without its own __init__ a required argument); checked at
+    # construction
+    def __check_init__(self):
+        for name in ("n_states", "n_inputs", "n_outputs", "n_disturbances"):
+            v = getattr(self, name, None)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise TypeError(f"{type(self).__name__}: a plant must give {name} (an integer "
+                                f">= 0, e.g. the class attribute {name} = 1), got {v!r}")
 
     @abc.abstractmethod
     def dynamics(self, t, x: jax.Array, u: jax.Array, w: jax.Array) -> jax.Array:

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io import files
-from .run import SweepResult, trajectories
+from .engine import SweepResult, trajectories
 from .summary import csv_text, grid_map, rank, summarize
 from .variations import variation_rows
 

@@ -9,7 +9,7 @@ import math
 import jax
 import numpy as np
 
-from .run import SweepResult
+from .engine import SweepResult
 from .stream import BINS_PER_DECADE
 
 __all__ = ["summarize", "csv_text", "grid_map", "rank", "QUANTILES"]

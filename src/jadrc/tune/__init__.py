@@ -20,12 +20,16 @@ from .config import PlantBatchConfig as PlantBatchConfig
 from .config import TuneConfig as TuneConfig
 from .config import parse_tune_table as parse_tune_table
 from .objective import Problem as Problem
+from .result import Point as Point
 from .result import TuneResult as TuneResult
+from .solvers import Solver as Solver
+from .solvers import TuneProblem as TuneProblem
 
 # the *_KEYS tables (spec keys, for the command line's help and the README) are importable
 # but not public API
-__all__ = ["autotune", "Problem", "TuneResult", "TuneConfig", "CostConfig", "PlantBatchConfig",
-           "LoopConstraintsConfig", "BaselineConfig", "parse_tune_table"]
+__all__ = ["autotune", "Problem", "TuneResult", "Point", "TuneProblem", "Solver", "TuneConfig",
+           "CostConfig", "PlantBatchConfig", "LoopConstraintsConfig", "BaselineConfig",
+           "parse_tune_table"]
 
 # the names before (one minor version, with a DeprecationWarning)
 __getattr__ = aliases(globals(), {"RobustConfig": "PlantBatchConfig",

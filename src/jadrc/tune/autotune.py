@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -14,26 +15,130 @@ from .objective import Problem
 from .optimize import Tracker
 from .pid_reference import pid_references
 from .result import TuneResult, add_robustness, entry
-from .search import runner
+from .solvers import Auto, Start, solver_for
 
-__all__ = ["autotune"]
+__all__ = ["autotune", "autotune_spec"]
+
+#: the keywords of the Python call that build a problem (not allowed beside a Spec)
+_OBJECT_ARGS = ("params", "scenarios", "cost", "robustness", "robust", "init", "constraints",
+                "config")
 
 
-def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
-             baselines: bool = True, background=None) -> TuneResult:
+def autotune(spec_or_plant, controller=None, *, params=None, scenarios=None, cost=None,
+             robustness=None, robust=None, baselines=True, optimizer=None, init=None,
+             constraints=None, config: TuneConfig | None = None, progress: bool = False,
+             background=None, **tune_keys) -> TuneResult:
+    """Tune a controller through its simulated closed loop; returns a :class:`TuneResult`.
+
+    Two forms, one engine (the same numbers to the last bit for the same problem):
+
+    * ``autotune(spec, cfg=None)``: a :class:`jadrc.config.spec.Spec` with a ``[tune]`` table
+      (``jadrc.config.load_spec(path)``), ``cfg`` a :class:`TuneConfig` to use instead;
+    * ``autotune(plant, controller, params=..., scenarios=..., ...)``: Python objects, no TOML.
+      ``params``: ``{name: (low, high)}`` (``None`` for the default box, a decade either side
+      of the controller's value) or a list of names; ``scenarios``: a dict of ``[scenario]``
+      keys with the signals as :mod:`jadrc.signals` objects (``reference``, ``disturbance``,
+      ``noise``), or a list of such dicts (each with ``name`` and ``weight``, as
+      ``[[scenario]]``); ``cost``, ``robustness``, ``robust``: a :class:`CostConfig`,
+      :class:`LoopConstraintsConfig`, :class:`PlantBatchConfig` or a dict of their keys;
+      ``init``: start values (default the controller's); ``constraints``: ``(num, den, k)``
+      ratio constraints ``num >= k den``; ``config``: a :class:`TuneConfig` whose other
+      settings to start from; any other ``[tune]`` key as a keyword (``iterations``,
+      ``seed``, ``population``, ...).  Every value is checked with the spec parser's messages.
+
+    ``optimizer``: a ``tune.optimizer`` name, an optax ``GradientTransformation`` (run as
+    given by :class:`~jadrc.tune.solvers.FirstOrder`) or a :class:`~jadrc.tune.solvers.Solver`;
+    default the auto tuner.  ``baselines``: ``False`` runs none; a :class:`BaselineConfig` or a
+    dict sets them.  ``progress``: a progress bar on stderr.  Ctrl-C keeps the best so far
+    (``interrupted``)."""
+    from ..config.spec import Spec
+    from .config import BaselineConfig
+
+    solver = None if optimizer is None or isinstance(optimizer, str) else solver_for(optimizer)
+    if isinstance(spec_or_plant, Spec):
+        obj = dict(params=params, scenarios=scenarios, cost=cost, robustness=robustness,
+                   robust=robust, init=init, constraints=constraints, config=config)
+        given = [k for k in _OBJECT_ARGS if obj[k] is not None] + sorted(tune_keys)
+        if given:
+            raise TypeError(f"autotune(spec, ...): {', '.join(given)} build a problem from "
+                            f"Python objects; with a Spec, change its [tune] table or pass a "
+                            f"TuneConfig as the second argument")
+        cfg = controller
+        if isinstance(optimizer, str):
+            cfg = dataclasses.replace(cfg or spec_or_plant.tune, optimizer=optimizer)
+        run_baselines = baselines is not False
+        if isinstance(baselines, (dict, BaselineConfig)):
+            bl = baselines if isinstance(baselines, BaselineConfig) else BaselineConfig(**baselines)
+            cfg = dataclasses.replace(cfg or spec_or_plant.tune, baselines=bl)
+        return autotune_spec(spec_or_plant, cfg, progress=progress, baselines=run_baselines,
+                             background=background, solver=solver)
+    spec = problem_spec(spec_or_plant, controller, params=params, scenarios=scenarios,
+                        cost=cost, robustness=robustness, robust=robust,
+                        baselines=baselines if isinstance(baselines, (dict, BaselineConfig))
+                        else None, init=init, constraints=constraints, config=config,
+                        optimizer=optimizer if isinstance(optimizer, str) else None,
+                        **tune_keys)
+    return autotune_spec(spec, progress=progress, baselines=baselines is not False,
+                         background=background, solver=solver)
+
+
+def problem_spec(plant, controller, *, params, scenarios, cost=None, robustness=None,
+                 robust=None, baselines=None, init=None, constraints=None,
+                 config: TuneConfig | None = None, optimizer: str | None = None, **tune_keys):
+    """The :class:`~jadrc.config.spec.Spec` (with its resolved :class:`TuneConfig`) that
+    :func:`autotune` tunes for Python objects; the arguments as there."""
+    from .._schema import SpecError, _plain
+    from ..config.objects import spec_of
+
+    spec = spec_of(plant, controller, scenarios)
+    if params is None:
+        raise SpecError("params: required: the controller leaves to tune, e.g. "
+                        "params={'wc': (1.0, 20.0), 'wo': (5.0, 200.0)} or ['wc', 'wo']")
+    if isinstance(params, str):
+        params = [params]
+    if isinstance(params, dict):
+        names = list(params)
+        bounds = {n: _plain(b) for n, b in params.items() if b is not None}
+    else:
+        names, bounds = list(params), {}
+    base = config if config is not None else TuneConfig(params=names)
+    if not isinstance(base, TuneConfig):
+        raise SpecError(f"config: must be a jadrc.tune.TuneConfig, got {type(base).__name__}")
+    unknown = sorted(set(tune_keys) - {f.name for f in dataclasses.fields(TuneConfig)})
+    if unknown:
+        allowed = ", ".join(f.name for f in dataclasses.fields(TuneConfig)
+                            if f.name not in ("params", "bounds", "init", "constraints",
+                                              "cost", "robust", "baselines", "robustness"))
+        raise SpecError(f"tune.{unknown[0]}: unknown key; allowed: {allowed}")
+    over = dict(params=names, bounds=bounds, **tune_keys)
+    for k, v in (("cost", cost), ("robustness", robustness), ("robust", robust),
+                 ("baselines", baselines), ("init", init), ("constraints", constraints),
+                 ("optimizer", optimizer)):
+        if v is not None:
+            over[k] = v
+    cfg = dataclasses.replace(base, **over)
+    has_noise = any("noise" in sc.sim_kwargs for sc in spec.scenarios)
+    cfg = cfg.resolved(plant=spec.plant, controller=spec.controller, has_noise=has_noise)
+    return dataclasses.replace(spec, tune=cfg)
+
+
+def autotune_spec(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
+                  baselines: bool = True, background=None, solver=None) -> TuneResult:
     """Tune the controller of ``spec`` (a :class:`jadrc.config.spec.Spec` with a ``[tune]`` table).
 
     Returns a :class:`TuneResult`.  Ctrl-C (KeyboardInterrupt) during the gradient run stops it
     and keeps the best result so far (``interrupted=True``).  ``background(problem)``, if given,
     runs in the baselines' thread while the gradient run runs (after the baselines that need
-    nothing from it), e.g. :func:`jadrc.tune.outputs.warm_up`.
+    nothing from it), e.g. :func:`jadrc.tune.outputs.warm_up`.  ``solver``: a
+    :class:`~jadrc.tune.solvers.Solver` instead of ``tune.optimizer``'s.
     """
     t_start = time.perf_counter()
     problem = Problem(spec, cfg, lbfgs_ahead=True)  # its L-BFGS step compiles meanwhile
     cfg = problem.cfg
     rng = np.random.default_rng(cfg.seed)
     spe = problem.sims_per_eval
-    auto = cfg.optimizer == "auto"
+    solver = solver_for(cfg) if solver is None else solver
+    auto = isinstance(solver, Auto)
     starts = [problem.project(problem.z0)]
     for _ in range(cfg.multi_start - 1 if not auto else 0):  # auto: its global stage instead
         starts.append(problem.project(rng.uniform(problem.lo, problem.hi)))
@@ -44,7 +149,6 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
     tr.sims += spe
     tr.offer(J0, starts[0], s0)
     initial = entry(problem, starts[0], J0, s0)
-    run, own_gradient = runner(cfg)
     interrupted = False
     # the baselines that need nothing from the gradient run, and a head start on those that
     # do, computed meanwhile on the other core (jadrc.tune.baselines.Ahead: the same numbers)
@@ -54,25 +158,16 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
     start_info = []
     try:
         for si, z in enumerate(starts):
-            g = None  # L-BFGS and SLSQP compute their own first gradient (runner)
-            if si == 0:
-                J, summ = J0, s0
-            elif own_gradient:
-                J, summ = problem.value(z)
-                tr.sims += spe
-            else:
-                J, summ, g = problem.value_and_grad(z)
-                tr.sims += spe
-            if summ["diverged"] == problem.S and not auto:  # rescue by random search
+            st = Start(z, J0, s0) if si == 0 else \
+                Start(z).complete(problem, tr, gradient=solver.wants_gradient)
+            if st.summary["diverged"] == problem.S and not auto:  # rescue by random search
                 Z = np.stack([problem.project(rng.uniform(problem.lo, problem.hi))
                               for _ in range(cfg.rescue_samples)])
                 Js, _ = problem.value_batch(Z)
-                z = Z[int(np.argmin(Js))]
-                J, summ = problem.value(z)
-                tr.sims += spe * (len(Z) + 1)
-                g = None
-            start_info.append({"start": problem.params(z), "cost": J})
-            run(problem, tr, si, z, J, summ, g)
+                tr.sims += spe * len(Z)
+                st = Start(Z[int(np.argmin(Js))]).complete(problem, tr, gradient=False)
+            start_info.append({"start": problem.params(st.z), "cost": st.cost})
+            solver.run(problem, tr, st, si)
     except BaseException as e:  # the baselines' thread stops too
         if ahead is not None:
             ahead.join(abort=True)
@@ -123,7 +218,7 @@ def autotune(spec, cfg: TuneConfig | None = None, *, progress: bool = False,
                       starts=start_info, evaluated=tr.evaluated, mode=cfg.mode,
                       references=refs, references_skipped=skipped,
                       reference_problem=pid_problem, problem=problem, timings=timings,
-                      stages=tr.stages)
+                      stages=tr.stages, solver=solver.name)
 
 
 def _unmet(e) -> bool:

@@ -23,7 +23,9 @@ from .._schema import (
     POS,
     Choice,
     SpecError,
+    _plain,
     check_distribution,
+    check_fields,
     check_table,
     check_value,
     key,
@@ -58,6 +60,11 @@ class CostConfig:
                          "with several scenarios: each scenario's tracking term divided by its "
                          "value at the start point (\"none\": raw sums)")
 
+    def __post_init__(self):
+        check_fields(self, "tune.cost")
+        if self.loop_weights is not None and min(self.loop_weights, default=0.0) < 0:
+            raise SpecError(f"tune.cost.loop_weights: must be >= 0, got {self.loop_weights}")
+
 
 @dataclass(frozen=True)
 class PlantBatchConfig:
@@ -70,6 +77,17 @@ class PlantBatchConfig:
     alpha: float = key(NUM, 0.8, "CVaR level: mean of the worst (1 - alpha) fraction")
     temperature: float = key(POS, 0.1, "smooth max temperature, relative to the mean cost")
     vary: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        check_fields(self, "tune.robust")
+        if not (0 <= self.alpha < 1):
+            raise SpecError(f"tune.robust.alpha: must be in [0, 1), got {self.alpha}")
+        if not isinstance(self.vary, dict):
+            raise SpecError("tune.robust.vary: must be a table keyed by plant parameter")
+        object.__setattr__(self, "vary", {k: check_distribution(f"tune.robust.vary.{k}", d)
+                                          for k, d in self.vary.items()})
+        if self.vary and self.samples < 2:
+            raise SpecError("tune.robust.samples: must be >= 2 when tune.robust.vary is given")
 
 
 @dataclass(frozen=True)
@@ -88,6 +106,19 @@ class BaselineConfig:
     tuned_pid: bool = key(BOOL, True, "a PID tuned by the same objective and constraints, "
                                       "started at SIMC (plant type 'process' only)")
 
+    def __post_init__(self):
+        check_fields(self, "tune.baselines", skip=("hand",))
+        hand = self.hand
+        if hand is not None:
+            if not isinstance(hand, dict) or not hand:
+                raise SpecError("tune.baselines.hand: must be a table of parameter values")
+            for k, v in hand.items():
+                check_value(f"tune.baselines.hand.{k}", POS, _plain(v))
+            object.__setattr__(self, "hand", {k: float(v) for k, v in hand.items()})
+        for k in self.rule_k:
+            if k <= 0:
+                raise SpecError(f"tune.baselines.rule_k: ratios must be > 0, got {k}")
+
 
 @dataclass(frozen=True)
 class LoopConstraintsConfig:
@@ -104,6 +135,28 @@ class LoopConstraintsConfig:
     penalty: float | None = key(POS, None, "exact-penalty weight per unit relative violation "
                                 "(default: 10 x tune.cost.diverged_penalty)")
     tolerance: float = key(POS, 1e-3, "relative violation still counted as met")
+
+    def __post_init__(self):
+        check_fields(self, "tune.robustness")
+        if self.ms is not None and self.ms <= 1:
+            raise SpecError(f"tune.robustness.ms: must be > 1 (|S| >= 1 at some frequency for "
+                            f"every loop), got {self.ms}")
+        if self.mt is not None and self.mt < 1:
+            raise SpecError(f"tune.robustness.mt: must be >= 1, got {self.mt}")
+        for name in ("ms", "mt"):
+            v = getattr(self, name)
+            if v is not None and v > MAX_PEAK:
+                raise SpecError(
+                    f"tune.robustness.{name}: {v:g} bounds nothing a usable loop reaches "
+                    f"(1.2 - 2.0 is the usual range; a peak of {MAX_PEAK:g} allows a gain "
+                    f"margin of {MAX_PEAK / (MAX_PEAK - 1):.2f}); allowed: "
+                    f"{'1 <' if name == 'ms' else '1 <='} {name} <= {MAX_PEAK:g}")
+        if self.gain_margin is not None and self.gain_margin <= 1:
+            raise SpecError(f"tune.robustness.gain_margin: must be a factor > 1, got "
+                            f"{self.gain_margin}")
+        if self.phase_margin is not None and self.phase_margin >= 90:
+            raise SpecError(f"tune.robustness.phase_margin: must be in (0, 90) degrees, got "
+                            f"{self.phase_margin}")
 
     @property
     def active(self) -> dict:
@@ -161,6 +214,83 @@ class TuneConfig:
     baselines: BaselineConfig = field(default_factory=BaselineConfig)
     robustness: LoopConstraintsConfig = field(default_factory=LoopConstraintsConfig)
 
+    def __post_init__(self):
+        names = self.params
+        if isinstance(names, tuple):
+            names = list(names)
+        if (not isinstance(names, list) or not names
+                or not all(isinstance(n, str) for n in names)):
+            raise SpecError(f"tune.params: must be a non-empty list of controller leaf names, "
+                            f"got {names!r}")
+        if len(set(names)) != len(names):
+            raise SpecError(f"tune.params: repeated names in {names}")
+        object.__setattr__(self, "params", names)
+        check_fields(self, "tune", skip=("params",))
+        for name, cls in (("cost", CostConfig), ("robust", PlantBatchConfig),
+                          ("baselines", BaselineConfig), ("robustness", LoopConstraintsConfig)):
+            v = getattr(self, name)
+            if isinstance(v, dict):  # a Python user's table
+                object.__setattr__(self, name, cls(**v))
+            elif not isinstance(v, cls):
+                raise SpecError(f"tune.{name}: must be a {cls.__name__} (or a dict of its "
+                                f"keys), got {type(v).__name__}")
+        for t in ("bounds", "init"):
+            tbl = getattr(self, t)
+            if not isinstance(tbl, dict):
+                raise SpecError(f"tune.{t}: must be a table keyed by parameter name")
+            for k in tbl:
+                if k not in names:
+                    raise SpecError(f"tune.{t}.{k}: not a tuned parameter; tuned: "
+                                    f"{', '.join(names)}")
+        init = {n: check_value(f"tune.init.{n}", NUM, _plain(v)) for n, v in self.init.items()}
+        bounds = {}
+        for n, b in self.bounds.items():
+            b = check_value(f"tune.bounds.{n}", NUMLIST, _plain(b))
+            if len(b) != 2 or not (0 < b[0] < b[1]) or not all(map(math.isfinite, b)):
+                raise SpecError(f"tune.bounds.{n}: must be [low, high] with 0 < low < high, "
+                                f"got {_plain(self.bounds[n])!r}")
+            bounds[n] = (b[0], b[1])
+        for n, v in init.items():
+            if n in bounds and v <= 0:
+                raise SpecError(f"tune.init.{n}: must be > 0 for log-space tuning, got {v}")
+            if n in bounds and not (bounds[n][0] <= v <= bounds[n][1]):
+                raise SpecError(f"tune.init.{n}: {v} is outside tune.bounds.{n} = "
+                                f"{list(bounds[n])}")
+        object.__setattr__(self, "init", init)
+        object.__setattr__(self, "bounds", bounds)
+        object.__setattr__(self, "constraints", _constraints(self.constraints, names))
+        for k in (self.baselines.hand or {}):
+            if k not in names:
+                raise SpecError(f"tune.baselines.hand.{k}: not a tuned parameter")
+
+    def resolved(self, *, plant, controller, has_noise: bool) -> TuneConfig:
+        """This config checked against the plant and the controller it tunes, with what they
+        decide filled in: each tuned name a scalar leaf of ``controller``; ``init`` from the
+        controller's values and ``bounds`` a decade either side of it where not given;
+        ``cost.loop_weights`` one per loop; ``robust.vary`` names the plant's parameters within
+        their range; the noise weight 0 where no scenario has noise (``has_noise``)."""
+        leaves = param_names(controller)
+        for n in self.params:
+            if n not in leaves:
+                raise SpecError(f"tune.params: {n!r} is not a scalar controller leaf; allowed: "
+                                f"{', '.join(leaves)}")
+        init, bounds = _init_and_bounds({"bounds": self.bounds, "init": self.init},
+                                        self.params, controller)
+        cost = self.cost
+        if cost.loop_weights is not None and len(cost.loop_weights) != controller.n_outputs:
+            raise SpecError(f"tune.cost.loop_weights: must have {controller.n_outputs} value(s), "
+                            f"one per loop, got {len(cost.loop_weights)}")
+        if cost.noise_weight != 0 and not has_noise and cost.h2_weight == 0:
+            cost = dataclasses.replace(cost, noise_weight=0.0)  # no noise: nothing to penalize
+        allowed = plant.parameter_names()
+        for pname, d in self.robust.vary.items():
+            path = f"tune.robust.vary.{pname}"
+            if pname not in allowed:
+                raise SpecError(f"{path}: not a scalar parameter of the plant "
+                                f"({type(plant).__name__}); allowed: {', '.join(allowed)}")
+            _check_bounds(path, pname, d, plant)
+        return dataclasses.replace(self, init=init, bounds=bounds, cost=cost)
+
 
 def population_size(cfg: TuneConfig) -> int:
     """The global stage's population: ``tune.population``, or where that is 0 (the default)
@@ -178,7 +308,8 @@ BASELINE_KEYS = keys_of(BaselineConfig)
 
 def parse_tune_table(data, *, plant, controller, has_noise) -> TuneConfig:
     """Validate the ``[tune]`` table of a spec into a :class:`TuneConfig` (``plant`` names the
-    parameters ``tune.robust.vary`` may vary: its scalar leaves)."""
+    parameters ``tune.robust.vary`` may vary: its scalar leaves), resolved against the plant and
+    the controller (:meth:`TuneConfig.resolved`)."""
     if not isinstance(data, dict):
         raise SpecError("tune: must be a table")
     sub = ("bounds", "init", "constraints", "cost", "robust", "baselines", "robustness")
@@ -191,27 +322,14 @@ def parse_tune_table(data, *, plant, controller, has_noise) -> TuneConfig:
             or not all(isinstance(n, str) for n in names)):
         raise SpecError(f"tune.params: must be a non-empty list of names from {leaves}, "
                         f"got {names!r}")
-    for n in names:
-        if n not in leaves:
-            raise SpecError(f"tune.params: {n!r} is not a scalar controller leaf; allowed: "
-                            f"{', '.join(leaves)}")
-    if len(set(names)) != len(names):
-        raise SpecError(f"tune.params: repeated names in {names}")
     kw = check_table("tune", raw, {k: v for k, v in TUNE_KEYS.items() if k != "params"})
-    init, bounds = _init_and_bounds(data, names, controller)
-    cons = _constraints(data.get("constraints", []), names)
     cost = CostConfig(**check_table("tune.cost", data.get("cost", {}), COST_KEYS))
-    if cost.loop_weights is not None and len(cost.loop_weights) != controller.n_outputs:
-        raise SpecError(f"tune.cost.loop_weights: must have {controller.n_outputs} value(s), one "
-                        f"per loop, got {len(cost.loop_weights)}")
-    if cost.loop_weights is not None and min(cost.loop_weights) < 0:
-        raise SpecError(f"tune.cost.loop_weights: must be >= 0, got {cost.loop_weights}")
-    if cost.noise_weight != 0 and not has_noise and cost.h2_weight == 0:
-        cost = dataclasses.replace(cost, noise_weight=0.0)  # no noise: nothing to penalize
-    return TuneConfig(params=names, bounds=bounds, init=init, constraints=cons, cost=cost,
-                      robust=_robust(data.get("robust", {}), plant),
-                      baselines=_baselines(data.get("baselines", {}), names),
-                      robustness=_robustness(data.get("robustness", {})), **kw)
+    cfg = TuneConfig(params=names, bounds=data.get("bounds", {}), init=data.get("init", {}),
+                     constraints=data.get("constraints", []), cost=cost,
+                     robust=_robust(data.get("robust", {})),
+                     baselines=_baselines(data.get("baselines", {})),
+                     robustness=_robustness(data.get("robustness", {})), **kw)
+    return cfg.resolved(plant=plant, controller=controller, has_noise=has_noise)
 
 
 #: the largest Ms / Mt bound accepted: above it the bound constrains no usable loop (a likely
@@ -220,26 +338,7 @@ MAX_PEAK = 10.0
 
 
 def _robustness(data) -> LoopConstraintsConfig:
-    rc = LoopConstraintsConfig(**check_table("tune.robustness", data, ROBUSTNESS_KEYS))
-    if rc.ms is not None and rc.ms <= 1:
-        raise SpecError(f"tune.robustness.ms: must be > 1 (|S| >= 1 at some frequency for "
-                        f"every loop), got {rc.ms}")
-    if rc.mt is not None and rc.mt < 1:
-        raise SpecError(f"tune.robustness.mt: must be >= 1, got {rc.mt}")
-    for name in ("ms", "mt"):
-        v = getattr(rc, name)
-        if v is not None and v > MAX_PEAK:
-            raise SpecError(f"tune.robustness.{name}: {v:g} bounds nothing a usable loop "
-                            f"reaches (1.2 - 2.0 is the usual range; a peak of {MAX_PEAK:g} "
-                            f"allows a gain margin of {MAX_PEAK / (MAX_PEAK - 1):.2f}); allowed: "
-                            f"{'1 <' if name == 'ms' else '1 <='} {name} <= {MAX_PEAK:g}")
-    if rc.gain_margin is not None and rc.gain_margin <= 1:
-        raise SpecError(f"tune.robustness.gain_margin: must be a factor > 1, got "
-                        f"{rc.gain_margin}")
-    if rc.phase_margin is not None and rc.phase_margin >= 90:
-        raise SpecError(f"tune.robustness.phase_margin: must be in (0, 90) degrees, got "
-                        f"{rc.phase_margin}")
-    return rc
+    return LoopConstraintsConfig(**check_table("tune.robustness", data, ROBUSTNESS_KEYS))
 
 
 def _init_and_bounds(data, names, controller):
@@ -256,7 +355,7 @@ def _init_and_bounds(data, names, controller):
         v0 = float(np.asarray(get_param(controller, n)))
         init[n] = check_value(f"tune.init.{n}", NUM, it[n]) if n in it else v0
         if n in bt:
-            b = check_value(f"tune.bounds.{n}", NUMLIST, bt[n])
+            b = check_value(f"tune.bounds.{n}", NUMLIST, _plain(bt[n]))
             if len(b) != 2 or not (0 < b[0] < b[1]) or not all(map(math.isfinite, b)):
                 raise SpecError(f"tune.bounds.{n}: must be [low, high] with 0 < low < high, "
                                 f"got {bt[n]!r}")
@@ -274,12 +373,15 @@ def _init_and_bounds(data, names, controller):
 
 
 def _constraints(raw_cons, names):
-    """``[{num = "wo", den = "wc", min_ratio = 3.0}]`` -> ``[(num, den, k)]``."""
-    if not isinstance(raw_cons, list):
+    """``[{num = "wo", den = "wc", min_ratio = 3.0}]`` (or ``(num, den, k)`` tuples) ->
+    ``[(num, den, k)]``."""
+    if not isinstance(raw_cons, (list, tuple)):
         raise SpecError("tune.constraints: must be a list of tables {num, den, min_ratio}")
     cons = []
     for i, c in enumerate(raw_cons):
         path = f"tune.constraints[{i}]"
+        if isinstance(c, tuple) and len(c) == 3:
+            c = {"num": c[0], "den": c[1], "min_ratio": _plain(c[2])}
         if not isinstance(c, dict) or set(c) != {"num", "den", "min_ratio"}:
             raise SpecError(f"{path}: must be a table with exactly num, den, min_ratio "
                             f"(meaning num >= min_ratio * den)")
@@ -290,28 +392,12 @@ def _constraints(raw_cons, names):
     return cons
 
 
-def _robust(rdata, plant) -> PlantBatchConfig:
+def _robust(rdata) -> PlantBatchConfig:
     if not isinstance(rdata, dict):
         raise SpecError("tune.robust: must be a table")
     rkw = check_table("tune.robust", {k: v for k, v in rdata.items() if k != "vary"},
                       ROBUST_KEYS)
-    if not (0 <= rkw["alpha"] < 1):
-        raise SpecError(f"tune.robust.alpha: must be in [0, 1), got {rkw['alpha']}")
-    vdata = rdata.get("vary", {})
-    if not isinstance(vdata, dict):
-        raise SpecError("tune.robust.vary: must be a table keyed by plant parameter")
-    allowed = plant.parameter_names()
-    vary = {}
-    for pname, d in vdata.items():
-        path = f"tune.robust.vary.{pname}"
-        if pname not in allowed:
-            raise SpecError(f"{path}: not a scalar parameter of the plant "
-                            f"({type(plant).__name__}); allowed: {', '.join(allowed)}")
-        vary[pname] = check_distribution(path, d)
-        _check_bounds(path, pname, vary[pname], plant)
-    if vary and rkw["samples"] < 2:
-        raise SpecError("tune.robust.samples: must be >= 2 when tune.robust.vary is given")
-    return PlantBatchConfig(vary=vary, **rkw)
+    return PlantBatchConfig(vary=rdata.get("vary", {}), **rkw)
 
 
 def _check_bounds(path, name, d, plant):
@@ -324,24 +410,12 @@ def _check_bounds(path, name, d, plant):
             raise SpecError(f"{path}: {e}") from None
 
 
-def _baselines(bl, names) -> BaselineConfig:
+def _baselines(bl) -> BaselineConfig:
     if not isinstance(bl, dict):
         raise SpecError("tune.baselines: must be a table")
-    hand = bl.get("hand")
     bkw = check_table("tune.baselines", {k: v for k, v in bl.items() if k != "hand"},
                       {k: v for k, v in BASELINE_KEYS.items() if k != "hand"})
-    if hand is not None:
-        if not isinstance(hand, dict) or not hand:
-            raise SpecError("tune.baselines.hand: must be a table of parameter values")
-        for k, v in hand.items():
-            if k not in names:
-                raise SpecError(f"tune.baselines.hand.{k}: not a tuned parameter")
-            check_value(f"tune.baselines.hand.{k}", POS, v)
-        hand = {k: float(v) for k, v in hand.items()}
-    for k in bkw["rule_k"]:
-        if k <= 0:
-            raise SpecError(f"tune.baselines.rule_k: ratios must be > 0, got {k}")
-    return BaselineConfig(hand=hand, **bkw)
+    return BaselineConfig(hand=bl.get("hand"), **bkw)
 
 
 # the names before (one minor version, with a DeprecationWarning)

@@ -9,9 +9,9 @@ bandwidths), projected onto the bounds and constraints after every step.
 * :func:`run_slsqp`: scipy's SLSQP, a quasi-Newton SQP that takes the ``[tune.robustness]``
   constraints as constraints (their float64 host values and Jacobians) instead of a penalty.
 
-Each takes a *problem* (``value_and_grad(z)``, ``lbfgs_step``, ``project(z)``, ``params(z)``,
-``sims_per_eval``, ``cfg``) and a :class:`Tracker` that keeps the best point, the history and
-the simulation count.
+Each takes a *problem* (:class:`jadrc.tune.solvers.TuneProblem`) and a :class:`Tracker` that
+keeps the best point, the history and the simulation count; :mod:`jadrc.tune.solvers` wraps
+them in the solver interface ``run(problem, tracker, start)``.
 """
 
 from __future__ import annotations
@@ -96,15 +96,17 @@ class Tracker:
         self.iteration += 1
 
 
-def run_first_order(problem, tr, si, z, J, summ, g):
+def run_first_order(problem, tr, si, z, J, summ, g, *, optimizer=None):
     """An optax first-order optimizer (Adam, ...) from ``z``: a step onto more diverged runs
     than the start had is rejected (back to the best point, step halved; it regrows by 1.5x
-    per accepted step); stops after ``patience`` iterations without improvement."""
+    per accepted step); stops after ``patience`` iterations without improvement.
+    ``optimizer``: an optax ``GradientTransformation`` used as given (default
+    :func:`make_optimizer` of ``problem.cfg``)."""
     cfg = problem.cfg
     if g is None:
         J, summ, g = problem.value_and_grad(z)
         tr.sims += problem.sims_per_eval
-    opt = make_optimizer(cfg)
+    opt = make_optimizer(cfg) if optimizer is None else optimizer
     state = opt.init(jnp.asarray(z))
     loc_best = (J, z, summ, g)
     base_div = summ["diverged"]

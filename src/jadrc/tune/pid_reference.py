@@ -123,7 +123,7 @@ def pid_references(problem, *, tuned: bool = True):
     ``pid_problem`` is the PID's :class:`~jadrc.tune.Problem` (None when skipped)."""
     from .optimize import Tracker
     from .result import add_robustness, entry
-    from .search import runner
+    from .solvers import Start, solver_for
 
     spec, cfg = problem.spec, problem.cfg
     if getattr(spec.controller, "dt", None) is None:
@@ -147,11 +147,7 @@ def pid_references(problem, *, tuned: bool = True):
         tr = Tracker(p2, Progress("tuned_pid", False), cfg.iterations, False)
         tr.offer(J, z0, s)
         tr.sims += p2.sims_per_eval
-        run, own_gradient = runner(cfg)
-        g = None
-        if not own_gradient:
-            J, s, g = p2.value_and_grad(z0)
-        run(p2, tr, 0, z0, J, s, g)
+        solver_for(cfg).run(p2, tr, Start(z0, J, s))
         Jb, zb, sb = tr.best
         out["tuned_pid"] = dict(entry(p2, zb, Jb, sb, sims=tr.sims), controller="pid",
                                 start="simc_pid")

@@ -4,13 +4,55 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-__all__ = ["TuneResult", "entry", "operating_reference", "add_robustness"]
+__all__ = ["TuneResult", "Point", "entry", "operating_reference", "add_robustness"]
+
+#: the keys of a point that are not its summary
+_NOT_SUMMARY = ("params", "cost", "robustness", "constraints")
+
+
+class Point(dict):
+    """One evaluated point of a :class:`TuneResult`: a dict (what ``result.json`` writes) with
+    typed attributes: ``params`` (``{name: value}``), ``cost`` (the objective), ``summary``
+    (its measures: ``tracking``, ``noise``, ``diverged_runs``, per-scenario numbers, ...),
+    ``robustness`` (the loop analysis: stability, Ms, margins; None where not analysed) and
+    ``constraints`` (each ``[tune.robustness]`` bound: value, met)."""
+
+    __slots__ = ()
+
+    @property
+    def params(self) -> dict:
+        return self["params"]
+
+    @property
+    def cost(self) -> float:
+        return self["cost"]
+
+    @property
+    def summary(self) -> dict:
+        return {k: v for k, v in self.items() if k not in _NOT_SUMMARY}
+
+    @property
+    def robustness(self) -> dict | None:
+        return self.get("robustness")
+
+    @property
+    def constraints(self) -> dict:
+        return self.get("constraints", {})
+
+    def __repr__(self):
+        return f"Point(params={self.get('params')!r}, cost={self.get('cost')!r})"
+
+
+def _points(d: dict) -> dict:
+    return {k: v if isinstance(v, Point) or not isinstance(v, dict) or "params" not in v
+            else Point(v) for k, v in d.items()}
 
 
 @dataclass
 class TuneResult:
-    """Initial, final and baseline points (``{params, cost, ...}`` dicts), the iteration
-    history, the simulation count and wall time; ``interrupted`` after Ctrl-C (best so far)."""
+    """Initial, final and baseline points (:class:`Point`: ``params``, ``cost``, ``summary``,
+    ``robustness``), the iteration history, the simulation count and wall time;
+    ``interrupted`` after Ctrl-C (best so far)."""
 
     names: list
     initial: dict
@@ -38,25 +80,52 @@ class TuneResult:
     extra: dict = field(default_factory=dict)
     #: the auto tuner's stages (search, polish, local): counts, costs, seconds
     stages: dict = field(default_factory=dict)
+    #: the solver that ran (``tune.optimizer``'s name, or a solver's own)
+    solver: str = ""
 
-    def controller(self, point: str = "final"):
+    def __post_init__(self):
+        for name in ("initial", "final"):
+            v = getattr(self, name)
+            if isinstance(v, dict) and not isinstance(v, Point):
+                setattr(self, name, Point(v))
+        self.baselines = _points(self.baselines)
+        self.references = _points(self.references)
+
+    @property
+    def points(self) -> dict:
+        """Every point by name: ``final``, ``initial``, the baselines and the PID references."""
+        return {"final": self.final, "initial": self.initial, **self.baselines,
+                **self.references}
+
+    def controller(self, point="final"):
         """The controller of ``point`` ("final", "initial", a baseline's or a PID reference's
-        name), ready for :func:`jadrc.simulate`, :mod:`jadrc.analysis` and :mod:`jadrc.export`:
-        the spec's controller with that point's tuned parameters."""
+        name, or a :class:`Point` of this result), ready for :func:`jadrc.simulate`,
+        :mod:`jadrc.analysis` and :mod:`jadrc.export`: the spec's controller with that point's
+        tuned parameters."""
         import numpy as np
 
         named = {"final": self.final, "initial": self.initial, **self.baselines}
         problem = self.problem
-        if point in self.references:
-            named, problem = self.references, self.reference_problem
-        if point not in named:
-            raise ValueError(f"TuneResult.controller: no point {point!r}; the points are "
-                             + ", ".join(repr(k) for k in [*named, *self.references]))
+        if isinstance(point, dict):
+            if any(point is p for p in self.references.values()):
+                problem = self.reference_problem
+            elif not any(point is p for p in named.values()):
+                raise ValueError("TuneResult.controller: that point is not one of this "
+                                 "result's; pass it by name: " + ", ".join(
+                                     repr(k) for k in [*named, *self.references]))
+            params = point["params"]
+        else:
+            if point in self.references:
+                named, problem = self.references, self.reference_problem
+            if point not in named:
+                raise ValueError(f"TuneResult.controller: no point {point!r}; the points are "
+                                 + ", ".join(repr(k) for k in [*named, *self.references]))
+            params = named[point]["params"]
         if problem is None:
             raise ValueError("TuneResult.controller: this result holds no problem to build "
                              "the controller from (a result read back from JSON: use "
                              "jadrc.export.load_controller)")
-        return problem.controller(np.exp(np.asarray(problem.z_of(named[point]["params"]))))
+        return problem.controller(np.exp(np.asarray(problem.z_of(params))))
 
     def as_json(self):
         return {**self.extra, "initial": self.initial, "final": self.final,

@@ -17,7 +17,7 @@ points at once:
 
 Each stage has the solver interface ``run(problem, tracker, start)`` and records what it
 evaluates in the :class:`~jadrc.tune.optimize.Tracker` (its simulations counted there).
-:func:`runner` picks the run function of ``tune.optimizer``.
+:func:`jadrc.tune.solvers.solver_for` picks the solver of ``tune.optimizer``.
 """
 
 from __future__ import annotations
@@ -26,9 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .optimize import run_first_order, run_lbfgs, run_slsqp
+from .optimize import run_lbfgs, run_slsqp
 
-__all__ = ["GlobalSearch", "BatchedPolish", "Candidate", "run_auto", "runner", "halton"]
+__all__ = ["GlobalSearch", "BatchedPolish", "Candidate", "run_auto", "halton"]
 
 
 @dataclass
@@ -355,15 +355,3 @@ def run_auto(problem, tr, si, z, J, summ, g=None):
                               "start_cost": float(best.J), "starts": len(ranked),
                               "simulations": tr.sims - s2,
                               "seconds": time.perf_counter() - t2}
-
-
-def runner(cfg):
-    """The run function of ``cfg.optimizer`` and whether it computes its own first gradient
-    (``run(problem, tracker, start, z, J, summary, g)``; ``g`` may be None for those)."""
-    if cfg.optimizer == "auto":
-        return run_auto, True
-    if cfg.optimizer == "lbfgs":
-        return run_lbfgs, True
-    if cfg.optimizer == "slsqp":
-        return run_slsqp, True
-    return run_first_order, False

@@ -12,7 +12,7 @@ Objective: the mean over all runs of the mean-square *instantaneous* rate error
 ``(Omega_hat - Omega)^2`` for ``t >= t_rate`` (a diverged run costs ``diverged_penalty``).
 ``tau``, ``notch_width``, ``wo_sense`` and ``wc_sense`` are optimized in log space; ``lead``
 (in units of ``tau``: the filter's zero is at ``lead * tau`` seconds) and ``phase`` (rad)
-linearly.  The minimizer is the one every tuner uses (:func:`jadrc.tune.optimize.run_first_order`):
+linearly.  The minimizer is the one every tuner uses (:class:`jadrc.tune.solvers.FirstOrder`):
 Adam with a cosine-decayed step (to 10 %), a projection onto the bounds, and a step onto more
 diverged runs (or a non-finite cost) rejected (back to the best point, step halved).  The
 gradient is taken in forward mode (one tangent per tuned parameter; as exact as the reverse pass
@@ -49,9 +49,13 @@ from ...io.programs import Program
 from ...io.progress import Progress
 from ...plants.mems import MEMSGyro
 from ...tune.config import TuneConfig
-from ...tune.optimize import Tracker, run_first_order
+from ...tune.optimize import Tracker
 from ...tune.result import TuneResult
+from ...tune.solvers import FirstOrder, Start
 from . import loop as gyro
+
+#: gradient clipping off (a global-norm bound no float32 gradient reaches)
+NO_CLIP = 1e30
 
 __all__ = ["build", "RateTuneSpec", "load_rate_spec", "parse_rate_spec", "RateProblem",
            "autotune_rate", "is_rate_spec", "PARAMS"]
@@ -236,14 +240,21 @@ class RateProblem:
                            context)
         self._vg_rev = Program(jax.jit(jax.value_and_grad(self._objective, has_aux=True)),
                                "rate_value_and_grad_reverse", context)
+        self._val = Program(jax.jit(lambda z: self._objective(z, checkpoint=False)),
+                            "rate_value", context)
         #: the shared minimizer's settings: ``iterations`` evaluations after the start, Adam on
         #: a cosine schedule to 10 %, no clipping, no early stop
         self.cfg = TuneConfig(params=list(self.names), iterations=spec.iterations + 1,
                               learning_rate=spec.learning_rate, optimizer="adam",
-                              schedule="cosine", lr_floor=0.1, clip=math.inf,
+                              schedule="cosine", lr_floor=0.1, clip=NO_CLIP,
                               patience=spec.iterations + 2, min_delta=0.0, mode="forward")
         self.sims_per_eval = len(self.runs)
         self.robustness = None  # no [tune.robustness] constraints here
+        #: the box in the tuner's coordinates (jadrc.tune.solvers.TuneProblem)
+        self.lo = np.array([math.log(spec.bounds[k][0]) if PARAMS[k][0] else spec.bounds[k][0]
+                            for k in self.names])
+        self.hi = np.array([math.log(spec.bounds[k][1]) if PARAMS[k][0] else spec.bounds[k][1]
+                            for k in self.names])
 
     # -- coordinates: log for positive parameters, lead in units of tau, phase in rad --
     def z_of(self, params):
@@ -255,11 +266,7 @@ class RateProblem:
         return {k: float(math.exp(v) if PARAMS[k][0] else v) for k, v in zip(self.names, z)}
 
     def project(self, z):
-        lo = [math.log(self.spec.bounds[k][0]) if PARAMS[k][0] else self.spec.bounds[k][0]
-              for k in self.names]
-        hi = [math.log(self.spec.bounds[k][1]) if PARAMS[k][0] else self.spec.bounds[k][1]
-              for k in self.names]
-        return jnp.clip(z, jnp.asarray(lo), jnp.asarray(hi))
+        return jnp.clip(z, jnp.asarray(self.lo.tolist()), jnp.asarray(self.hi.tolist()))
 
     def _values(self, z):
         e = dict(self.spec.estimator)
@@ -294,6 +301,13 @@ class RateProblem:
         basis = jnp.eye(z.shape[0], dtype=z.dtype)
         (J, m), dJ = jax.vmap(lambda v: jax.jvp(f, (z,), (v,)), out_axes=((None, None), 0))(basis)
         return (J, m), dJ[0]
+
+    def value(self, z):
+        """``(J, summary)`` without the gradient (one forward pass)."""
+        J, m = self._val(z)
+        J = float(J)
+        return J, {"tracking": J, "noise": 0.0,
+                   "diverged": int(np.sum(np.asarray(m.diverged)))}
 
     def value_and_grad(self, z, *, mode="forward"):
         """``(J, summary, dJ/dz)`` as the shared minimizer takes them (``summary``: tracking = J,
@@ -360,7 +374,7 @@ def autotune_rate(spec: RateTuneSpec, *, progress=False,
     try:
         J0, s0, g0 = problem.value_and_grad(z)
         tr.sims += problem.sims_per_eval
-        run_first_order(problem, tr, 0, z, J0, s0, g0)
+        FirstOrder().run(problem, tr, Start(z, J0, s0, g0))
     except KeyboardInterrupt:  # keep the best so far (the CLI exits 130)
         interrupted = True
     wall = time.perf_counter() - t0
