@@ -245,6 +245,11 @@ def test_configs_check_themselves_with_the_parsers_messages():
         with pytest.raises(SpecError) as e:
             build()
         assert str(e.value) == parser_message(lines), lines
+    # a tuned value read back (exp of its log coordinate) is a valid start on its bound
+    c = TuneConfig(params=["b0"], bounds={"b0": (5.0, 100.0)}, init={"b0": 4.999999999999999})
+    assert c.init["b0"] == 5.0
+    with pytest.raises(SpecError, match="is outside tune.bounds.b0"):
+        TuneConfig(params=["b0"], bounds={"b0": (5.0, 100.0)}, init={"b0": 4.99})
     # a hand-built config is complete once resolved against its controller (the default box)
     spec = parse_spec(tomllib.loads(DEFAULT_LIKE))
     problem = jadrc.tune.Problem(spec, TuneConfig(params=["wc"]))

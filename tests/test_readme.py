@@ -4,6 +4,7 @@ import re
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -16,6 +17,16 @@ def test_readme_tour_runs():
     assert ns["batch"].shape == (1000,)
     assert np.all(np.isfinite(np.asarray(ns["batch"])))
     assert np.isfinite(float(ns["dise_dwo"]))
+
+
+def test_readme_python_tuning_block_runs():
+    text = README.read_text()
+    block = re.search(r"### From Python.*?```python\n(.*?)```", text, re.S).group(1)
+    ns = {}
+    exec(compile(block, "README From Python", "exec"), ns)
+    res, tuned = ns["res"], ns["tuned"]
+    assert res.final.constraints["ms"]["met"] and res.final.cost <= res.initial.cost
+    assert float(tuned.wc) == pytest.approx(res.final.params["wc"], rel=1e-6)
 
 
 def test_readme_has_two_setup_commands():

@@ -217,3 +217,13 @@ def check_fields(obj, path: str, *, skip=()) -> None:
                 NUM, POS, INT1, BOOL, NUMLIST, NONNEG, NUMS, INTS, BOOLPAIR, MATRIX, INT0):
             continue  # a kind described in words: checked by the class itself
         object.__setattr__(obj, f.name, check_value(f"{path}.{f.name}", kind, _plain(v)))
+
+
+def construct(path, fn, **kw):
+    """``fn(**kw)`` with its constructor errors as :class:`SpecError` naming ``path``."""
+    try:
+        return fn(**kw)
+    except SpecError:
+        raise
+    except (ValueError, TypeError) as e:
+        raise SpecError(f"{path}: {e}") from None

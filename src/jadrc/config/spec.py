@@ -17,24 +17,28 @@ from __future__ import annotations
 
 import dataclasses
 import tomllib
-from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
 
-import jax
 import numpy as np
 
 from .. import signals as _signals
 from .._schema import SpecError, check_table, format_keys
 from ..plants import InputDelay
-from ..sim.closed_loop import check_steps
+from ..sim.scenario import (
+    NOISE_KEYS,
+    SCENARIO_KEYS,
+    SIGNAL_KEYS,
+    Scenario,
+    parse_signal,
+    scenario_items,
+)
+from ..sim.spec import Spec, build_scenario
 from ..sweep.config import parse_sweep_table
-from ..tune.config import parse_tune_table
+from ..tune.parse import parse_tune_table
 from ._build import construct
 from .controller import CONTROLLER_KEYS, DDC_KEYS, ddc_controller, siso_controller
 from .plant import INPUT_DELAY_KEY, PLANT_KEYS, parse_plant
-from .scenario import NOISE_KEYS, SCENARIO_KEYS, SIGNAL_KEYS, Scenario, parse_signal, scenario_items
 
 __all__ = ["SpecError", "Spec", "load_spec", "parse_spec", "default_spec_text", "SCHEMA",
            "describe_schema"]
@@ -44,27 +48,6 @@ SCHEMA = {"plant": {**PLANT_KEYS, "(any type)": INPUT_DELAY_KEY}, "controller": 
           "controller (MIMO plants: DDC)": DDC_KEYS, "scenario": SCENARIO_KEYS,
           "scenario.reference / scenario.disturbance": SIGNAL_KEYS, "scenario.noise": NOISE_KEYS}
 
-
-
-@dataclass(frozen=True)
-class Spec:
-    """A validated spec: the objects and the keyword arguments of :func:`jadrc.simulate`, and
-    the parsed ``[tune]`` / ``[sweep]`` tables (frozen; change with ``dataclasses.replace``)."""
-
-    plant: Any
-    controller: Any
-    sim_kwargs: dict
-    raw: dict = field(repr=False)
-    source: str = "<spec>"
-    plant_kind: str = ""
-    plant_params: dict = field(default_factory=dict)
-    tune: Any = None
-    sweep: Any = None
-    #: the TOML text the spec was read from ("" when built from a dict)
-    text: str = field(default="", repr=False)
-    #: every scenario (``[scenario]``: one; ``[[scenario]]``: the list); ``sim_kwargs`` is the
-    #: first one's
-    scenarios: tuple = ()
 
 
 def parse_spec(data: dict, source: str = "<spec>", *, tables=("tune", "sweep")) -> Spec:
@@ -148,43 +131,6 @@ def _scenario(path, sc, plant, dt, name) -> Scenario:
                             f"per output), got {len(val)}")
         noise = _signals.WhiteNoise(**n)
     return build_scenario(path, s, plant, dt, name, reference, disturbance, noise)
-
-
-def build_scenario(path, s, plant, dt, name, reference, disturbance=None,
-                   noise=None) -> Scenario:
-    """:class:`Scenario` from the checked keys ``s`` of a scenario table (:data:`SCENARIO_KEYS`
-    with defaults) and its signals (objects of :mod:`jadrc.signals`); ``dt`` the controller's
-    sample time (None: continuous, ``s["dt"]`` integrates)."""
-    kw = dict(t_final=s["t_final"], substeps=s["substeps"], settle_band=s["settle_band"])
-    if dt is None:
-        kw["dt"] = s["dt"]
-    if "x0" in s:
-        inner = plant.plant if isinstance(plant, InputDelay) else plant
-        if len(s["x0"]) != inner.n_states:
-            raise SpecError(f"{path}.x0: must have {inner.n_states} values (the plant's "
-                            f"states), got {len(s['x0'])}")
-        kw["x0"] = plant.with_state(s["x0"]) if inner is not plant else s["x0"]
-    if "window" in s:
-        if len(s["window"]) != 2 or s["window"][0] >= s["window"][1]:
-            raise SpecError(f"{path}.window: must be [t_start, t_end] with t_start < t_end, "
-                            f"got {s['window']}")
-        if s["window"][0] >= s["t_final"] or s["window"][1] <= 0:
-            raise SpecError(f"{path}.window: {s['window']} does not overlap the run "
-                            f"[0, {s['t_final']:g}) s: every measure would be 0")
-        kw["window"] = tuple(s["window"])
-    kw["reference"] = reference
-    if disturbance is not None:
-        kw["disturbance"] = disturbance
-    if noise is not None:
-        kw["noise"] = noise
-    kw["key"] = jax.random.PRNGKey(s["seed"])
-    if kw["t_final"] < (dt or kw.get("dt")):
-        raise SpecError(f"{path}.t_final: must be at least one sample ({dt or kw.get('dt')} s)")
-    try:
-        check_steps(kw["t_final"], dt or kw.get("dt"))
-    except ValueError as e:
-        raise SpecError(f"{path}.t_final: {e}") from None
-    return Scenario(name=name, weight=s["weight"], tracking=s.get("tracking"), sim_kwargs=kw)
 
 
 def default_spec_text() -> str:

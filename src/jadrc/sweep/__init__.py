@@ -46,7 +46,7 @@ def run(plant, controller, *, scenario, grid=None, random=None, chunk: int | Non
     variation."""
     import numpy as np
 
-    from ..config.objects import spec_of
+    from ..sim.spec import spec_of
 
     spec = spec_of(plant, controller, scenario)
     if len(spec.scenarios) != 1:

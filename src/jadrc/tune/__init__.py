@@ -18,8 +18,8 @@ from .config import CostConfig as CostConfig
 from .config import LoopConstraintsConfig as LoopConstraintsConfig
 from .config import PlantBatchConfig as PlantBatchConfig
 from .config import TuneConfig as TuneConfig
-from .config import parse_tune_table as parse_tune_table
 from .objective import Problem as Problem
+from .parse import parse_tune_table as parse_tune_table
 from .result import Point as Point
 from .result import TuneResult as TuneResult
 from .solvers import Solver as Solver

@@ -51,7 +51,7 @@ def autotune(spec_or_plant, controller=None, *, params=None, scenarios=None, cos
     default the auto tuner.  ``baselines``: ``False`` runs none; a :class:`BaselineConfig` or a
     dict sets them.  ``progress``: a progress bar on stderr.  Ctrl-C keeps the best so far
     (``interrupted``)."""
-    from ..config.spec import Spec
+    from ..sim.spec import Spec
     from .config import BaselineConfig
 
     solver = None if optimizer is None or isinstance(optimizer, str) else solver_for(optimizer)
@@ -88,7 +88,7 @@ def problem_spec(plant, controller, *, params, scenarios, cost=None, robustness=
     """The :class:`~jadrc.config.spec.Spec` (with its resolved :class:`TuneConfig`) that
     :func:`autotune` tunes for Python objects; the arguments as there."""
     from .._schema import SpecError, _plain
-    from ..config.objects import spec_of
+    from ..sim.spec import spec_of
 
     spec = spec_of(plant, controller, scenarios)
     if params is None:

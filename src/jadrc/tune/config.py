@@ -26,14 +26,14 @@ from .._schema import (
     _plain,
     check_distribution,
     check_fields,
-    check_table,
     check_value,
     key,
     keys_of,
 )
 
 __all__ = ["TuneConfig", "CostConfig", "PlantBatchConfig", "LoopConstraintsConfig",
-           "BaselineConfig", "parse_tune_table"]
+           "BaselineConfig"]
+
 
 
 @dataclass(frozen=True)
@@ -253,6 +253,8 @@ class TuneConfig:
         for n, v in init.items():
             if n in bounds and v <= 0:
                 raise SpecError(f"tune.init.{n}: must be > 0 for log-space tuning, got {v}")
+            if n in bounds:
+                v = init[n] = _snap(v, bounds[n])
             if n in bounds and not (bounds[n][0] <= v <= bounds[n][1]):
                 raise SpecError(f"tune.init.{n}: {v} is outside tune.bounds.{n} = "
                                 f"{list(bounds[n])}")
@@ -262,6 +264,12 @@ class TuneConfig:
         for k in (self.baselines.hand or {}):
             if k not in names:
                 raise SpecError(f"tune.baselines.hand.{k}: not a tuned parameter")
+
+    def for_spec(self, spec) -> TuneConfig:
+        """:meth:`resolved` against a spec's plant, controller and scenarios."""
+        return self.resolved(plant=spec.plant, controller=spec.controller,
+                             has_noise=any("noise" in sc.sim_kwargs
+                                           for sc in [*spec.scenarios] or [spec]))
 
     def resolved(self, *, plant, controller, has_noise: bool) -> TuneConfig:
         """This config checked against the plant and the controller it tunes, with what they
@@ -306,39 +314,23 @@ VARY_KEYS = DIST_KEYS
 BASELINE_KEYS = keys_of(BaselineConfig)
 
 
-def parse_tune_table(data, *, plant, controller, has_noise) -> TuneConfig:
-    """Validate the ``[tune]`` table of a spec into a :class:`TuneConfig` (``plant`` names the
-    parameters ``tune.robust.vary`` may vary: its scalar leaves), resolved against the plant and
-    the controller (:meth:`TuneConfig.resolved`)."""
-    if not isinstance(data, dict):
-        raise SpecError("tune: must be a table")
-    sub = ("bounds", "init", "constraints", "cost", "robust", "baselines", "robustness")
-    raw = {k: v for k, v in data.items() if k not in sub}
-    if "params" not in raw:
-        raise SpecError("tune.params: required, e.g. params = [\"wc\", \"wo\"]")
-    names = raw.pop("params")
-    leaves = param_names(controller)
-    if (not isinstance(names, list) or not names
-            or not all(isinstance(n, str) for n in names)):
-        raise SpecError(f"tune.params: must be a non-empty list of names from {leaves}, "
-                        f"got {names!r}")
-    kw = check_table("tune", raw, {k: v for k, v in TUNE_KEYS.items() if k != "params"})
-    cost = CostConfig(**check_table("tune.cost", data.get("cost", {}), COST_KEYS))
-    cfg = TuneConfig(params=names, bounds=data.get("bounds", {}), init=data.get("init", {}),
-                     constraints=data.get("constraints", []), cost=cost,
-                     robust=_robust(data.get("robust", {})),
-                     baselines=_baselines(data.get("baselines", {})),
-                     robustness=_robustness(data.get("robustness", {})), **kw)
-    return cfg.resolved(plant=plant, controller=controller, has_noise=has_noise)
-
-
 #: the largest Ms / Mt bound accepted: above it the bound constrains no usable loop (a likely
 #: typo, e.g. 160 for 1.60)
 MAX_PEAK = 10.0
 
 
-def _robustness(data) -> LoopConstraintsConfig:
-    return LoopConstraintsConfig(**check_table("tune.robustness", data, ROBUSTNESS_KEYS))
+#: a start this close to a bound (relative) is on it: a tuned value read back (exp of its log
+#: coordinate) may miss the bound it ended on by a rounding
+_SNAP = 1e-9
+
+
+def _snap(v, b):
+    """``v`` onto the bound of ``b = (low, high)`` it misses by a rounding (:data:`_SNAP`)."""
+    if b[0] * (1 - _SNAP) <= v < b[0]:
+        return b[0]
+    if b[1] < v <= b[1] * (1 + _SNAP):
+        return b[1]
+    return v
 
 
 def _init_and_bounds(data, names, controller):
@@ -366,6 +358,7 @@ def _init_and_bounds(data, names, controller):
             b = [init[n] / 10.0, init[n] * 10.0]
         if init[n] <= 0:
             raise SpecError(f"tune.init.{n}: must be > 0 for log-space tuning, got {init[n]}")
+        init[n] = _snap(init[n], b)
         if not (b[0] <= init[n] <= b[1]):
             raise SpecError(f"tune.init.{n}: {init[n]} is outside tune.bounds.{n} = {b}")
         bounds[n] = (b[0], b[1])
@@ -392,14 +385,6 @@ def _constraints(raw_cons, names):
     return cons
 
 
-def _robust(rdata) -> PlantBatchConfig:
-    if not isinstance(rdata, dict):
-        raise SpecError("tune.robust: must be a table")
-    rkw = check_table("tune.robust", {k: v for k, v in rdata.items() if k != "vary"},
-                      ROBUST_KEYS)
-    return PlantBatchConfig(vary=rdata.get("vary", {}), **rkw)
-
-
 def _check_bounds(path, name, d, plant):
     """A variation within the plant's structural range (e.g. a dead time within its delay
     line); normal draws are checked when they are drawn (:class:`~jadrc.tune.Problem`)."""
@@ -408,14 +393,6 @@ def _check_bounds(path, name, d, plant):
             plant.check_range(name, d["low"], d["high"])
         except ValueError as e:
             raise SpecError(f"{path}: {e}") from None
-
-
-def _baselines(bl) -> BaselineConfig:
-    if not isinstance(bl, dict):
-        raise SpecError("tune.baselines: must be a table")
-    bkw = check_table("tune.baselines", {k: v for k, v in bl.items() if k != "hand"},
-                      {k: v for k, v in BASELINE_KEYS.items() if k != "hand"})
-    return BaselineConfig(hand=bl.get("hand"), **bkw)
 
 
 # the names before (one minor version, with a DeprecationWarning)

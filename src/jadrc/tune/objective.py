@@ -73,11 +73,7 @@ class Problem:
         if cfg is None:
             raise ValueError("the spec has no [tune] table")
         if any(n not in cfg.bounds or n not in cfg.init for n in cfg.params):
-            # a config built by hand: its defaults from the controller, checked against it
-            cfg = cfg.resolved(plant=spec.plant, controller=spec.controller,
-                               has_noise=any("noise" in sc.sim_kwargs
-                                             for sc in spec.scenarios or (spec,)
-                                             if hasattr(sc, "sim_kwargs")))
+            cfg = cfg.for_spec(spec)  # built by hand: its defaults from the controller
         self.spec, self.cfg = spec, cfg
         self.names = list(cfg.params)
         self.lo = np.log([cfg.bounds[n][0] for n in self.names])

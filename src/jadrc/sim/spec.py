@@ -1,17 +1,82 @@
-"""A :class:`~jadrc.config.spec.Spec` from Python objects (a plant, a controller, scenarios as
-keyword dicts), checked with the spec parser's messages: what :func:`jadrc.tune.autotune` and
-:func:`jadrc.sweep.run` build when they are given objects instead of a TOML spec."""
+"""The problem a spec describes (:class:`Spec`: plant, controller, scenarios, the parsed
+``[tune]`` / ``[sweep]`` tables) and how it is built from Python objects (:func:`spec_of`: a
+plant, a controller, scenarios as keyword dicts), checked with the spec parser's messages:
+what :func:`jadrc.tune.autotune` and :func:`jadrc.sweep.run` build when they are given objects
+instead of a TOML spec (:mod:`jadrc.config` parses the TOML)."""
 
 from __future__ import annotations
 
 import numbers
+from dataclasses import dataclass, field
+from typing import Any
+
+import jax
 
 from .. import signals as _signals
 from .._schema import SpecError, _plain, check_table
 from ..plants import AbstractPlant, InputDelay
+from .closed_loop import check_steps
 from .scenario import NOISE_KEYS, SCENARIO_KEYS, Scenario, parse_signal, scenario_items
 
-__all__ = ["spec_of", "scenario_of"]
+__all__ = ["Spec", "spec_of", "scenario_of", "build_scenario"]
+
+
+@dataclass(frozen=True)
+class Spec:
+    """A validated spec: the objects and the keyword arguments of :func:`jadrc.simulate`, and
+    the parsed ``[tune]`` / ``[sweep]`` tables (frozen; change with ``dataclasses.replace``)."""
+
+    plant: Any
+    controller: Any
+    sim_kwargs: dict
+    raw: dict = field(repr=False)
+    source: str = "<spec>"
+    plant_kind: str = ""
+    plant_params: dict = field(default_factory=dict)
+    tune: Any = None
+    sweep: Any = None
+    #: the TOML text the spec was read from ("" when built from a dict)
+    text: str = field(default="", repr=False)
+    #: every scenario (``[scenario]``: one; ``[[scenario]]``: the list); ``sim_kwargs`` is the
+    #: first one's
+    scenarios: tuple = ()
+
+
+def build_scenario(path, s, plant, dt, name, reference, disturbance=None,
+                   noise=None) -> Scenario:
+    """:class:`Scenario` from the checked keys ``s`` of a scenario table (:data:`SCENARIO_KEYS`
+    with defaults) and its signals (objects of :mod:`jadrc.signals`); ``dt`` the controller's
+    sample time (None: continuous, ``s["dt"]`` integrates)."""
+    kw = dict(t_final=s["t_final"], substeps=s["substeps"], settle_band=s["settle_band"])
+    if dt is None:
+        kw["dt"] = s["dt"]
+    if "x0" in s:
+        inner = plant.plant if isinstance(plant, InputDelay) else plant
+        if len(s["x0"]) != inner.n_states:
+            raise SpecError(f"{path}.x0: must have {inner.n_states} values (the plant's "
+                            f"states), got {len(s['x0'])}")
+        kw["x0"] = plant.with_state(s["x0"]) if inner is not plant else s["x0"]
+    if "window" in s:
+        if len(s["window"]) != 2 or s["window"][0] >= s["window"][1]:
+            raise SpecError(f"{path}.window: must be [t_start, t_end] with t_start < t_end, "
+                            f"got {s['window']}")
+        if s["window"][0] >= s["t_final"] or s["window"][1] <= 0:
+            raise SpecError(f"{path}.window: {s['window']} does not overlap the run "
+                            f"[0, {s['t_final']:g}) s: every measure would be 0")
+        kw["window"] = tuple(s["window"])
+    kw["reference"] = reference
+    if disturbance is not None:
+        kw["disturbance"] = disturbance
+    if noise is not None:
+        kw["noise"] = noise
+    kw["key"] = jax.random.PRNGKey(s["seed"])
+    if kw["t_final"] < (dt or kw.get("dt")):
+        raise SpecError(f"{path}.t_final: must be at least one sample ({dt or kw.get('dt')} s)")
+    try:
+        check_steps(kw["t_final"], dt or kw.get("dt"))
+    except ValueError as e:
+        raise SpecError(f"{path}.t_final: {e}") from None
+    return Scenario(name=name, weight=s["weight"], tracking=s.get("tracking"), sim_kwargs=kw)
 
 #: the keys of a scenario given as a dict: the spec's ``[scenario]`` keys, its signals and name
 SCENARIO_ARGS = (*SCENARIO_KEYS, "reference", "disturbance", "noise", "name")
@@ -57,11 +122,9 @@ def _noise(path, v, plant):
 def scenario_of(path, d, plant, dt, name) -> Scenario:
     """One scenario given as a dict of keywords (the spec's ``[scenario]`` keys with signals as
     objects) -> :class:`Scenario`."""
-    from .spec import build_scenario
-
     if not isinstance(d, dict):
         raise SpecError(f"{path}: must be a dict of scenario keys ({', '.join(SCENARIO_ARGS)}) "
-                        f"or a jadrc.config.scenario.Scenario, got {type(d).__name__}")
+                        f"or a jadrc.sim.scenario.Scenario, got {type(d).__name__}")
     keys = {k: _plain(v) for k, v in d.items()
             if k not in ("reference", "disturbance", "noise", "name")}
     s = check_table(path, {**keys, **{k: d[k] for k in ("name",) if k in d}}, SCENARIO_KEYS,
@@ -79,8 +142,6 @@ def spec_of(plant, controller, scenarios, *, source: str = "<python>", tune=None
     ``controller`` (an LADRC, DDC or PID) and ``scenarios`` (a dict of scenario keywords, a
     :class:`Scenario`, or a list of those; names and weights as in ``[[scenario]]``), with the
     parsed ``[tune]`` config ``tune`` (or None)."""
-    from .spec import Spec
-
     if not isinstance(plant, (AbstractPlant, InputDelay)):
         raise SpecError(f"plant: must be a jadrc.plants.AbstractPlant (e.g. jadrc.plants.LTI "
                         f"or a subclass of your own), got {type(plant).__name__}")
