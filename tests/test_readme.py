@@ -29,6 +29,15 @@ def test_readme_python_tuning_block_runs():
     assert float(tuned.wc) == pytest.approx(res.final.params["wc"], rel=1e-6)
 
 
+def test_readme_theory_block_runs():
+    text = README.read_text()
+    block = re.search(r"## Theory you can compute.*?```python\n(.*?)```", text, re.S).group(1)
+    ns = {}
+    exec(compile(block, "README theory", "exec"), ns)
+    assert ns["chk"].holds  # the simulated ESO error stays within sigma after T1
+    assert ns["la"].stable and not bool(ns["res"].diverged)
+
+
 def test_readme_has_two_setup_commands():
     text = README.read_text()
     setup = text.split("## Set up", 1)[1].split("## A tour", 1)[0]
