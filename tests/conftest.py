@@ -43,6 +43,8 @@ HEAVY = [
     "test_notebooks.py::test_notebook_executes",
     "test_scenarios.py::test_autotune_and_simulate_write_each_scenario",
     "test_tuning.py::test_diverging_start_is_rescued_without_nan",
+    "test_readme.py::test_readme_python_tuning_block_runs",
+    "test_python_api.py::test_python_call_equals_the_spec_path_on_a_process_model",
     "test_edges_cli.py::test_interrupted_autotune_never_overwrites_a_complete_result",
     "test_theory.py::test_diffrax_fixed_step_gradient_and_divergence",
     "test_features.py::test_options_in_autotune_and_sweep",

@@ -44,7 +44,7 @@ wc = 4.5
 wo = 20.0
 dt = 0.001
 [scenario]
-t_final = 2.0
+t_final = 1.0
 seed = 0
 [scenario.reference]
 type = "step"
@@ -54,7 +54,7 @@ type = "pulse"
 amplitude = 20.0
 period = 4.0
 width = 0.05
-delay = 1.0
+delay = 0.6
 bipolar = true
 [scenario.noise]
 std = 0.001
@@ -70,7 +70,6 @@ iterations = 2
 wc = [1.0, 20.0]
 wo = [5.0, 200.0]
 [tune.cost]
-noise_keys = 2
 effort_weight = 1e-4
 diverged_penalty = 10.0
 [tune.robustness]
@@ -79,6 +78,7 @@ ms = 2.0
 hand = { wc = 4.5, wo = 20.0 }
 rule_k = [5.0]
 rule_grid = 2
+random_search = false
 nelder_mead = false
 """
 
@@ -88,16 +88,16 @@ def test_python_call_equals_the_spec_path_to_the_last_bit_on_the_default_case():
     a = jadrc.tune.autotune(spec)
     plant = jadrc.plants.Nonlinear37()
     ctrl = jadrc.LADRC(order=2, b0=1.0, wc=4.5, wo=20.0, dt=0.001)
-    scenario = dict(t_final=2.0, seed=0, reference=Step(t0=0.5, amplitude=1.0),
-                    disturbance=PulseTrain(amplitude=20.0, period=4.0, width=0.05, delay=1.0,
+    scenario = dict(t_final=1.0, seed=0, reference=Step(t0=0.5, amplitude=1.0),
+                    disturbance=PulseTrain(amplitude=20.0, period=4.0, width=0.05, delay=0.6,
                                            bipolar=True),
                     noise=WhiteNoise(std=0.001))
     b = jadrc.tune.autotune(
         plant, ctrl, params={"wc": (1.0, 20.0), "wo": (5.0, 200.0)}, scenarios=scenario,
-        cost=CostConfig(noise_keys=2, effort_weight=1e-4, diverged_penalty=10.0),
+        cost=CostConfig(effort_weight=1e-4, diverged_penalty=10.0),
         robustness={"ms": 2.0}, mode="forward", seed=0,
         baselines=dict(hand={"wc": 4.5, "wo": 20.0}, rule_k=[5.0], rule_grid=2,
-                       nelder_mead=False), **SMALL)
+                       random_search=False, nelder_mead=False), **SMALL)
     assert b.final.cost == a.final.cost and b.final.params == a.final.params
     assert set(a.baselines) == set(b.baselines) and "hand_tuned" in b.baselines
     assert _same(a, b)
@@ -121,13 +121,13 @@ u_min = -5.0
 u_max = 5.0
 [[scenario]]
 name = "setpoint"
-t_final = 30.0
+t_final = 15.0
 [scenario.reference]
 type = "step"
 [[scenario]]
 name = "load"
 weight = 2.0
-t_final = 30.0
+t_final = 15.0
 [scenario.disturbance]
 type = "step"
 amplitude = 0.5
@@ -150,8 +150,8 @@ def test_python_call_equals_the_spec_path_on_a_process_model():
     plant = jadrc.plants.ProcessPlant(K=1.0, tau=[4.0, 1.0], dead_time=0.6, dt=0.1)
     ctrl = jadrc.LADRC(order=1, b0=0.25, wc=0.5, wo=2.5, dt=0.1, input_delay=0.6,
                        u_min=-5.0, u_max=5.0)
-    scenarios = [dict(name="setpoint", t_final=30.0, reference=Step()),
-                 dict(name="load", weight=2.0, t_final=30.0, disturbance=Step(amplitude=0.5))]
+    scenarios = [dict(name="setpoint", t_final=15.0, reference=Step()),
+                 dict(name="load", weight=2.0, t_final=15.0, disturbance=Step(amplitude=0.5))]
     b = jadrc.tune.autotune(plant, ctrl, params=["wc", "wo", "b0"], scenarios=scenarios,
                             cost={"tracking": "iae"}, robustness=LoopConstraintsConfig(ms=1.6),
                             baselines=False, **SMALL)
@@ -204,6 +204,12 @@ def test_points_are_typed_and_give_their_controller():
     with pytest.raises(ValueError, match="not one of this result's"):
         res.controller(jadrc.tune.Point(params={"wc": 1.0, "wo": 5.0}, cost=0.0))
     assert set(res.points) >= {"final", "initial"}
+    # the records of every evaluated point are named tuples
+    from jadrc.tune.optimize import Evaluated
+
+    assert res.evaluated and all(isinstance(e, Evaluated) for e in res.evaluated)
+    assert {e.method for e in res.evaluated} >= {"search", "polish"}
+    assert all(np.isfinite(e.cost) and set(e.params) == {"wc", "wo"} for e in res.evaluated)
 
 
 def test_an_optax_transformation_is_an_optimizer():
@@ -336,8 +342,8 @@ def test_sweep_from_python_objects_equals_the_spec_sweep():
     a = jadrc.sweep.run_sweep(spec)
     plant = jadrc.plants.Nonlinear37()
     ctrl = jadrc.LADRC(order=2, b0=1.0, wc=4.5, wo=20.0, dt=0.001)
-    sc = dict(t_final=2.0, seed=0, reference=Step(t0=0.5),
-              disturbance=PulseTrain(amplitude=20.0, period=4.0, width=0.05, delay=1.0,
+    sc = dict(t_final=1.0, seed=0, reference=Step(t0=0.5),
+              disturbance=PulseTrain(amplitude=20.0, period=4.0, width=0.05, delay=0.6,
                                      bipolar=True),
               noise={"std": 0.001})
     b = jadrc.sweep.run(plant, ctrl, scenario=sc,

@@ -37,6 +37,7 @@ import jax
 import numpy as np
 
 from .objective import Problem, summarize_aux
+from .optimize import Evaluated
 from .result import entry
 
 __all__ = ["run_baselines", "Ahead"]
@@ -62,7 +63,7 @@ def fixed_baselines(problem: Problem, check=None):
         z = problem.z_of(bl.hand)  # hand values are taken as given (not projected)
         J, s = problem.value(z)
         out["hand_tuned"] = entry(problem, z, J, s, sims=spe)
-        evaluated.append(("hand", problem.params(z), J, s["tracking"], s["noise"]))
+        evaluated.append(Evaluated("hand", problem.params(z), J, s["tracking"], s["noise"]))
     if "wc" in problem.names and "wo" in problem.names and bl.rule_k:
         iwc, iwo = problem.names.index("wc"), problem.names.index("wo")
         for k in bl.rule_k:
@@ -77,7 +78,7 @@ def fixed_baselines(problem: Problem, check=None):
             name = f"rule_wo_{k:g}wc"
             out[name] = entry(problem, Z[i], float(Js[i]), s, sims=spe * bl.rule_grid)
             for j in range(len(Z)):
-                evaluated.append(("rule", problem.params(Z[j]), float(Js[j]),
+                evaluated.append(Evaluated("rule", problem.params(Z[j]), float(Js[j]),
                                   float(np.mean(aux["tracking"][j])),
                                   float(np.mean(aux["noise"][j]))))
     return out, evaluated
@@ -210,7 +211,7 @@ def run_baselines(problem: Problem, rng, *, n_evals, evaluated, ahead: Ahead | N
         s = summarize_aux(jax.tree.map(lambda a, i=i: a[i], aux))
         out["random_search"] = entry(problem, Z[i], float(Js[i]), s, sims=spe * n_evals)
         for j in range(len(Z)):
-            evaluated.append(("random", problem.params(Z[j]), float(Js[j]),
+            evaluated.append(Evaluated("random", problem.params(Z[j]), float(Js[j]),
                               float(np.mean(aux["tracking"][j])), float(np.mean(aux["noise"][j]))))
     if bl.nelder_mead:
         count = [0]
@@ -224,5 +225,5 @@ def run_baselines(problem: Problem, rng, *, n_evals, evaluated, ahead: Ahead | N
         z = problem.project(r.x)
         J, s = value(z)
         out["nelder_mead"] = entry(problem, z, J, s, sims=spe * count[0])
-        evaluated.append(("nelder_mead", problem.params(z), J, s["tracking"], s["noise"]))
+        evaluated.append(Evaluated("nelder_mead", problem.params(z), J, s["tracking"], s["noise"]))
     return out

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -26,7 +27,19 @@ import optax
 from .config import TuneConfig
 from .lbfgs import LBFGS_STALLED_TRIALS
 
-__all__ = ["make_optimizer", "Tracker", "run_first_order", "run_lbfgs", "run_slsqp"]
+__all__ = ["make_optimizer", "Tracker", "Evaluated", "run_first_order", "run_lbfgs", "run_slsqp"]
+
+
+class Evaluated(NamedTuple):
+    """One point a tuner or baseline evaluated (``TuneResult.evaluated``, the trade-off
+    figure): the method (``"search"``, ``"polish"``, ``"gradient"``, ``"hand"``, ``"rule"``,
+    ``"random"``, ``"nelder_mead"``), its parameters, cost, tracking and noise measures."""
+
+    method: str
+    params: dict
+    cost: float
+    tracking: float
+    noise: float
 
 
 def make_optimizer(cfg: TuneConfig):
@@ -89,7 +102,8 @@ class Tracker:
                              "noise": summ["noise"], "diverged_runs": summ["diverged"]})
         if self.stage is not None:
             self.history[-1]["stage"] = self.stage
-        self.evaluated.append(("gradient", p.params(z), J, summ["tracking"], summ["noise"]))
+        self.evaluated.append(Evaluated("gradient", p.params(z), J, summ["tracking"],
+                                        summ["noise"]))
         self.bar.update(self.iteration + 1, self.total,
                         (f"start {si + 1} " if self.multi else "")
                         + f"cost {J:.5g} best {self.best[0]:.5g}")

@@ -63,7 +63,9 @@ class TuneResult:
     wall_s: float
     interrupted: bool = False
     starts: list = field(default_factory=list)
-    evaluated: list = field(default_factory=list)  # (method, params, cost, tracking, noise)
+    #: every point evaluated (:class:`~jadrc.tune.optimize.Evaluated`: method, params, cost,
+    #: tracking, noise)
+    evaluated: list = field(default_factory=list)
     mode: str = "reverse"
     #: PID references (simc_pid, tuned_pid) on the same objective, why any was skipped, and
     #: the PID's Problem (to simulate them; not serialized)
@@ -90,6 +92,10 @@ class TuneResult:
                 setattr(self, name, Point(v))
         self.baselines = _points(self.baselines)
         self.references = _points(self.references)
+        from .optimize import Evaluated
+
+        self.evaluated = [e if isinstance(e, Evaluated) else Evaluated(*e)
+                          for e in self.evaluated]
 
     @property
     def points(self) -> dict:

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .optimize import run_lbfgs, run_slsqp
+from .optimize import Evaluated, run_lbfgs, run_slsqp
 
 __all__ = ["GlobalSearch", "BatchedPolish", "Candidate", "run_auto", "halton"]
 
@@ -181,7 +181,7 @@ class GlobalSearch:
                      "best_by_generation": best_by_gen,
                      "kept": [problem.params(c.z) for c in chosen]}
         for c in cands:
-            tracker.evaluated.append(("search", problem.params(c.z), c.J,
+            tracker.evaluated.append(Evaluated("search", problem.params(c.z), c.J,
                                       c.summary["tracking"], c.summary["noise"]))
         return chosen
 
@@ -291,7 +291,7 @@ class BatchedPolish:
         self.info = {"starts": K, "iterations": it, "start_costs": best0.tolist(),
                      "final_costs": J.tolist()}
         for r in range(K):
-            tracker.evaluated.append(("polish", problem.params(Z[r]), float(J[r]),
+            tracker.evaluated.append(Evaluated("polish", problem.params(Z[r]), float(J[r]),
                                       summ[r]["tracking"], summ[r]["noise"]))
         return [Candidate(Z[r].copy(), float(J[r]), summ[r], True, starts[r].start)
                 for r in range(K)]
