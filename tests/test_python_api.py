@@ -355,3 +355,21 @@ def test_sweep_from_python_objects_equals_the_spec_sweep():
     for k in a.metrics:
         np.testing.assert_array_equal(a.metrics[k], b.metrics[k])
     np.testing.assert_array_equal(a.diverged, b.diverged)
+
+
+def test_sweep_config_checks_itself_with_the_parsers_messages():
+    from jadrc.config import SpecError
+    from jadrc.sweep import SweepConfig
+
+    base = DEFAULT_LIKE.split("[tune]")[0] + '[sweep]\n[sweep.grid]\n"controller.wo" = ' \
+        '{ values = [10.0, 40.0] }\n'
+    for kw, line in ((dict(cvar_alpha=1.5), "cvar_alpha = 1.5\n"),
+                     (dict(samples=0), "samples = 0\n"),
+                     (dict(rank_by="rms"), 'rank_by = "rms"\n'),
+                     (dict(settle_by=2.0), "settle_by = 2.0\n")):
+        with pytest.raises(SpecError) as built:
+            SweepConfig(**kw)
+        with pytest.raises(SpecError) as parsed:
+            parse_spec(tomllib.loads(base.replace("[sweep]\n", "[sweep]\n" + line)))
+        assert str(built.value) == str(parsed.value), line
+    assert SweepConfig(samples=3, seed=1).samples == 3

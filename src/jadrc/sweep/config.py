@@ -18,6 +18,7 @@ from .._schema import (
     ChoiceList,
     SpecError,
     check_distribution,
+    check_fields,
     check_table,
     key,
     keys_of,
@@ -75,6 +76,14 @@ class SweepConfig:
     heatmaps: list = key("list of [axis, axis] pairs", None,
                          "grid axis pairs to map (default: the first two grid axes)")
 
+    def __post_init__(self):
+        check_fields(self, "sweep")  # the keys' kinds, as the spec parser checks them
+        if not (0 <= self.cvar_alpha < 1):
+            raise SpecError(f"sweep.cvar_alpha: must be in [0, 1), got {self.cvar_alpha}")
+        if self.settle_by > 1:
+            raise SpecError(f"sweep.settle_by: must be a fraction of the horizon in (0, 1], "
+                            f"got {self.settle_by}")
+
     @property
     def names(self):
         return list(self.grid) + list(self.random)
@@ -131,11 +140,7 @@ def parse_sweep_table(data, spec, rebuild=None) -> SweepConfig:
     kw = check_table("sweep", {k: v for k, v in data.items() if k not in ("grid", "random")},
                      {k: v for k, v in SWEEP_KEYS.items() if k != "heatmaps"},
                      extra=("heatmaps",))
-    if not (0 <= kw["cvar_alpha"] < 1):
-        raise SpecError(f"sweep.cvar_alpha: must be in [0, 1), got {kw['cvar_alpha']}")
-    if kw["settle_by"] > 1:
-        raise SpecError(f"sweep.settle_by: must be a fraction of the horizon in (0, 1], "
-                        f"got {kw['settle_by']}")
+    SweepConfig(**kw)  # the values' own rules (cvar_alpha, settle_by), before the axes
     grid = data.get("grid", {})
     rand = data.get("random", {})
     for t, tbl in (("grid", grid), ("random", rand)):
