@@ -40,6 +40,8 @@ TUNE = """
 [tune]
 params = ["wc", "wo"]
 iterations = 2
+population = 16
+polish_iterations = 2
 [tune.bounds]
 wc = [0.1, 2.0]
 wo = [0.3, 10.0]

@@ -106,7 +106,8 @@ def test_cvar_tuning_lowers_cvar_over_the_batch():
 
 
 def test_diverging_start_is_rescued_without_nan():
-    data = _short_default(iterations=8)
+    # a small global stage: the rescue is the point here, not the search's resolution
+    data = _short_default(iterations=8, population=16, polish_iterations=2)
     data["scenario"]["t_final"] = 8.0
     data["controller"]["wc"] = 6.0  # (6, 20) diverges on eq. 3.7
     data["tune"]["cost"]["noise_keys"] = 1  # the rescue is the point here, not the noise measure
@@ -193,7 +194,7 @@ def test_tune_spec_errors(over, match):
 
 
 def test_ratio_constraint_is_enforced():
-    data = _short_default(iterations=5)
+    data = _short_default(iterations=5, population=16, polish_iterations=2)
     data["tune"]["cost"]["noise_keys"] = 1
     data["tune"]["constraints"] = [{"num": "wo", "den": "wc", "min_ratio": 6.0}]
     spec = parse_spec(data)
