@@ -229,3 +229,34 @@ def test_the_context_is_read_at_the_first_call(kept, monkeypatch):
     b = programs.Program(jax.jit(lambda x: x * state["scale"]), "scaled", lambda: state["scale"])
     np.testing.assert_array_equal(np.asarray(b(jnp.ones(2))), [3.0, 3.0])  # loaded: same key
     assert len(list(kept.iterdir())) == 1
+
+
+def test_compilation_cache_entries_appear_whole(tmp_path, monkeypatch):
+    """A cache entry is written to a temporary file and renamed onto its name: a reader that
+    finds it reads all of it (JAX's own write_bytes let a concurrent reader see a truncated
+    executable, which crashed a test worker)."""
+    import os
+
+    from jax._src.lru_cache import LRUCache
+
+    from jadrc.io.xla_cache import atomic_writes
+
+    assert atomic_writes() and atomic_writes()  # idempotent
+    cache = LRUCache(str(tmp_path), max_size=-1)
+    seen = []
+    real_replace = os.replace
+
+    def spy(src, dst):
+        # at the moment of the rename the entry does not exist yet and the temporary file is
+        # complete
+        seen.append((os.path.exists(dst), os.path.getsize(src)))
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", spy)
+    value = bytes(range(256)) * 4096
+    cache.put("k1", value)
+    assert seen == [(False, len(value))]
+    assert cache.get("k1") == value
+    cache.put("k1", b"other")  # an existing entry is kept, as JAX does
+    assert cache.get("k1") == value and len(seen) == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["k1-cache"]  # no temporary left

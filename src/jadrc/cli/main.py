@@ -235,9 +235,10 @@ def compilation_cache(*, disabled: bool = False):
     """Turn on JAX's persistent compilation cache for this process (a command run again with
     the same structure loads its compiled functions instead of compiling them).  Off with
     ``--no-cache`` or ``JADRC_NO_CACHE=1``; a cache directory that cannot be created is
-    skipped silently (the run is only slower).  JAX writes entries atomically (temporary file
-    and rename), so concurrent runs share it safely; no size cap is set (JAX's LRU eviction is
-    off), so delete the directory to reclaim space.  Every compiled program is kept by default
+    skipped silently (the run is only slower).  Its entries are written whole (temporary file
+    and rename, :func:`jadrc.io.xla_cache.atomic_writes`: JAX's own write is not), so concurrent
+    runs and threads share it safely; no size cap is set (JAX's LRU eviction is off), so delete
+    the directory to reclaim space.  Every compiled program is kept by default
     (``$JADRC_CACHE_MIN_COMPILE_S``, the least compile time in seconds that JAX keeps, is 0):
     a warm ``jadrc autotune`` still compiled about 50 small programs (1.5-2 s in all) at JAX's
     threshold of 0.5 s, and loads them in milliseconds.  The traced programs of the tuning
@@ -254,6 +255,9 @@ def compilation_cache(*, disabled: bool = False):
         return None
     import jax
 
+    from ..io.xla_cache import atomic_writes
+
+    atomic_writes()
     jax.config.update("jax_compilation_cache_dir", str(path))
     raw = os.environ.get("JADRC_CACHE_MIN_COMPILE_S", "")
     try:

@@ -1,0 +1,60 @@
+"""Whole-file writes for JAX's persistent compilation cache.
+
+JAX's file cache (``jax._src.lru_cache.LRUCache``) without a size cap writes an entry with one
+``write_bytes`` and takes no lock: a second process or thread that finds the file while it is
+being written reads a truncated executable, and deserializing it crashes the interpreter
+(seen: a segmentation fault in ``compilation_cache.get_executable_and_time`` while two test
+workers shared one cache; the tuner compiles its L-BFGS step in a thread beside the main one).
+:func:`atomic_writes` makes each new entry appear whole: written to a temporary file in the
+same directory, then renamed onto its name (``os.replace`` is atomic on one filesystem). A
+reader sees no entry (and compiles) or the complete one. With JAX's size cap (eviction on) the
+cache takes its own file lock and is left as it is.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+
+__all__ = ["atomic_writes"]
+
+_done = False
+_lock = threading.Lock()
+
+
+def atomic_writes() -> bool:
+    """Make the cache's new entries appear whole (idempotent). Returns whether the cache class
+    was found and patched (False with a JAX whose private cache class has moved: the cache then
+    behaves as JAX ships it)."""
+    global _done
+    with _lock:
+        if _done:
+            return True
+        try:
+            from jax._src import lru_cache
+        except ImportError:
+            return False
+        cls = getattr(lru_cache, "LRUCache", None)
+        original = getattr(cls, "put", None)
+        suffix = getattr(lru_cache, "_CACHE_SUFFIX", None)
+        if original is None or suffix is None:
+            return False
+
+        def put(self, key: str, value: bytes) -> None:
+            if getattr(self, "eviction_enabled", True) or not key:
+                return original(self, key, value)  # locked by JAX itself (or its error)
+            path = self.path / f"{key}{suffix}"
+            if path.exists():
+                return None
+            tmp = self.path / f".{key}.{os.getpid()}.{threading.get_ident()}.tmp"
+            try:
+                tmp.write_bytes(value)
+                os.replace(tmp, path)
+            finally:
+                if tmp.exists():
+                    tmp.unlink()
+            return None
+
+        cls.put = put
+        _done = True
+        return True
