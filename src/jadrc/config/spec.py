@@ -20,8 +20,6 @@ import tomllib
 from importlib import resources
 from pathlib import Path
 
-import numpy as np
-
 from .. import signals as _signals
 from .._schema import SpecError, check_table, format_keys
 from ..plants import InputDelay
@@ -33,7 +31,7 @@ from ..sim.scenario import (
     parse_signal,
     scenario_items,
 )
-from ..sim.spec import Spec, build_scenario
+from ..sim.spec import Spec, build_scenario, noise_table
 from ..sweep.config import parse_sweep_table
 from ..tune.parse import parse_tune_table
 from ._build import construct
@@ -118,18 +116,7 @@ def _scenario(path, sc, plant, dt, name) -> Scenario:
         else _signals.Constant(0.0)
     disturbance = parse_signal(f"{path}.disturbance", sc["disturbance"]) \
         if "disturbance" in sc else None
-    noise = None
-    if "noise" in sc:
-        n = check_table(f"{path}.noise", sc["noise"], NOISE_KEYS)
-        if len(n) != 1:
-            raise SpecError(f"{path}.noise: give exactly one of std or psd")
-        (nk, val), = n.items()
-        if min(np.atleast_1d(val)) < 0:
-            raise SpecError(f"{path}.noise.{nk}: must be >= 0, got {val}")
-        if isinstance(val, list) and len(val) != plant.n_outputs:
-            raise SpecError(f"{path}.noise.{nk}: must have {plant.n_outputs} values (one "
-                            f"per output), got {len(val)}")
-        noise = _signals.WhiteNoise(**n)
+    noise = noise_table(f"{path}.noise", sc["noise"], plant) if "noise" in sc else None
     return build_scenario(path, s, plant, dt, name, reference, disturbance, noise)
 
 

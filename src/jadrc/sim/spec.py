@@ -18,7 +18,7 @@ from ..plants import AbstractPlant, InputDelay
 from .closed_loop import check_steps
 from .scenario import NOISE_KEYS, SCENARIO_KEYS, Scenario, parse_signal, scenario_items
 
-__all__ = ["Spec", "spec_of", "scenario_of", "build_scenario"]
+__all__ = ["Spec", "spec_of", "scenario_of", "build_scenario", "noise_table"]
 
 
 @dataclass(frozen=True)
@@ -98,23 +98,31 @@ def _signal(path, v, plant):
                     f"(one per output), got {type(v).__name__}")
 
 
+def noise_table(path, table, plant):
+    """A measurement-noise table (``{std = ...}`` or ``{psd = ...}``, one value or one per
+    output) -> :class:`jadrc.signals.WhiteNoise`, checked (the spec's ``[scenario.noise]`` and a
+    Python scenario's ``noise`` dict)."""
+    if isinstance(table, dict):
+        table = {k: _plain(x) for k, x in table.items()}
+    n = check_table(path, table, NOISE_KEYS)
+    if len(n) != 1:
+        raise SpecError(f"{path}: give exactly one of std or psd")
+    (nk, val), = n.items()
+    if min(val if isinstance(val, list) else [val]) < 0:
+        raise SpecError(f"{path}.{nk}: must be >= 0, got {val}")
+    if isinstance(val, list) and len(val) != plant.n_outputs:
+        raise SpecError(f"{path}.{nk}: must have {plant.n_outputs} values (one per "
+                        f"output), got {len(val)}")
+    return _signals.WhiteNoise(**n)
+
+
 def _noise(path, v, plant):
     """Measurement noise: a :class:`jadrc.signals.WhiteNoise`, or ``{"std": ...}`` /
-    ``{"psd": ...}`` as in a spec."""
+    ``{"psd": ...}`` as in a spec (:func:`noise_table`)."""
     if v is None or isinstance(v, _signals.WhiteNoise):
         return v
     if isinstance(v, dict):
-        n = check_table(path, {k: _plain(x) for k, x in v.items()}, NOISE_KEYS)
-        if len(n) != 1:
-            raise SpecError(f"{path}: give exactly one of std or psd")
-        (nk, val), = n.items()
-        vals = val if isinstance(val, list) else [val]
-        if min(vals) < 0:
-            raise SpecError(f"{path}.{nk}: must be >= 0, got {val}")
-        if isinstance(val, list) and len(val) != plant.n_outputs:
-            raise SpecError(f"{path}.{nk}: must have {plant.n_outputs} values (one per "
-                            f"output), got {len(val)}")
-        return _signals.WhiteNoise(**n)
+        return noise_table(path, v, plant)
     raise SpecError(f"{path}: must be a jadrc.signals.WhiteNoise or a dict {{std = ...}} / "
                     f"{{psd = ...}}, got {type(v).__name__}")
 
@@ -125,10 +133,9 @@ def scenario_of(path, d, plant, dt, name) -> Scenario:
     if not isinstance(d, dict):
         raise SpecError(f"{path}: must be a dict of scenario keys ({', '.join(SCENARIO_ARGS)}) "
                         f"or a jadrc.sim.scenario.Scenario, got {type(d).__name__}")
-    keys = {k: _plain(v) for k, v in d.items()
-            if k not in ("reference", "disturbance", "noise", "name")}
-    s = check_table(path, {**keys, **{k: d[k] for k in ("name",) if k in d}}, SCENARIO_KEYS,
-                    extra=("name",))
+    s = check_table(path, {k: _plain(v) for k, v in d.items()
+                           if k not in ("reference", "disturbance", "noise")},
+                    SCENARIO_KEYS, extra=("name",))
     reference = _signal(f"{path}.reference", d["reference"], plant) if "reference" in d \
         else _signals.Constant(0.0)
     disturbance = _signal(f"{path}.disturbance", d["disturbance"], plant) \

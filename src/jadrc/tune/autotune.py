@@ -66,12 +66,11 @@ def autotune(spec_or_plant, controller=None, *, params=None, scenarios=None, cos
         cfg = controller
         if isinstance(optimizer, str):
             cfg = dataclasses.replace(cfg or spec_or_plant.tune, optimizer=optimizer)
-        run_baselines = baselines is not False
-        if isinstance(baselines, (dict, BaselineConfig)):
-            bl = baselines if isinstance(baselines, BaselineConfig) else BaselineConfig(**baselines)
-            cfg = dataclasses.replace(cfg or spec_or_plant.tune, baselines=bl)
-        return autotune_spec(spec_or_plant, cfg, progress=progress, baselines=run_baselines,
-                             background=background, solver=solver)
+        if isinstance(baselines, (dict, BaselineConfig)):  # a dict: TuneConfig converts it
+            cfg = dataclasses.replace(cfg or spec_or_plant.tune, baselines=baselines)
+        return autotune_spec(spec_or_plant, cfg, progress=progress,
+                             baselines=baselines is not False, background=background,
+                             solver=solver)
     spec = problem_spec(spec_or_plant, controller, params=params, scenarios=scenarios,
                         cost=cost, robustness=robustness, robust=robust,
                         baselines=baselines if isinstance(baselines, (dict, BaselineConfig))
@@ -87,8 +86,9 @@ def problem_spec(plant, controller, *, params, scenarios, cost=None, robustness=
                  config: TuneConfig | None = None, optimizer: str | None = None, **tune_keys):
     """The :class:`~jadrc.config.spec.Spec` (with its resolved :class:`TuneConfig`) that
     :func:`autotune` tunes for Python objects; the arguments as there."""
-    from .._schema import SpecError, _plain
+    from .._schema import SpecError, _plain, check_table
     from ..sim.spec import spec_of
+    from .config import TUNE_KEYS
 
     spec = spec_of(plant, controller, scenarios)
     if params is None:
@@ -104,22 +104,16 @@ def problem_spec(plant, controller, *, params, scenarios, cost=None, robustness=
     base = config if config is not None else TuneConfig(params=names)
     if not isinstance(base, TuneConfig):
         raise SpecError(f"config: must be a jadrc.tune.TuneConfig, got {type(base).__name__}")
-    unknown = sorted(set(tune_keys) - {f.name for f in dataclasses.fields(TuneConfig)})
-    if unknown:
-        allowed = ", ".join(f.name for f in dataclasses.fields(TuneConfig)
-                            if f.name not in ("params", "bounds", "init", "constraints",
-                                              "cost", "robust", "baselines", "robustness"))
-        raise SpecError(f"tune.{unknown[0]}: unknown key; allowed: {allowed}")
+    # an unknown key named as the parser names it (the values: TuneConfig checks them)
+    check_table("tune", {k: _plain(v) for k, v in tune_keys.items()},
+                {k: v for k, v in TUNE_KEYS.items() if k != "params"})
     over = dict(params=names, bounds=bounds, **tune_keys)
     for k, v in (("cost", cost), ("robustness", robustness), ("robust", robust),
                  ("baselines", baselines), ("init", init), ("constraints", constraints),
                  ("optimizer", optimizer)):
         if v is not None:
             over[k] = v
-    cfg = dataclasses.replace(base, **over)
-    has_noise = any("noise" in sc.sim_kwargs for sc in spec.scenarios)
-    cfg = cfg.resolved(plant=spec.plant, controller=spec.controller, has_noise=has_noise)
-    return dataclasses.replace(spec, tune=cfg)
+    return dataclasses.replace(spec, tune=dataclasses.replace(base, **over).for_spec(spec))
 
 
 def autotune_spec(spec, cfg: TuneConfig | None = None, *, progress: bool = False,

@@ -282,8 +282,7 @@ class TuneConfig:
             if n not in leaves:
                 raise SpecError(f"tune.params: {n!r} is not a scalar controller leaf; allowed: "
                                 f"{', '.join(leaves)}")
-        init, bounds = _init_and_bounds({"bounds": self.bounds, "init": self.init},
-                                        self.params, controller)
+        init, bounds = _init_and_bounds(self.bounds, self.init, self.params, controller)
         cost = self.cost
         if cost.loop_weights is not None and len(cost.loop_weights) != controller.n_outputs:
             raise SpecError(f"tune.cost.loop_weights: must have {controller.n_outputs} value(s), "
@@ -333,24 +332,14 @@ def _snap(v, b):
     return v
 
 
-def _init_and_bounds(data, names, controller):
+def _init_and_bounds(bt, it, names, controller):
+    """``(init, bounds)`` of every tuned name: the given values (checked by
+    :class:`TuneConfig`), else the controller's value and a decade either side of it."""
     init, bounds = {}, {}
-    bt = data.get("bounds", {})
-    it = data.get("init", {})
-    for t, tbl in (("bounds", bt), ("init", it)):
-        if not isinstance(tbl, dict):
-            raise SpecError(f"tune.{t}: must be a table keyed by parameter name")
-        for k in tbl:
-            if k not in names:
-                raise SpecError(f"tune.{t}.{k}: not a tuned parameter; tuned: {', '.join(names)}")
     for n in names:
-        v0 = float(np.asarray(get_param(controller, n)))
-        init[n] = check_value(f"tune.init.{n}", NUM, it[n]) if n in it else v0
+        init[n] = it[n] if n in it else float(np.asarray(get_param(controller, n)))
         if n in bt:
-            b = check_value(f"tune.bounds.{n}", NUMLIST, _plain(bt[n]))
-            if len(b) != 2 or not (0 < b[0] < b[1]) or not all(map(math.isfinite, b)):
-                raise SpecError(f"tune.bounds.{n}: must be [low, high] with 0 < low < high, "
-                                f"got {bt[n]!r}")
+            b = list(bt[n])
         else:
             if init[n] <= 0:
                 raise SpecError(f"tune.bounds.{n}: required (log-space tuning needs a positive "

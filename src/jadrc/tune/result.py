@@ -43,9 +43,14 @@ class Point(dict):
         return f"Point(params={self.get('params')!r}, cost={self.get('cost')!r})"
 
 
+def _point(v):
+    """``v`` as a :class:`Point` where it is a point's dict."""
+    return v if isinstance(v, Point) or not isinstance(v, dict) or "params" not in v \
+        else Point(v)
+
+
 def _points(d: dict) -> dict:
-    return {k: v if isinstance(v, Point) or not isinstance(v, dict) or "params" not in v
-            else Point(v) for k, v in d.items()}
+    return {k: _point(v) for k, v in d.items()}
 
 
 @dataclass
@@ -86,10 +91,7 @@ class TuneResult:
     solver: str = ""
 
     def __post_init__(self):
-        for name in ("initial", "final"):
-            v = getattr(self, name)
-            if isinstance(v, dict) and not isinstance(v, Point):
-                setattr(self, name, Point(v))
+        self.initial, self.final = _point(self.initial), _point(self.final)
         self.baselines = _points(self.baselines)
         self.references = _points(self.references)
         from .optimize import Evaluated

@@ -23,7 +23,9 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
-from .config import TuneConfig
+from .config import TUNE_KEYS, TuneConfig
+from .optimize import run_first_order, run_lbfgs, run_slsqp
+from .search import run_auto
 
 __all__ = ["TuneProblem", "Solver", "Start", "FirstOrder", "LBFGS", "SLSQP", "Auto",
            "solver_for", "SOLVER_NAMES"]
@@ -121,45 +123,42 @@ class FirstOrder:
         self.name = name or ("optax" if optimizer is not None else "first_order")
 
     def run(self, problem, tracker, start: Start, index: int = 0) -> None:
-        from .optimize import run_first_order
-
         s = start.complete(problem, tracker, gradient=True)
         run_first_order(problem, tracker, index, s.z, s.cost, s.summary, s.grad,
                         optimizer=self.optimizer)
 
 
-class LBFGS:
-    """L-BFGS with a zoom line search (:func:`~jadrc.tune.optimize.run_lbfgs`); ``min_delta``
-    overrides ``tune.min_delta``."""
+class _Local:
+    """A local quasi-Newton solver from the start point alone: ``min_delta`` overrides
+    ``tune.min_delta``; the run function computes the start's value and gradient itself."""
+
+    name = ""
+    wants_gradient = False
+    _function = None  # run_lbfgs or run_slsqp (jadrc.tune.optimize)
+
+    def __init__(self, min_delta: float | None = None):
+        self.min_delta = min_delta
+
+    def run(self, problem, tracker, start: Start, index: int = 0) -> None:
+        self._function(problem, tracker, index, np.asarray(start.z), None, None, None,
+                       min_delta=self.min_delta)
+
+
+class LBFGS(_Local):
+    """L-BFGS with a zoom line search (:func:`~jadrc.tune.optimize.run_lbfgs`; its jitted step
+    computes the start's value and gradient)."""
 
     name = "lbfgs"
-    wants_gradient = False  # its jitted step computes the start's value and gradient
-
-    def __init__(self, min_delta: float | None = None):
-        self.min_delta = min_delta
-
-    def run(self, problem, tracker, start: Start, index: int = 0) -> None:
-        from .optimize import run_lbfgs
-
-        run_lbfgs(problem, tracker, index, np.asarray(start.z), None, None, None,
-                  min_delta=self.min_delta)
+    _function = staticmethod(run_lbfgs)
 
 
-class SLSQP:
+class SLSQP(_Local):
     """scipy's SLSQP with the ``[tune.robustness]`` constraints as constraints
-    (:func:`~jadrc.tune.optimize.run_slsqp`); ``min_delta`` overrides ``tune.min_delta``."""
+    (:func:`~jadrc.tune.optimize.run_slsqp`; it evaluates the start's unpenalized value and
+    gradient)."""
 
     name = "slsqp"
-    wants_gradient = False  # it evaluates the start's unpenalized value and gradient itself
-
-    def __init__(self, min_delta: float | None = None):
-        self.min_delta = min_delta
-
-    def run(self, problem, tracker, start: Start, index: int = 0) -> None:
-        from .optimize import run_slsqp
-
-        run_slsqp(problem, tracker, index, np.asarray(start.z), None, None, None,
-                  min_delta=self.min_delta)
+    _function = staticmethod(run_slsqp)
 
 
 class Auto:
@@ -171,13 +170,11 @@ class Auto:
     wants_gradient = False
 
     def run(self, problem, tracker, start: Start, index: int = 0) -> None:
-        from .search import run_auto
-
         run_auto(problem, tracker, index, np.asarray(start.z), start.cost, start.summary)
 
 
-#: the solvers ``tune.optimizer`` names
-SOLVER_NAMES = ("auto", "adam", "sgd", "adabelief", "lbfgs", "slsqp")
+#: the solvers ``tune.optimizer`` names (its key's choices)
+SOLVER_NAMES = tuple(TUNE_KEYS["optimizer"][0])
 
 
 def solver_for(optimizer) -> Solver:
