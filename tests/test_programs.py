@@ -260,3 +260,33 @@ def test_compilation_cache_entries_appear_whole(tmp_path, monkeypatch):
     cache.put("k1", b"other")  # an existing entry is kept, as JAX does
     assert cache.get("k1") == value and len(seen) == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["k1-cache"]  # no temporary left
+
+
+def test_compiles_and_cache_loads_take_turns_across_threads():
+    """While one thread holds the compile lock, a second thread's compilation waits for it;
+    running a compiled program does not."""
+    import threading
+
+    from jax._src import compiler
+
+    from jadrc.io.xla_cache import COMPILE_LOCK, serialize_compiles
+
+    assert serialize_compiles() and serialize_compiles()  # idempotent: wrapped once
+    assert getattr(compiler.compile_or_get_cached, "__wrapped__", None) is not None
+    assert not hasattr(compiler.compile_or_get_cached.__wrapped__, "__wrapped__")
+    ready = jax.jit(lambda x: x * 3.0)
+    ready(jnp.ones(3)).block_until_ready()
+    done = threading.Event()
+
+    def compile_new():
+        jax.jit(lambda x: jnp.sin(x) * 7.25 + 0.125)(jnp.ones(5)).block_until_ready()
+        done.set()
+
+    with COMPILE_LOCK:
+        t = threading.Thread(target=compile_new)
+        t.start()
+        assert not done.wait(1.0)  # blocked on the lock, whatever the machine's speed
+        assert float(ready(jnp.ones(3))[0]) == 3.0  # a compiled program runs meanwhile
+    t.join(60)
+    assert done.is_set()
+

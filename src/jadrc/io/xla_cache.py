@@ -16,10 +16,44 @@ from __future__ import annotations
 import os
 import threading
 
-__all__ = ["atomic_writes"]
+__all__ = ["atomic_writes", "serialize_compiles"]
 
 _done = False
 _lock = threading.Lock()
+_compiling = {"patched": False}
+#: held while XLA compiles a program or loads one from the persistent cache (see
+#: :func:`serialize_compiles`)
+COMPILE_LOCK = threading.RLock()
+
+
+def serialize_compiles() -> bool:
+    """Let one thread of this process at a time compile or load (deserialize) an XLA program;
+    running compiled programs stays concurrent (idempotent; called before jadrc starts a thread
+    that does JAX work: the tuner's L-BFGS compile and its baselines).  Two fresh-clone CI runs
+    crashed a test worker (a segmentation fault) while a thread compiled the L-BFGS step and the
+    main thread loaded another program from the cache; whole-file cache writes
+    (:func:`atomic_writes`) did not stop it, and XLA's CPU client does not document concurrent
+    compilation and deserialization as safe.  Returns whether JAX's private compile entry point
+    was found and wrapped (False: JAX as it ships)."""
+    with _lock:
+        if _compiling["patched"]:
+            return True
+        try:
+            from jax._src import compiler
+        except ImportError:
+            return False
+        original = getattr(compiler, "compile_or_get_cached", None)
+        if original is None:
+            return False
+
+        def compile_or_get_cached(*args, **kwargs):
+            with COMPILE_LOCK:
+                return original(*args, **kwargs)
+
+        compile_or_get_cached.__wrapped__ = original
+        compiler.compile_or_get_cached = compile_or_get_cached
+        _compiling["patched"] = True
+        return True
 
 
 def atomic_writes() -> bool:

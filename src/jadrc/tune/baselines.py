@@ -119,6 +119,9 @@ class Ahead:
         self.blocks = {}  # random search's full blocks: bytes -> (J, aux)
         self.points = {}  # Nelder-Mead's points: bytes -> (J, summary)
         self.error = None
+        from ..io.xla_cache import serialize_compiles
+
+        serialize_compiles()  # the thread compiles beside the tuner (see the function)
         self.thread = threading.Thread(target=self._run, name="jadrc-baselines", daemon=True)
         self.thread.start()
 

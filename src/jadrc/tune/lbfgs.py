@@ -17,7 +17,8 @@ its trial gradients are taken in the configured mode too).
 * The step holds host callbacks, so JAX's persistent cache cannot keep it: every run compiles
   it (0.5-0.9 s).  :meth:`LbfgsStep.prepare` compiles it in a thread while the caller goes on
   (autotune: while the start point is simulated; XLA releases Python's lock while it
-  compiles); the first call simulates its start's value and gradient before it waits for the
+  compiles; other compilations wait for it, :func:`jadrc.io.xla_cache.serialize_compiles`);
+  the first call simulates its start's value and gradient before it waits for the
   thread (the step's first callback then finds them).
 """
 
@@ -72,6 +73,9 @@ class LbfgsStep:
     def prepare(self, z):
         """Compile the step for points like ``z`` in a thread (see the module); the first call
         waits for it.  Where that fails, the step compiles as usual at its first call."""
+        from ..io.xla_cache import serialize_compiles
+
+        serialize_compiles()  # this thread compiles beside the caller's (see the function)
         z = jnp.asarray(z)
 
         def compile_step():

@@ -58,6 +58,9 @@ def write_tuning(out, spec, res, problem, *, figures: bool = True, tag: str = ""
 
         # the response runs and the loop analysis (JAX and numpy, which release Python's lock)
         # computed in a thread while the first two figures are drawn (matplotlib: this thread)
+        from ..io.xla_cache import serialize_compiles
+
+        serialize_compiles()
         scenarios = spec.scenarios or (None,)
         with ThreadPoolExecutor(1, thread_name_prefix="jadrc-outputs") as pool:
             work = pool.submit(lambda: (_responses(spec, res, problem, scenarios),
