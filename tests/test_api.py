@@ -1,13 +1,12 @@
 """The public API as a user reaches it: after ``import jadrc`` alone, the subpackages the README
-names are attributes (imported on first use), and every ``jadrc.*`` name the README writes
-resolves."""
+names are attributes (imported on first use), and every ``jadrc.*`` name the README and the
+documentation pages write resolves."""
 
 import re
 import subprocess
 import sys
-from pathlib import Path
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+from _docs import pages
 
 # a fresh interpreter: nothing imported before ``import jadrc`` (the suite imports everything)
 PROBE = r"""
@@ -37,8 +36,8 @@ print("calls", callable(jadrc.tune.autotune), callable(jadrc.config.load_spec),
 """
 
 
-def test_import_jadrc_reaches_every_name_the_readme_uses():
-    text = README.read_text()
+def test_import_jadrc_reaches_every_name_the_docs_use():
+    text = "\n".join(p.read_text() for p in pages())
     names = sorted({n for n in re.findall(r"\bjadrc(?:\.[A-Za-z_][A-Za-z0-9_]*)+", text)
                     if n != "jadrc.controller"})  # jadrc.controller/1: a schema id
     assert len(names) > 20

@@ -305,7 +305,7 @@ def test_sims_script_writes_everything(tmp_path):
         assert (out / f"{tag}_{fig}.png").stat().st_size > 1000
 
 
-def test_readme_mems_block_runs_and_documents_the_rate_spec():
+def test_mems_page_block_runs_and_documents_the_rate_spec():
     import re
 
     from jadrc.apps.gyro.tune import (
@@ -317,11 +317,10 @@ def test_readme_mems_block_runs_and_documents_the_rate_spec():
         TUNE_KEYS,
     )
 
-    text = (ROOT / "README.md").read_text()
-    section = text.split("## MEMS gyroscope (chapter 7)", 1)[1].split("## Auto-tuning", 1)[0]
+    section = (ROOT / "docs" / "how-to" / "mems.md").read_text()
     block = re.search(r"```python\n(.*?)```", section, re.S).group(1)
     ns = {}
-    exec(compile(block, "README MEMS", "exec"), ns)
+    exec(compile(block, "docs/how-to/mems.md", "exec"), ns)
     assert not bool(ns["m"].diverged) and ns["res"].t.shape == (10000,)
     assert ns["mb"].rate_lag.shape == (3,)
     toml = re.search(r"```toml\n(.*?)```", section, re.S).group(1)

@@ -267,13 +267,12 @@ def test_two_process_distributed_sweep_equals_single_process(tmp_path):
         np.testing.assert_allclose(a[name], b[name], rtol=1e-6, err_msg=name)
 
 
-def test_readme_sweep_table_parses_and_documents_every_key():
+def test_sweep_page_table_parses_and_documents_every_key():
     import re
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
-    readme = (root / "README.md").read_text()
-    sec = readme.split("## Robustness sweeps", 1)[1].split("## Command line", 1)[0]
+    sec = (root / "docs" / "how-to" / "sweeps.md").read_text()
     block = re.search(r"```toml\n(.*?)```", sec, re.S).group(1)
     base = tomllib.loads((root / "tuning" / "sweep_motion_stage.toml").read_text())
     base.pop("sweep")

@@ -29,10 +29,12 @@ def _show_spec(args) -> int:
     return 0
 
 
-def build_parser():
-    from .._schema import format_keys
+def key_tables() -> dict[str, list[tuple[str, dict]]]:
+    """The spec key tables that ``jadrc simulate|autotune|sweep --help`` list, per command, as
+    ``(header, {key: (kind, default, meaning)})`` (the documentation's key reference is
+    generated from them)."""
     from ..apps.gyro import tune as gt
-    from ..config.spec import describe_schema
+    from ..config.spec import schema_tables
     from ..sweep.config import GRID_KEYS, RANDOM_KEYS, SWEEP_KEYS
     from ..tune.config import (
         BASELINE_KEYS,
@@ -42,7 +44,36 @@ def build_parser():
         TUNE_KEYS,
         VARY_KEYS,
     )
+
+    return {
+        "simulate": schema_tables(),
+        "autotune": [
+            ("[tune]", TUNE_KEYS),
+            ("[tune.cost]", COST_KEYS),
+            ("[tune.robust]", ROBUST_KEYS),
+            ("[tune.robust.vary.<plant parameter>]", VARY_KEYS),
+            ("[tune.baselines]", BASELINE_KEYS),
+            ("[tune.robustness]  (enforced, worst case over the batch)", ROBUSTNESS_KEYS),
+            ("[gyro]  (also plants = [\"nominal\", \"perturbed\"])", gt.GYRO_KEYS),
+            ("[gyro.noise]", gt.NOISE_KEYS),
+            ("[gyro.estimator]  (default: the dissertation's estimator)", gt.EST_KEYS),
+            (f"[tune]  (params: any of {', '.join(gt.PARAMS)}; [tune.bounds] name = "
+             "[low, high])", gt.TUNE_KEYS)],
+        "sweep": [
+            ("[sweep]", SWEEP_KEYS),
+            ('[sweep.grid] "<axis>" = {one of}', GRID_KEYS),
+            ('[sweep.random] "<axis>" = {...}', RANDOM_KEYS)],
+    }
+
+
+def build_parser():
+    from .._schema import format_keys
     from . import autotune, export, identify, simulate, sweep
+
+    tables = key_tables()
+
+    def keys_of(command):
+        return [format_keys(h, k) for h, k in tables[command]]
 
     p = _Parser(prog="jadrc", description="Differentiable active disturbance rejection control "
                 "(ADRC) in JAX: simulate, tune and sweep ADRC loops.",
@@ -56,7 +87,8 @@ def build_parser():
         "simulate", help="simulate a closed loop from a TOML spec",
         description="Simulate the closed loop of a TOML spec (default: the embedded spec, "
         "see `jadrc show-spec`) and write trajectories.npz, metrics.json and figures to --out.",
-        epilog="Spec keys:\n" + describe_schema(), formatter_class=argparse.RawTextHelpFormatter)
+        epilog="Spec keys:\n" + "\n".join(keys_of("simulate")),
+        formatter_class=argparse.RawTextHelpFormatter)
     s.add_argument("spec", nargs="?", default=None, help="TOML spec (default: embedded)")
     s.add_argument("--out", default="out", help="output directory (default: ./out)")
     s.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
@@ -66,25 +98,17 @@ def build_parser():
 
     tune_help = "\n".join([
         "The spec is a `jadrc simulate` spec plus a [tune] table (see `jadrc show-spec`).",
-        format_keys("[tune]", TUNE_KEYS),
+        *keys_of("autotune")[:1],
         "[tune.bounds]       name = [low, high] per tuned parameter (default: init/10..init*10)",
         "[tune.init]         name = value (default: the [controller] value)",
         "[[tune.constraints]] num = \"wo\", den = \"wc\", min_ratio = 3.0   (num >= min_ratio den)",
-        format_keys("[tune.cost]", COST_KEYS),
-        format_keys("[tune.robust]", ROBUST_KEYS),
-        format_keys("[tune.robust.vary.<plant parameter>]", VARY_KEYS),
-        format_keys("[tune.baselines]", BASELINE_KEYS),
-        format_keys("[tune.robustness]  (enforced, worst case over the batch)", ROBUSTNESS_KEYS),
+        *keys_of("autotune")[1:6],
         "Outputs in --out: result.json, report.md, loss.png, responses.png, tradeoff.png,",
         "robustness.png (Ms, margins and noise gain of every point are in result.json).",
         "A spec with a [gyro] table tunes the MEMS gyroscope's rate estimator instead",
         "(tuning/mems_rate.toml; outputs result.json, report.md, loss.png, rate.png; the",
         "dissertation's estimator is the baseline):",
-        format_keys("[gyro]  (also plants = [\"nominal\", \"perturbed\"])", gt.GYRO_KEYS),
-        format_keys("[gyro.noise]", gt.NOISE_KEYS),
-        format_keys("[gyro.estimator]  (default: the dissertation's estimator)", gt.EST_KEYS),
-        format_keys(f"[tune]  (params: any of {', '.join(gt.PARAMS)}; [tune.bounds] name = "
-                    "[low, high])", gt.TUNE_KEYS),
+        *keys_of("autotune")[6:],
         "Exit codes: 0 ok, 2 bad input, 4 no usable tuning (every run of the result diverged, or a",
         "[tune.robustness] constraint not met: the least-violating point is written),",
         "130 interrupted (best result so far written; beside, as result.interrupted.json etc.,",
@@ -135,9 +159,7 @@ def build_parser():
         "(wo = ratio wc), controller.b0_scale (b0 = scale x spec b0), reference.<field>,",
         "disturbance.<field>, noise.<std|psd>.  Variations: the cartesian product of the grid",
         "axes, each point crossed with `samples` Monte Carlo draws of the random axes.",
-        format_keys("[sweep]", SWEEP_KEYS),
-        format_keys('[sweep.grid] "<axis>" = {one of}', GRID_KEYS),
-        format_keys('[sweep.random] "<axis>" = {...}', RANDOM_KEYS),
+        *keys_of("sweep"),
         "Outputs in --out: variations.csv (one row per variation), summary.json, heatmap_*.png,",
         "histograms.png, trajectories.npz and extremes.png (k best and k worst).",
         "Multi-host: run one process per host with --coordinator HOST:PORT --num-processes N",

@@ -143,22 +143,23 @@ def load_spec(path: str | Path | None = None, *, tables=("tune", "sweep")) -> Sp
     return dataclasses.replace(parse_spec(data, source, tables=tables), text=text)
 
 
+def schema_tables() -> list[tuple[str, dict]]:
+    """The spec's key tables as ``(header, {key: (kind, default, meaning)})``, in the order
+    ``--help`` and the documentation's key reference list them."""
+    tables = [(f'[plant] type = "{kind}"', keys) for kind, keys in PLANT_KEYS.items()]
+    tables += [
+        ("[plant] (any type)", INPUT_DELAY_KEY),
+        ("[controller]", CONTROLLER_KEYS),
+        ("[controller] of a MIMO plant (wood_berry, cstr, lti with several outputs): DDC",
+         DDC_KEYS),
+        ("[scenario], or each [[scenario]] of a weighted list (name = \"...\" names it)",
+         SCENARIO_KEYS)]
+    tables += [(f'[scenario.reference] or [scenario.disturbance] type = "{kind}"', keys)
+               for kind, keys in SIGNAL_KEYS.items()]
+    tables.append(("[scenario.noise] (exactly one key)", NOISE_KEYS))
+    return tables
+
+
 def describe_schema() -> str:
     """Every spec key with its type, default and meaning (for ``--help``)."""
-    lines = []
-
-    def dump(header, keys):
-        lines.append(format_keys(header, keys))
-
-    for kind, keys in PLANT_KEYS.items():
-        dump(f'[plant] type = "{kind}"', keys)
-    dump("[plant] (any type)", INPUT_DELAY_KEY)
-    dump("[controller]", CONTROLLER_KEYS)
-    dump("[controller] of a MIMO plant (wood_berry, cstr, lti with several outputs): DDC",
-         DDC_KEYS)
-    dump("[scenario], or each [[scenario]] of a weighted list (name = \"...\" names it)",
-         SCENARIO_KEYS)
-    for kind, keys in SIGNAL_KEYS.items():
-        dump(f'[scenario.reference] or [scenario.disturbance] type = "{kind}"', keys)
-    dump("[scenario.noise] (exactly one key)", NOISE_KEYS)
-    return "\n".join(lines)
+    return "\n".join(format_keys(header, keys) for header, keys in schema_tables())
