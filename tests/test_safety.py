@@ -357,3 +357,18 @@ def test_a_reference_line_states_the_batch_worst_ms_its_bound_is_judged_on():
     assert _ms_text(ok) == ", Ms 1.58 nominal, 1.62 worst of the batch"
     assert _ms_text({"robustness": {"ms": 1.4}}) == ", Ms 1.4"
     assert _ms_text({"robustness": {}}) == ""
+
+
+def test_loss_plot_gives_baselines_of_one_cost_one_labelled_line():
+    from types import SimpleNamespace
+
+    from jadrc.io import plotting
+
+    res = SimpleNamespace(
+        history=[{"iteration": i, "cost": 1.0 / (i + 1), "stage": "lbfgs"} for i in range(4)],
+        baselines={"initial": {"cost": 1.0}, "hand_tuned": {"cost": 1.0},
+                   "random_search": {"cost": 0.4}, "nelder_mead": {"cost": float("nan")}})
+    ax = plotting.plot_loss(res).axes[0]
+    labels = ax.get_legend_handles_labels()[1]
+    assert "initial = hand_tuned" in labels and "random_search" in labels
+    assert "initial" not in labels and "hand_tuned" not in labels and "nelder_mead" not in labels

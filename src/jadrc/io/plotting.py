@@ -131,9 +131,14 @@ def plot_loss(result):
                     label=labels.get(name, name) if j == 0 else None)
     if len(costs):
         ax.plot(its, np.minimum.accumulate(costs), "k-", lw=1, label="best so far")
-    for i, (name, b) in enumerate(result.baselines.items()):
+    # baselines of the same cost (the hand tuning is often the start) share one line and label
+    same = {}
+    for name, b in result.baselines.items():
         if np.isfinite(b["cost"]):
-            ax.axhline(b["cost"], ls="--", lw=1, color=f"C{(i + len(names)) % 10}", label=name)
+            same.setdefault(float(b["cost"]), []).append(name)
+    for i, (cost, group) in enumerate(same.items()):
+        ax.axhline(cost, ls="--", lw=1, color=f"C{(i + len(names)) % 10}",
+                   label=" = ".join(group))
     ax.set_yscale("log")
     ax.set_xlabel("iteration (a generation, a batched step or an optimizer iteration)"
                   if len(names) > 1 else "iteration")

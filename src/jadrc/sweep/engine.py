@@ -111,10 +111,9 @@ def _keys(spec, cfg, index):
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(index)
 
 
-#: the fewest variations per device when the device count is automatic.  Measured on the fast
-#: path with its stored plant state, 2 cores, eq. 3.7, best of 3 in two rounds: two devices
-#: against one 1.11x at 256 variations, 1.37x at 512, 1.31x at 1024, 1.24x on the shipped
-#: 1681-variation spec (before that change one device was 12 % faster at 1681)
+#: the fewest variations per device when the device count is automatic: below it a second
+#: device costs more in hand-offs than it brings (on 2 cores two devices gain 1.1-1.4x from 256
+#: variations on)
 MIN_PER_DEVICE = 128
 
 #: the automatic chunk per device is a multiple of this: XLA's CPU loops over a batch vectorize

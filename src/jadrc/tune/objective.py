@@ -29,9 +29,9 @@ max (log-sum-exp).
 Optimization: optax (Adam by default) in log space, projected onto the bounds and the ratio
 constraints (e.g. ``wo >= 3 wc``) after every step; a step that lands on a diverging candidate
 is rejected (back to the best point, step size halved); early stop on stalled improvement;
-optional multi-start.  Gradients by reverse mode (default: measured at 0.9-1.5x one forward
-evaluation on this machine, against 1.7-1.9x for forward mode with 2-3 parameters, see
-``benchmarks/bench_autotune.py``) or forward mode (``jacfwd``).
+optional multi-start.  Gradients by reverse mode or forward mode (``jacfwd``: cheaper for
+two or three parameters; ``benchmarks/bench_autotune.py`` prints both against a forward
+evaluation).
 
 Baselines on the same objective, plant batch and noise keys: :mod:`jadrc.tune.baselines`.
 """

@@ -106,9 +106,8 @@ class RobustnessConstraints:
         ``stable`` / ``radius`` (the largest closed-loop pole modulus or real part).  Only the
         constraints' own quantities are computed (an Ms bound needs neither the margins nor
         ``|T|``), each plant's response is kept for the last few frequency grids
-        (:func:`jadrc.analysis.linear.loop_quantities`).  Host time per point (one plant), the
-        same values: the default spec 8.2 -> 3.3 ms (1.7 ms on a kept grid), the SOPDT spec
-        (``tuning/process_sopdt.toml``, a 15-sample dead time) 17.2 -> 5.0 ms (3.5 ms)."""
+        (:func:`jadrc.analysis.linear.loop_quantities`; host time per point: the documentation's
+        Benchmarks page)."""
         from .._params import set_params
         from ..analysis.linear import controller_polynomials, frequency_scale, loop_quantities
 
