@@ -203,8 +203,9 @@ def run_slsqp(problem, tr, si, z, J, summ, g, *, min_delta=None):
     works on its own merit function, so a binding constraint costs no more line-search
     evaluations than the objective's curvature does, where the exact penalty's kink makes
     L-BFGS's zoom line search stall along the constraint
-    (``benchmarks/bench_robust_constraint.py``).  Every point it simulates is offered to the tracker with the penalized cost the baselines are ranked by
-    (zero penalty where the constraints are met); the start and then one recorded iteration
+    (``benchmarks/bench_robust_constraint.py``).  Every point it simulates is offered to the
+    tracker with the penalized cost the baselines are ranked by (zero penalty where the
+    constraints are met); the start and then one recorded iteration
     per SLSQP iteration; stops at ``iterations``, or when an iteration changes the cost by less
     than ``min_delta`` (relative; ``tune.min_delta`` unless given) with the constraints met."""
     from scipy.optimize import minimize
