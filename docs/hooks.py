@@ -29,6 +29,7 @@ except ImportError:  # the tests import the generators without the docs extra
 ROOT = Path(__file__).resolve().parents[1]
 SPEC_KEYS = "<!-- jadrc:spec-keys -->"
 CLI_HELP = "<!-- jadrc:cli-help -->"
+BENCH = re.compile(r"<!-- jadrc:bench (\w+) -->")
 _TREES: list[Path] = []
 COMMANDS = {"simulate": "jadrc simulate", "autotune": "jadrc autotune", "sweep": "jadrc sweep"}
 
@@ -107,7 +108,26 @@ def on_post_build(config):
         shutil.rmtree(_TREES.pop(), ignore_errors=True)
 
 
+def bench_markdown(name: str) -> str:
+    """A benchmark's record (``docs/benchmarks/<name>.json``, written by
+    ``benchmarks/record.py``): how it was run, on what, when, and what it printed."""
+    import json
+
+    path = ROOT / "docs" / "benchmarks" / f"{name}.json"
+    if not path.exists():
+        return (f"*No record of `{name}` yet: run `python benchmarks/record.py {name}.py` "
+                "to make one.*")
+    r = json.loads(path.read_text())
+    m, v = r["machine"], r["versions"]
+    meta = (f"`{r['command']}`, {r['date']}, {r['wall_s']:.0f} s; {m['cpu']} "
+            f"({m['cores']} cores, {m['memory_gib']} GiB, {m['system']}); jadrc {v['jadrc']}"
+            + (f" ({v['jadrc_commit']})" if v.get("jadrc_commit") else "")
+            + f", jax {v['jax']}, Python {v['python']}")
+    return f"Recorded run: {meta}.\n\n```text\n{r['output'].rstrip()}\n```\n"
+
+
 def on_page_markdown(markdown, page, config, files):
+    markdown = BENCH.sub(lambda m: bench_markdown(m.group(1)), markdown)
     if SPEC_KEYS in markdown:
         markdown = markdown.replace(SPEC_KEYS, key_tables_markdown())
     if CLI_HELP in markdown:

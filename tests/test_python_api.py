@@ -161,36 +161,6 @@ def test_python_call_equals_the_spec_path_on_a_process_model():
     assert b.problem.cfg.bounds["b0"] == pytest.approx((0.025, 2.5))
 
 
-def test_a_plant_written_in_python_tunes_under_robustness_constraints():
-    import jax.numpy as jnp
-
-    class Tank(jadrc.plants.AbstractPlant):
-        """A first-order lag y' = (K u - y) / T, written by a user."""
-
-        K: float = 2.0
-        T: float = 3.0
-        n_states = n_inputs = n_outputs = n_disturbances = 1
-
-        def dynamics(self, t, x, u, w):
-            return (self.K * (u + w) - x) / self.T
-
-        def output(self, x):
-            return x
-
-    ctrl = jadrc.LADRC(order=1, b0=0.5, wc=1.0, wo=5.0, dt=0.01)
-    res = jadrc.tune.autotune(Tank(), ctrl, params={"wc": (0.2, 10.0), "wo": (1.0, 100.0)},
-                              scenarios=dict(t_final=8.0, reference=Step(t0=0.5)),
-                              robustness={"ms": 1.5}, baselines=False, **SMALL)
-    assert res.final.constraints["ms"]["met"]
-    assert res.final.robustness["ms"] <= 1.5 * (1 + 1e-3)
-    assert res.final.cost < res.initial.cost
-    tuned = res.controller()
-    assert float(tuned.wc) == pytest.approx(res.final.params["wc"], rel=1e-6)
-    out = jadrc.simulate(Tank(), tuned, reference=Step(t0=0.5), t_final=8.0)
-    assert abs(float(out.y[-1, 0]) - 1.0) < 0.02
-    assert jnp.isfinite(out.u).all()
-
-
 def test_points_are_typed_and_give_their_controller():
     spec = parse_spec(tomllib.loads(DEFAULT_LIKE))
     res = jadrc.tune.autotune(spec, baselines=False)

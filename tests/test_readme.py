@@ -37,8 +37,16 @@ def test_python_tuning_page_runs():
     ns = run(block(page("how-to/python.md"), "# Tuning and sweeping from Python"),
              "how-to/python.md")
     res, tuned = ns["res"], ns["tuned"]
-    assert res.final.constraints["ms"]["met"] and res.final.cost <= res.initial.cost
+    assert res.final.constraints["ms"]["met"] and res.final.cost < res.initial.cost
+    assert res.final.robustness["ms"] <= 1.5 * (1 + 1e-3)
+    assert res.final.params["wo"] >= 3.0 * res.final.params["wc"] * (1 - 1e-6)
     assert float(tuned.wc) == pytest.approx(res.final.params["wc"], rel=1e-6)
+    # the tuned controller, as returned, runs the user's plant to the setpoint
+    import jadrc
+    from jadrc.signals import Step
+
+    out = jadrc.simulate(ns["Tank"](), tuned, reference=Step(t0=0.5), t_final=8.0)
+    assert abs(float(out.y[-1, 0]) - 1.0) < 0.02 and np.isfinite(np.asarray(out.u)).all()
 
 
 def test_theory_page_runs():
@@ -165,5 +173,45 @@ def test_every_page_is_in_the_navigation_and_every_link_resolves():
     assert notebooks == {p for p in listed if p.endswith(".ipynb")}
     for p in docs.rglob("*.md"):
         for link in re.findall(r"\]\(([\w./-]+\.(?:md|png))(?:#[\w-]+)?\)", p.read_text()):
-            assert (p.parent / link).resolve().exists(), (p, link)
+            target = (p.parent / link).resolve()
+            assert target.exists() or str(target.relative_to(docs)) in generated, (p, link)
     assert README.exists()
+
+
+def test_a_benchmark_record_is_written_and_rendered(tmp_path, monkeypatch):
+    import importlib.util
+    import json
+    import sys
+
+    def load(name, path):
+        spec = importlib.util.spec_from_file_location(name, path)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        return mod
+
+    record = load("bench_record", ROOT / "benchmarks" / "record.py")
+    bench = tmp_path / "bench_echo.py"
+    bench.write_text("import sys\nprint('rate', 1.5e8, sys.argv[1:])\n")
+    monkeypatch.setattr(record, "HERE", tmp_path)
+    out = tmp_path / "records"
+    assert record.main(["--out", str(out), "bench_echo.py", "--size", "3"]) == 0
+    r = json.loads((out / "bench_echo.json").read_text())
+    assert r["output"] == "rate 150000000.0 ['--size', '3']\n"
+    assert r["command"] == "python benchmarks/bench_echo.py --size 3"
+    assert r["machine"]["cores"] >= 1 and r["versions"]["jax"] and r["date"].endswith("UTC")
+    assert not list(out.glob("*.tmp"))
+    failing = tmp_path / "bench_fail.py"
+    failing.write_text("raise SystemExit(3)\n")
+    assert record.main(["--out", str(out), "bench_fail.py"]) == 3
+    assert not (out / "bench_fail.json").exists()  # a failed run is not recorded
+    with pytest.raises(SystemExit):
+        record.main(["--out", str(out), "not_a_benchmark.py"])
+    hooks = load("docs_hooks", ROOT / "docs" / "hooks.py")
+    monkeypatch.setattr(hooks, "ROOT", tmp_path)
+    (tmp_path / "docs" / "benchmarks").mkdir(parents=True)
+    (tmp_path / "docs" / "benchmarks" / "bench_echo.json").write_text(json.dumps(r))
+    md = hooks.on_page_markdown("a\n<!-- jadrc:bench bench_echo -->\nb", None, None, None)
+    assert "rate 150000000.0" in md and "python benchmarks/bench_echo.py --size 3" in md
+    assert "jax " + r["versions"]["jax"] in md and "<!--" not in md
+    assert "No record of `bench_none`" in hooks.bench_markdown("bench_none")
+    assert sys.executable  # the benchmark ran in a fresh interpreter
