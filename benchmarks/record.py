@@ -87,7 +87,7 @@ def main(argv=None) -> int:
     record = {
         "benchmark": script.stem,
         "command": " ".join(["python", f"benchmarks/{script.name}", *a.args]),
-        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "wall_s": round(wall, 1),
         "machine": machine(),
         "versions": versions(),
