@@ -39,7 +39,7 @@ def test_autotune_with_the_head_start_equals_the_sequential_run(monkeypatch):
     monkeypatch.setattr(autotune_module, "Ahead", lambda *args, **kw: None)
     b = autotune(parse_spec(_data()))  # run_baselines computes them all after the run
     assert set(a.baselines) == {"initial", "hand_tuned", "rule_wo_3wc", "rule_wo_5wc",
-                                "random_search", "nelder_mead"}
+                                "random_search", "nelder_mead", "cmaes"}
     assert a.baselines == b.baselines
     assert a.evaluated == b.evaluated
     assert a.final == b.final and a.history == b.history and a.simulations == b.simulations
@@ -146,7 +146,8 @@ def test_lbfgs_step_prepared_in_a_thread_is_compiled_once_with_the_same_steps():
     """prepare() compiles the step ahead (the jit itself then never compiles) and the
     iterations equal those of the step compiled at its first call."""
     data = _data()
-    data["tune"]["baselines"] = {"random_search": False, "nelder_mead": False}
+    data["tune"]["baselines"] = {"random_search": False, "nelder_mead": False,
+                                 "cmaes": False}
 
     def iterate(prepared):
         p = Problem(parse_spec(data))

@@ -331,6 +331,7 @@ def test_autotune_reports_simc_and_tuned_pid_references(tmp_path):
         rule_k = []
         random_search = false
         nelder_mead = false
+        cmaes = false
         """))
     out = tmp_path / "out"
     r = subprocess.run([sys.executable, "-m", "jadrc.cli", "autotune", str(spec_path), "--out",

@@ -33,7 +33,8 @@ def _data(effort_weight=1e-3):
         "tune": {"params": ["wc", "wo"], "bounds": {"wc": [1.0, 30.0], "wo": [3.0, 150.0]},
                  "cost": {"tracking": "ise", "effort_weight": effort_weight,
                           "noise_weight": 0.0},
-                 "baselines": {"random_search": False, "nelder_mead": False}},
+                 "baselines": {"random_search": False, "nelder_mead": False,
+                                 "cmaes": False}},
     }
 
 

@@ -80,6 +80,7 @@ rule_k = [5.0]
 rule_grid = 2
 random_search = false
 nelder_mead = false
+cmaes = false
 """
 
 
@@ -97,7 +98,8 @@ def test_python_call_equals_the_spec_path_to_the_last_bit_on_the_default_case():
         cost=CostConfig(effort_weight=1e-4, diverged_penalty=10.0),
         robustness={"ms": 2.0}, mode="forward", seed=0,
         baselines=dict(hand={"wc": 4.5, "wo": 20.0}, rule_k=[5.0], rule_grid=2,
-                       random_search=False, nelder_mead=False), **SMALL)
+                       random_search=False, nelder_mead=False,
+                       cmaes=False), **SMALL)
     assert b.final.cost == a.final.cost and b.final.params == a.final.params
     assert set(a.baselines) == set(b.baselines) and "hand_tuned" in b.baselines
     assert _same(a, b)

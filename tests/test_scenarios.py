@@ -220,6 +220,7 @@ def test_autotune_and_simulate_write_each_scenario(tmp_path):
         rule_k = []
         random_search = false
         nelder_mead = false
+        cmaes = false
         tuned_pid = false
         """)))
     out = tmp_path / "out"

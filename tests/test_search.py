@@ -19,7 +19,8 @@ B, LAM = 2.0, 0.04  # plant b/s; J(wc) = 1/(2 wc) + LAM wc/(2 B^2) -> wc* = B / 
 def _spec(**tune):
     t = {"params": ["wc"], "bounds": {"wc": [1.0, 100.0]},
          "cost": {"tracking": "ise", "effort_weight": LAM, "noise_weight": 0.0},
-         "baselines": {"random_search": False, "nelder_mead": False}}
+         "baselines": {"random_search": False, "nelder_mead": False,
+                                 "cmaes": False}}
     t.update(tune)
     return parse_spec({
         "plant": {"type": "lti", "num": [B], "den": [1.0, 0.0]},
@@ -102,7 +103,8 @@ def test_parameter_on_its_bound_is_named_and_a_better_baseline_is_adopted():
     # an optimizer that cannot move (one Adam iteration: the start) loses to the hand tuning,
     # which becomes the final point, saying so
     spec = _spec(optimizer="adam", iterations=1, baselines={
-        "hand": {"wc": 10.0}, "random_search": False, "nelder_mead": False})
+        "hand": {"wc": 10.0}, "random_search": False, "nelder_mead": False,
+                                 "cmaes": False})
     res = autotune(spec)
     assert res.final["adopted_from"] == "hand_tuned"
     assert res.final["params"] == res.baselines["hand_tuned"]["params"]

@@ -26,7 +26,8 @@ def _known_optimum_spec(optimizer, iterations, lr=0.1):
                  "learning_rate": lr, "patience": 40, "min_delta": 1e-7,
                  "bounds": {"wc": [1.0, 100.0]},
                  "cost": {"tracking": "ise", "effort_weight": LAM, "noise_weight": 0.0},
-                 "baselines": {"random_search": False, "nelder_mead": False}},
+                 "baselines": {"random_search": False, "nelder_mead": False,
+                                 "cmaes": False}},
     })
 
 

@@ -155,7 +155,7 @@ def plot_tradeoff(result, skip_cost=None):
     fig, ax = _subplots(figsize=(6.5, 5))
     styles = {"gradient": ("C0", "o"), "random": ("C7", "."), "rule": ("C2", "^"),
               "nelder_mead": ("C3", "s"), "hand": ("C1", "*"), "search": ("C8", "."),
-              "polish": ("C4", "o")}
+              "polish": ("C4", "o"), "cmaes": ("C6", "d")}
     seen = set()
     for method, _params, cost, tracking, noise in result.evaluated:
         if not (np.isfinite(tracking) and np.isfinite(noise)) or (

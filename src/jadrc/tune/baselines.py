@@ -1,7 +1,7 @@
 """Baselines on the tuner's own objective, plant batch and noise keys: the initial point, the
 hand tuning (when the spec names it), the rule of thumb ``wo = k wc`` with the best ``wc`` on a
-grid for each ``k``, random search and Nelder-Mead (scipy) with the gradient run's simulation
-count.
+grid for each ``k``, random search, Nelder-Mead (scipy) and CMA-ES (the ``cmaes`` package)
+with the gradient run's simulation count.
 
 **While the gradient run runs** (:class:`Ahead`).  The gradient run is sequential: one core
 computes it while the other (this machine has two) waits.  XLA releases Python's lock while a
@@ -100,6 +100,41 @@ def _nelder_mead(problem, f, n_evals):
 
     return minimize(f, problem.project(problem.z0), method="Nelder-Mead",
                     options={"maxfev": n_evals, "xatol": 1e-6, "fatol": 1e-9})
+
+
+def _cmaes(problem, n_evals):
+    """``(entry, evaluated)``: CMA-ES (the ``cmaes`` package's ask/tell) in the tuner's log
+    coordinates, started at the start point with a step of a quarter of the box's widest side,
+    with the gradient run's evaluation count (at least one generation).  Each generation is
+    one batch (``value_batch``, the same penalized objective random search ranks by), its
+    members projected onto the bounds and the ratio constraints; every simulation is counted.
+    Its generator is seeded from ``tune.seed`` alone (the other baselines' draws are
+    untouched)."""
+    from cmaes import CMA
+
+    lo, hi = np.asarray(problem.lo, float), np.asarray(problem.hi, float)
+    z0 = np.clip(np.asarray(problem.project(problem.z0), float), lo, hi)
+    seed = int(np.random.default_rng([int(problem.cfg.seed), 0xC3A5]).integers(2**31 - 1))
+    es = CMA(mean=z0, sigma=float(0.25 * np.max(hi - lo)), bounds=np.stack([lo, hi], axis=1),
+             seed=seed)
+    pop, done, best, evaluated = es.population_size, 0, None, []
+    while done + pop <= max(n_evals, pop):
+        X = [es.ask() for _ in range(pop)]
+        Z = np.stack([problem.project(x) for x in X])
+        Js, aux = problem.value_batch(Z)
+        es.tell([(x, float(J)) for x, J in zip(X, Js)])
+        done += pop
+        i = int(np.argmin(Js))
+        if best is None or float(Js[i]) < best[0]:
+            best = (float(Js[i]), Z[i], summarize_aux(jax.tree.map(lambda a, i=i: a[i], aux)))
+        for j in range(pop):
+            evaluated.append(Evaluated("cmaes", problem.params(Z[j]), float(Js[j]),
+                                       float(np.mean(aux["tracking"][j])),
+                                       float(np.mean(aux["noise"][j]))))
+        if es.should_stop():
+            break
+    J, z, s = best
+    return entry(problem, z, J, s, sims=problem.sims_per_eval * done), evaluated
 
 
 class Ahead:
@@ -229,4 +264,7 @@ def run_baselines(problem: Problem, rng, *, n_evals, evaluated, ahead: Ahead | N
         J, s = value(z)
         out["nelder_mead"] = entry(problem, z, J, s, sims=spe * count[0])
         evaluated.append(Evaluated("nelder_mead", problem.params(z), J, s["tracking"], s["noise"]))
+    if getattr(bl, "cmaes", False):
+        out["cmaes"], ev = _cmaes(problem, n_evals)
+        evaluated.extend(ev)
     return out

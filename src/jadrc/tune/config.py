@@ -101,6 +101,8 @@ class BaselineConfig:
     random_search: bool = key(BOOL, True,
                               "random search with the gradient run's simulation count")
     nelder_mead: bool = key(BOOL, True, "scipy Nelder-Mead with the same simulation count")
+    cmaes: bool = key(BOOL, True, "CMA-ES (the cmaes package; each generation one batch) with "
+                                  "the same simulation count")
     simc_pid: bool = key(BOOL, True, "Skogestad's SIMC PI/PID (tau_c = theta) from the process "
                                      "model (plant type 'process' only)")
     tuned_pid: bool = key(BOOL, True, "a PID tuned by the same objective and constraints, "

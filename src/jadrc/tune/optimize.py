@@ -33,7 +33,8 @@ __all__ = ["make_optimizer", "Tracker", "Evaluated", "run_first_order", "run_lbf
 class Evaluated(NamedTuple):
     """One point a tuner or baseline evaluated (``TuneResult.evaluated``, the trade-off
     figure): the method (``"search"``, ``"polish"``, ``"gradient"``, ``"hand"``, ``"rule"``,
-    ``"random"``, ``"nelder_mead"``), its parameters, cost, tracking and noise measures."""
+    ``"random"``, ``"nelder_mead"``, ``"cmaes"``), its parameters, cost, tracking and noise
+    measures."""
 
     method: str
     params: dict

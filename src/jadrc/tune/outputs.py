@@ -95,7 +95,7 @@ def _responses(spec, res, problem, scenarios) -> list:
     runs = {"initial": res.initial["params"], "final": res.final["params"]}
     for k, v in res.baselines.items():
         if k != "initial" and v["diverged_runs"] == 0 and (
-                k == "hand_tuned" or k.startswith("rule") or k == "nelder_mead"):
+                k == "hand_tuned" or k.startswith("rule") or k in ("nelder_mead", "cmaes")):
             runs[k] = v["params"]
     ctrls = {name: problem.controller(np.exp(np.asarray(problem.z_of(params))))
              for name, params in runs.items()}

@@ -109,7 +109,7 @@ def _pid_problem(problem, gains: dict):
         cfg, params=names, init={n: gains[n] for n in names},
         bounds={n: (gains[n] / 30.0, gains[n] * 30.0) for n in names}, constraints=[],
         multi_start=1, baselines=BaselineConfig(hand=None, rule_k=[], random_search=False,
-                                                nelder_mead=False))
+                                                nelder_mead=False, cmaes=False))
     p2 = Problem(spec2, cfg2)
     # the same objective: the ADRC start's divisors of the scenarios' tracking terms
     p2.set_tracking_scale(problem.tracking_scale(), problem.tracking_scale_note)
