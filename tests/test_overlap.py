@@ -49,7 +49,10 @@ def test_head_start_serves_random_blocks_and_nelder_mead_points(monkeypatch):
     """With the count fixed at 9, the thread simulates random search's 2 full 4-row blocks and
     runs Nelder-Mead to its end; the real baselines then simulate only the partial last block,
     and give what a run without the head start gives."""
-    p = Problem(parse_spec(_data()))
+    data = _data()
+    # CMA-ES runs after the gradient run (no head start): left out of the count of real calls
+    data["tune"]["baselines"]["cmaes"] = False
+    p = Problem(parse_spec(data))
     assert p.block == 4
     ahead = bl.Ahead(p, np.random.default_rng(5), lambda: 9)
     ahead.thread.join(timeout=300)  # Nelder-Mead converges or reaches its iteration cap
