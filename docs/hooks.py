@@ -126,6 +126,21 @@ def bench_markdown(name: str) -> str:
     return f"Recorded run: {meta}.\n\n```text\n{r['output'].rstrip()}\n```\n"
 
 
+#: a Sphinx role in a docstring as mkdocstrings renders it: ``:class:`~a.b.C``` becomes
+#: ``:class:<code>~a.b.C</code>``; the page shows the name alone, as Sphinx would
+_ROLE = re.compile(r":(?:py:)?(?:class|func|meth|mod|attr|data|exc|obj|const):"
+                   r"<code>(~?)([^<]+)</code>")
+
+
+def _role(m) -> str:
+    name = m.group(2)
+    return f"<code>{name.rsplit('.', 1)[-1] if m.group(1) else name}</code>"
+
+
+def on_page_content(html, page, config, files):
+    return _ROLE.sub(_role, html)
+
+
 def on_page_markdown(markdown, page, config, files):
     markdown = BENCH.sub(lambda m: bench_markdown(m.group(1)), markdown)
     if SPEC_KEYS in markdown:

@@ -215,3 +215,14 @@ def test_a_benchmark_record_is_written_and_rendered(tmp_path, monkeypatch):
     assert "jax " + r["versions"]["jax"] in md and "<!--" not in md
     assert "No record of `bench_none`" in hooks.bench_markdown("bench_none")
     assert sys.executable  # the benchmark ran in a fresh interpreter
+
+
+def test_docstring_roles_render_as_names():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("docs_hooks", ROOT / "docs" / "hooks.py")
+    hooks = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(hooks)
+    html = "a :class:<code>~jadrc.tune.Point</code>, :func:<code>jadrc.simulate</code> b"
+    assert hooks.on_page_content(html, None, None, None) == \
+        "a <code>Point</code>, <code>jadrc.simulate</code> b"
