@@ -7,6 +7,8 @@ JSON: the documentation's Benchmarks page renders these records (``docs/benchmar
 The benchmark runs in a fresh process as ``python benchmarks/<script> <args>``; a benchmark
 that fails is not recorded (the exit code is passed on). The record is
 ``{"benchmark", "command", "date", "wall_s", "machine": {...}, "versions": {...}, "output"}``
+(``versions`` as the run started: the packages, jadrc's commit and whether the work tree had
+uncommitted changes)
 and is written atomically to ``<out>/<script stem>.json`` (one record per benchmark: the
 latest run replaces the one before).
 """
@@ -59,8 +61,11 @@ def versions() -> dict:
         out["jadrc_commit"] = subprocess.run(
             ["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
             text=True, check=True).stdout.strip()
+        out["jadrc_dirty"] = bool(subprocess.run(
+            ["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True, text=True, check=True).stdout.strip())
     except (OSError, subprocess.CalledProcessError):
-        out["jadrc_commit"] = None
+        out["jadrc_commit"] = out["jadrc_dirty"] = None
     return out
 
 
@@ -75,6 +80,7 @@ def main(argv=None) -> int:
     if not script.is_file() or not script.name.startswith("bench_"):
         ap.error(f"{a.script!r} is not a benchmark in {HERE} (bench_*.py)")
     cmd = [sys.executable, str(script), *a.args]
+    ver = versions()  # the code the run starts from
     t0 = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     wall = time.perf_counter() - t0
@@ -90,7 +96,7 @@ def main(argv=None) -> int:
         "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "wall_s": round(wall, 1),
         "machine": machine(),
-        "versions": versions(),
+        "versions": ver,
         "output": p.stdout,
     }
     out = Path(a.out)

@@ -121,7 +121,8 @@ def bench_markdown(name: str) -> str:
     m, v = r["machine"], r["versions"]
     meta = (f"`{r['command']}`, {r['date']}, {r['wall_s']:.0f} s; {m['cpu']} "
             f"({m['cores']} cores, {m['memory_gib']} GiB, {m['system']}); jadrc {v['jadrc']}"
-            + (f" ({v['jadrc_commit']})" if v.get("jadrc_commit") else "")
+            + (f" ({v['jadrc_commit']}{' + changes' if v.get('jadrc_dirty') else ''})"
+               if v.get("jadrc_commit") else "")
             + f", jax {v['jax']}, Python {v['python']}")
     return f"Recorded run: {meta}.\n\n```text\n{r['output'].rstrip()}\n```\n"
 
