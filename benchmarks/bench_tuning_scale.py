@@ -1,0 +1,198 @@
+"""Where gradients pay: simulations and wall time to come within 1 % of the best objective any
+method found, per tuning method and number of tuned parameters (printed, not asserted).
+
+    python benchmarks/bench_tuning_scale.py [--problems default,wood_berry,wood_berry_b0]
+                                            [--seeds 2] [--budget 300] [--json PATH]
+
+Problems (the objective without ``[tune.robustness]``, so that every method minimizes the same
+function; the baselines off):
+
+* ``default``: the embedded default spec (eq. 3.7, pulse, noise): wc, wo (2 parameters);
+* ``wood_berry``: ``tuning/wood_berry.toml`` (DDC, 2 loops): wc and wo per loop (4);
+* ``wood_berry_b0``: the same with loop 1's b0 tuned too (5; loop 2's b0 is negative, and the
+  tuner's log coordinates take positive leaves only).
+
+Methods: ``auto`` (the default tuner: global stage, batched polish, local stage), ``lbfgs``
+(L-BFGS alone from the start), ``cmaes`` (the CMA-ES baseline, each generation one batch),
+``nelder_mead`` and ``random`` (random search in the log box, one batch), the last three with
+``--budget`` evaluations. An evaluation is one point's cost (or cost and gradient) over the
+plant batch and noise keys; simulations are evaluations x the problem's simulations per
+evaluation, counted the way every jadrc baseline counts them.
+
+Every evaluation is logged by wrapping the objective's evaluation methods (its compiled
+programs are not changed): its time since the method's start, the evaluations so far and the
+best cost so far. Each method first runs once with another seed, untimed, so that the timed
+runs find their programs compiled (a user's second run, with the persistent cache, is the
+same); the wall times are then the methods' own. Reported per problem and method: the median
+over the seeds (and the range) of the evaluations and seconds to come within 1 % of the best
+cost any method reached on that problem, or "-" when a run never did, and the best cost at the
+end. No result is asserted; the benchmark is not tuned to any method.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _problem_data(name):
+    from jadrc.config.spec import default_spec_text
+
+    if name == "default":
+        data = tomllib.loads(default_spec_text())
+    else:
+        data = tomllib.loads((ROOT / "tuning" / "wood_berry.toml").read_text())
+    data["tune"].pop("robustness", None)
+    data["tune"].pop("optimizer", None)
+    data["tune"]["baselines"] = {"rule_k": [], "random_search": False, "nelder_mead": False,
+                                 "cmaes": False}
+    if name == "wood_berry_b0":
+        data["tune"]["params"] = [*data["tune"]["params"], "b0.1"]
+        data["tune"]["bounds"]["b0.1"] = [0.2, 3.2]
+    return data
+
+
+class Log:
+    """Every evaluation of any Problem while active: (seconds, evaluations, best cost)."""
+
+    def __init__(self):
+        self.t0, self.n, self.best, self.rows = None, 0, np.inf, []
+
+    def start(self):
+        self.t0, self.n, self.best, self.rows = time.perf_counter(), 0, np.inf, []
+
+    def add(self, costs):
+        costs = np.atleast_1d(np.asarray(costs, dtype=float))
+        for c in costs:
+            self.n += 1
+            if np.isfinite(c) and c < self.best:
+                self.best = float(c)
+            self.rows.append((time.perf_counter() - self.t0, self.n, self.best))
+
+
+LOG = Log()
+
+
+def _instrument():
+    """Wrap the Problem's evaluation entry points (every method's evaluations pass one)."""
+    from jadrc.tune.objective import Problem
+
+    def wrap(name, costs_of):
+        orig = getattr(Problem, name)
+
+        def f(self, *a, **kw):
+            out = orig(self, *a, **kw)
+            LOG.add(costs_of(out, *a))
+            return out
+
+        setattr(Problem, name, f)
+
+    # _values serves value and value_batch (n rows of the block are real)
+    wrap("_values", lambda out, Z, n=None: out[0])
+    wrap("_value_and_grad", lambda out, z: [out[0]])
+    wrap("value_batch_unpenalized", lambda out, Z: out[0])
+    wrap("value_and_grad_batch", lambda out, Z: out[0])
+    wrap("value_and_grad_unpenalized", lambda out, z: [out[2]])
+
+
+def run_method(method, name, seed, budget):
+    from jadrc.config.spec import parse_spec
+    from jadrc.tune import Problem, autotune
+    from jadrc.tune import baselines as bl
+
+    data = _problem_data(name)
+    data["tune"]["seed"] = seed
+    if method == "lbfgs":
+        data["tune"]["optimizer"] = "lbfgs"
+    spec = parse_spec(data)
+    if method in ("auto", "lbfgs"):
+        LOG.start()
+        res = autotune(spec, baselines=False, progress=False)
+        return res.problem.sims_per_eval
+    problem = Problem(spec)
+    problem.tracking_scale()  # the objective's divisors, computed before the clock starts
+    LOG.start()
+    if method == "cmaes":
+        bl._cmaes(problem, budget)
+    elif method == "nelder_mead":
+        bl._nelder_mead(problem, lambda z: problem.value(problem.project(z))[0], budget)
+    elif method == "random":
+        problem.value_batch(bl._random_points(problem, np.random.default_rng(seed), budget))
+    else:
+        raise ValueError(method)
+    return problem.sims_per_eval
+
+
+def _to_within(rows, target):
+    for t, n, best in rows:
+        if best <= target:
+            return n, t
+    return None, None
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--problems", default="default,wood_berry,wood_berry_b0")
+    ap.add_argument("--methods", default="auto,lbfgs,cmaes,nelder_mead,random")
+    ap.add_argument("--seeds", type=int, default=2, help="timed seeds per method (default 2)")
+    ap.add_argument("--budget", type=int, default=300,
+                    help="evaluations of cmaes, nelder_mead and random (default 300)")
+    ap.add_argument("--json", default=None, help="also write the traces as JSON here")
+    a = ap.parse_args(argv)
+    import jax
+
+    _instrument()
+    problems, methods = a.problems.split(","), a.methods.split(",")
+    print(f"jax {jax.__version__}, {jax.devices()}, {os.cpu_count()} cores; budget "
+          f"{a.budget} evaluations, {a.seeds} timed seeds (a warm-up seed first, untimed)")
+    out = {}
+    for name in problems:
+        runs = {}
+        for m in methods:
+            run_method(m, name, 1000, a.budget)  # warm-up: compiles this method's programs
+            runs[m] = []
+            for s in range(a.seeds):
+                spe = run_method(m, name, s, a.budget)
+                runs[m].append(list(LOG.rows))
+        best = min(r[-1][2] for rs in runs.values() for r in rs if r)
+        n_par = len(_problem_data(name)["tune"]["params"])
+        print(f"\n{name}: {n_par} parameters, {spe} simulations per evaluation; best cost "
+              f"found {best:.6g}; to within 1 %: evaluations (simulations), seconds")
+        print(f"  {'method':<12} {'evals to 1 %':>16} {'sims to 1 %':>12} {'s to 1 %':>14} "
+              f"{'evals':>7} {'best at end':>12}")
+        for m, rs in runs.items():
+            hits = [_to_within(r, best * 1.01) for r in rs]
+            ns = [h[0] for h in hits if h[0] is not None]
+            ts = [h[1] for h in hits if h[1] is not None]
+            ends = [r[-1][2] for r in rs]
+            total = [r[-1][1] for r in rs]
+
+            k = len(rs)
+
+            def rng(v, f, k=k):
+                if len(v) < k:
+                    return "-" if not v else f"{f(np.median(v))} ({len(v)}/{k})"
+                return f"{f(np.median(v))} [{f(min(v))}-{f(max(v))}]"
+
+            print(f"  {m:<12} {rng(ns, lambda x: f'{x:.0f}'):>16} "
+                  f"{rng([n * spe for n in ns], lambda x: f'{x:.0f}'):>12} "
+                  f"{rng(ts, lambda x: f'{x:.1f}'):>14} {np.median(total):7.0f} "
+                  f"{np.median(ends):12.6g}")
+        out[name] = {"parameters": n_par, "sims_per_eval": spe, "best": best,
+                     "runs": {m: [[list(row) for row in r] for r in rs] for m, rs in runs.items()}}
+    if a.json:
+        Path(a.json).write_text(json.dumps(out) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
