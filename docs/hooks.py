@@ -11,12 +11,10 @@
 
 from __future__ import annotations
 
-import io
 import os
 import re
 import shutil
 import tempfile
-from contextlib import redirect_stdout
 from pathlib import Path
 
 try:
@@ -73,10 +71,7 @@ def cli_help_markdown() -> str:
         sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
         out = ["## `jadrc --help`\n", "```text", parser.format_help().rstrip(), "```", ""]
         for name, p in sub.choices.items():
-            buf = io.StringIO()
-            with redirect_stdout(buf):
-                buf.write(p.format_help())
-            out += [f"## `jadrc {name} --help`\n", "```text", buf.getvalue().rstrip(), "```", ""]
+            out += [f"## `jadrc {name} --help`\n", "```text", p.format_help().rstrip(), "```", ""]
     finally:
         if old is None:
             os.environ.pop("COLUMNS", None)

@@ -1,5 +1,6 @@
 """The documentation's pages as the tests read them (README.md and docs/)."""
 
+import importlib.util
 import re
 from pathlib import Path
 
@@ -22,3 +23,11 @@ def block(text: str, after: str, lang: str = "python") -> str:
 def pages() -> list[Path]:
     """Every Markdown page of the documentation (README.md first)."""
     return [README, *sorted(DOCS.rglob("*.md"))]
+
+
+def load(path, name: str):
+    """The Python file at ``path`` (a script, not a package module) imported as ``name``."""
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod

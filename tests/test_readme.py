@@ -5,7 +5,7 @@ import re
 
 import numpy as np
 import pytest
-from _docs import README, ROOT, block, page
+from _docs import README, ROOT, block, load, page
 
 
 def run(code: str, name: str) -> dict:
@@ -142,11 +142,7 @@ def _help_key_rows(command: str) -> set:
 
 @pytest.mark.parametrize("command", ["simulate", "autotune", "sweep"])
 def test_generated_key_reference_equals_the_help(command):
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("docs_hooks", ROOT / "docs" / "hooks.py")
-    hooks = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(hooks)
+    hooks = load(ROOT / "docs" / "hooks.py", "docs_hooks")
     md = hooks.key_tables_markdown()
     section = md.split(f"## `jadrc {command}`", 1)[1].split("\n## `", 1)[0]
     documented, header = set(), None
@@ -179,17 +175,9 @@ def test_every_page_is_in_the_navigation_and_every_link_resolves():
 
 
 def test_a_benchmark_record_is_written_and_rendered(tmp_path, monkeypatch):
-    import importlib.util
     import json
-    import sys
 
-    def load(name, path):
-        spec = importlib.util.spec_from_file_location(name, path)
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-        return mod
-
-    record = load("bench_record", ROOT / "benchmarks" / "record.py")
+    record = load(ROOT / "benchmarks" / "record.py", "bench_record")
     bench = tmp_path / "bench_echo.py"
     bench.write_text("import sys\nprint('rate', 1.5e8, sys.argv[1:])\n")
     monkeypatch.setattr(record, "HERE", tmp_path)
@@ -206,7 +194,7 @@ def test_a_benchmark_record_is_written_and_rendered(tmp_path, monkeypatch):
     assert not (out / "bench_fail.json").exists()  # a failed run is not recorded
     with pytest.raises(SystemExit):
         record.main(["--out", str(out), "not_a_benchmark.py"])
-    hooks = load("docs_hooks", ROOT / "docs" / "hooks.py")
+    hooks = load(ROOT / "docs" / "hooks.py", "docs_hooks")
     monkeypatch.setattr(hooks, "ROOT", tmp_path)
     (tmp_path / "docs" / "benchmarks").mkdir(parents=True)
     (tmp_path / "docs" / "benchmarks" / "bench_echo.json").write_text(json.dumps(r))
@@ -214,15 +202,10 @@ def test_a_benchmark_record_is_written_and_rendered(tmp_path, monkeypatch):
     assert "rate 150000000.0" in md and "python benchmarks/bench_echo.py --size 3" in md
     assert "jax " + r["versions"]["jax"] in md and "<!--" not in md
     assert "No record of `bench_none`" in hooks.bench_markdown("bench_none")
-    assert sys.executable  # the benchmark ran in a fresh interpreter
 
 
 def test_docstring_roles_render_as_names():
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("docs_hooks", ROOT / "docs" / "hooks.py")
-    hooks = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(hooks)
+    hooks = load(ROOT / "docs" / "hooks.py", "docs_hooks")
     html = "a :class:<code>~jadrc.tune.Point</code>, :func:<code>jadrc.simulate</code> b"
     assert hooks.on_page_content(html, None, None, None) == \
         "a <code>Point</code>, <code>jadrc.simulate</code> b"

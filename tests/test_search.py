@@ -20,7 +20,7 @@ def _spec(**tune):
     t = {"params": ["wc"], "bounds": {"wc": [1.0, 100.0]},
          "cost": {"tracking": "ise", "effort_weight": LAM, "noise_weight": 0.0},
          "baselines": {"random_search": False, "nelder_mead": False,
-                                 "cmaes": False}}
+                       "cmaes": False}}
     t.update(tune)
     return parse_spec({
         "plant": {"type": "lti", "num": [B], "den": [1.0, 0.0]},
@@ -104,7 +104,7 @@ def test_parameter_on_its_bound_is_named_and_a_better_baseline_is_adopted():
     # which becomes the final point, saying so
     spec = _spec(optimizer="adam", iterations=1, baselines={
         "hand": {"wc": 10.0}, "random_search": False, "nelder_mead": False,
-                                 "cmaes": False})
+        "cmaes": False})
     res = autotune(spec)
     assert res.final["adopted_from"] == "hand_tuned"
     assert res.final["params"] == res.baselines["hand_tuned"]["params"]

@@ -27,7 +27,7 @@ def _known_optimum_spec(optimizer, iterations, lr=0.1):
                  "bounds": {"wc": [1.0, 100.0]},
                  "cost": {"tracking": "ise", "effort_weight": LAM, "noise_weight": 0.0},
                  "baselines": {"random_search": False, "nelder_mead": False,
-                                 "cmaes": False}},
+                               "cmaes": False}},
     })
 
 

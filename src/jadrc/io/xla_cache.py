@@ -19,8 +19,8 @@ import threading
 __all__ = ["atomic_writes", "serialize_compiles"]
 
 _done = False
+_serialized = False
 _lock = threading.Lock()
-_compiling = {"patched": False}
 #: held while XLA compiles a program or loads one from the persistent cache (see
 #: :func:`serialize_compiles`)
 COMPILE_LOCK = threading.RLock()
@@ -35,8 +35,9 @@ def serialize_compiles() -> bool:
     (:func:`atomic_writes`) did not stop it, and XLA's CPU client does not document concurrent
     compilation and deserialization as safe.  Returns whether JAX's private compile entry point
     was found and wrapped (False: JAX as it ships)."""
+    global _serialized
     with _lock:
-        if _compiling["patched"]:
+        if _serialized:
             return True
         try:
             from jax._src import compiler
@@ -52,7 +53,7 @@ def serialize_compiles() -> bool:
 
         compile_or_get_cached.__wrapped__ = original
         compiler.compile_or_get_cached = compile_or_get_cached
-        _compiling["patched"] = True
+        _serialized = True
         return True
 
 

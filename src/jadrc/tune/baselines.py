@@ -47,6 +47,18 @@ class _Stopped(Exception):
     """The head start ends (the gradient run ended, or Ctrl-C)."""
 
 
+def _row_summary(aux, i):
+    """The summary of row ``i`` of a batch's aux."""
+    return summarize_aux(jax.tree.map(lambda a: a[i], aux))
+
+
+def _batch_evaluated(problem, method, Z, Js, aux):
+    """The :class:`Evaluated` records of a batch ``Z`` with costs ``Js`` and aux ``aux``."""
+    return [Evaluated(method, problem.params(Z[j]), float(Js[j]),
+                      float(np.mean(aux["tracking"][j])), float(np.mean(aux["noise"][j])))
+            for j in range(len(Z))]
+
+
 def fixed_baselines(problem: Problem, check=None):
     """``(out, evaluated)``: the baselines that do not depend on the gradient run (initial, hand,
     rules), and their evaluated points.  ``check()``, called before each simulation after the
@@ -74,13 +86,9 @@ def fixed_baselines(problem: Problem, check=None):
             Z[:, iwo] = wcs + math.log(k)
             Js, aux = problem.value_batch(Z)
             i = int(np.argmin(Js))
-            s = summarize_aux(jax.tree.map(lambda a, i=i: a[i], aux))
-            name = f"rule_wo_{k:g}wc"
-            out[name] = entry(problem, Z[i], float(Js[i]), s, sims=spe * bl.rule_grid)
-            for j in range(len(Z)):
-                evaluated.append(Evaluated("rule", problem.params(Z[j]), float(Js[j]),
-                                  float(np.mean(aux["tracking"][j])),
-                                  float(np.mean(aux["noise"][j]))))
+            out[f"rule_wo_{k:g}wc"] = entry(problem, Z[i], float(Js[i]), _row_summary(aux, i),
+                                            sims=spe * bl.rule_grid)
+            evaluated.extend(_batch_evaluated(problem, "rule", Z, Js, aux))
     return out, evaluated
 
 
@@ -126,11 +134,8 @@ def _cmaes(problem, n_evals):
         done += pop
         i = int(np.argmin(Js))
         if best is None or float(Js[i]) < best[0]:
-            best = (float(Js[i]), Z[i], summarize_aux(jax.tree.map(lambda a, i=i: a[i], aux)))
-        for j in range(pop):
-            evaluated.append(Evaluated("cmaes", problem.params(Z[j]), float(Js[j]),
-                                       float(np.mean(aux["tracking"][j])),
-                                       float(np.mean(aux["noise"][j]))))
+            best = (float(Js[i]), Z[i], _row_summary(aux, i))
+        evaluated.extend(_batch_evaluated(problem, "cmaes", Z, Js, aux))
         if es.should_stop():
             break
     J, z, s = best
@@ -246,11 +251,9 @@ def run_baselines(problem: Problem, rng, *, n_evals, evaluated, ahead: Ahead | N
         Z = _random_points(problem, rng, n_evals)
         Js, aux = problem.value_batch(Z, memo=None if ahead is None else ahead.blocks)
         i = int(np.argmin(Js))
-        s = summarize_aux(jax.tree.map(lambda a, i=i: a[i], aux))
-        out["random_search"] = entry(problem, Z[i], float(Js[i]), s, sims=spe * n_evals)
-        for j in range(len(Z)):
-            evaluated.append(Evaluated("random", problem.params(Z[j]), float(Js[j]),
-                              float(np.mean(aux["tracking"][j])), float(np.mean(aux["noise"][j]))))
+        out["random_search"] = entry(problem, Z[i], float(Js[i]), _row_summary(aux, i),
+                                     sims=spe * n_evals)
+        evaluated.extend(_batch_evaluated(problem, "random", Z, Js, aux))
     if bl.nelder_mead:
         count = [0]
         value = problem.value if ahead is None else ahead._value
@@ -264,7 +267,7 @@ def run_baselines(problem: Problem, rng, *, n_evals, evaluated, ahead: Ahead | N
         J, s = value(z)
         out["nelder_mead"] = entry(problem, z, J, s, sims=spe * count[0])
         evaluated.append(Evaluated("nelder_mead", problem.params(z), J, s["tracking"], s["noise"]))
-    if getattr(bl, "cmaes", False):
+    if bl.cmaes:
         out["cmaes"], ev = _cmaes(problem, n_evals)
         evaluated.extend(ev)
     return out
