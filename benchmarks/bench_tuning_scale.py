@@ -1,16 +1,19 @@
 """Where gradients pay: simulations and wall time to come within 1 % of the best objective any
 method found, per tuning method and number of tuned parameters (printed, not asserted).
 
-    python benchmarks/bench_tuning_scale.py [--problems default,wood_berry,wood_berry_b0]
-                                            [--seeds 2] [--budget 300] [--json PATH]
+    python benchmarks/bench_tuning_scale.py [--problems default,wood_berry,wood_berry_b0,
+                                            ogunnaike_ray] [--seeds 2] [--budget 300]
+                                            [--json PATH] [--plot PATH]
 
 Problems (the objective without ``[tune.robustness]``, so that every method minimizes the same
 function; the baselines off):
 
 * ``default``: the embedded default spec (eq. 3.7, pulse, noise): wc, wo (2 parameters);
 * ``wood_berry``: ``tuning/wood_berry.toml`` (DDC, 2 loops): wc and wo per loop (4);
-* ``wood_berry_b0``: the same with loop 1's b0 tuned too (5; loop 2's b0 is negative, and the
-  tuner's log coordinates take positive leaves only).
+* ``wood_berry_b0``: the same with both loops' b0 tuned too (6; loop 2's is negative: tuned in
+  log |b0|);
+* ``ogunnaike_ray``: ``tuning/ogunnaike_ray.toml`` (DDC, 3 loops, dead times): wc, wo and b0
+  per loop (9).
 
 Methods: ``auto`` (the default tuner: global stage, batched polish, local stage), ``lbfgs``
 (L-BFGS alone from the start), ``cmaes`` (the CMA-ES baseline, each generation one batch),
@@ -49,15 +52,21 @@ def _problem_data(name):
 
     if name == "default":
         data = tomllib.loads(default_spec_text())
-    else:
+    elif name == "ogunnaike_ray":
+        data = tomllib.loads((ROOT / "tuning" / "ogunnaike_ray.toml").read_text())
+    elif name in ("wood_berry", "wood_berry_b0"):
         data = tomllib.loads((ROOT / "tuning" / "wood_berry.toml").read_text())
+    else:
+        raise SystemExit(f"unknown problem {name!r}; known: default, wood_berry, wood_berry_b0, "
+                         "ogunnaike_ray")
     data["tune"].pop("robustness", None)
     data["tune"].pop("optimizer", None)
     data["tune"]["baselines"] = {"rule_k": [], "random_search": False, "nelder_mead": False,
                                  "cmaes": False}
     if name == "wood_berry_b0":
-        data["tune"]["params"] = [*data["tune"]["params"], "b0.1"]
+        data["tune"]["params"] = [*data["tune"]["params"], "b0.1", "b0.2"]
         data["tune"]["bounds"]["b0.1"] = [0.2, 3.2]
+        data["tune"]["bounds"]["b0.2"] = [-5.6, -0.35]
     return data
 
 
@@ -141,12 +150,14 @@ def _to_within(rows, target):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--problems", default="default,wood_berry,wood_berry_b0")
+    ap.add_argument("--problems", default="default,wood_berry,wood_berry_b0,ogunnaike_ray")
     ap.add_argument("--methods", default="auto,lbfgs,cmaes,nelder_mead,random")
     ap.add_argument("--seeds", type=int, default=2, help="timed seeds per method (default 2)")
     ap.add_argument("--budget", type=int, default=300,
                     help="evaluations of cmaes, nelder_mead and random (default 300)")
     ap.add_argument("--json", default=None, help="also write the traces as JSON here")
+    ap.add_argument("--plot", default=None, help="also draw simulations to 1 %% against the "
+                    "number of parameters (log-log, one line per method) here (PNG)")
     a = ap.parse_args(argv)
     import jax
 
@@ -191,7 +202,52 @@ def main(argv=None):
                      "runs": {m: [[list(row) for row in r] for r in rs] for m, rs in runs.items()}}
     if a.json:
         Path(a.json).write_text(json.dumps(out) + "\n")
+    if a.plot:
+        _plot(out, methods, a.plot)
     return 0
+
+
+def _plot(out, methods, path):
+    """Median simulations to within 1 % of the best against the number of parameters, one line
+    per method (a problem a method never got within 1 % on is left out of its line and marked
+    with an x at the top)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from jadrc.io import files
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    top = 1.0
+    pts = {}
+    for d in out.values():
+        target = d["best"] * 1.01
+        for m in methods:
+            hits = [_to_within(r, target)[0] for r in d["runs"][m]]
+            ns = [h * d["sims_per_eval"] for h in hits if h is not None]
+            pts.setdefault(m, []).append((d["parameters"], float(np.median(ns)) if
+                                          len(ns) == len(hits) else None))
+            top = max([top, *ns])
+    for i, m in enumerate(methods):
+        xy = sorted(pts[m])
+        good = [(x, y) for x, y in xy if y is not None]
+        if good:
+            ax.plot(*zip(*good), "o-", color=f"C{i}", label=m)
+        miss = [x for x, y in xy if y is None]
+        if miss:
+            ax.plot(miss, [top * 1.6] * len(miss), "x", color=f"C{i}", ms=9,
+                    label=f"{m}: not within 1 %" if not good else None)
+    ax.set(xscale="log", yscale="log", xlabel="tuned parameters",
+           ylabel="simulations to within 1 % of the best (median)",
+           title="Simulations to reach the best objective, per method")
+    ax.set_xticks(sorted({d["parameters"] for d in out.values()}))
+    ax.get_xaxis().set_major_formatter(matplotlib.ticker.ScalarFormatter())
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    files.atomic_savefig(fig, Path(path), dpi=110)
+    plt.close(fig)
 
 
 if __name__ == "__main__":

@@ -36,8 +36,10 @@ def test_decoupled_plant_gives_each_loops_siso_analysis():
         assert lo["phase_margin"] == pytest.approx(s.phase_margin, rel=1e-9)
         assert lo["gain_margin"] == s.gain_margin  # inf: no phase crossover
         radii.append(np.max(np.abs(s.poles)))
-    # sigma_max(S) of a diagonal S is the larger |S_ii|; the poles are the loops' together
+    # sigma_max(S) of a diagonal S is the larger |S_ii|, and no scaling changes it; the poles
+    # are the loops' together
     assert m.ms == pytest.approx(max(lo["ms"] for lo in m.loops), rel=1e-9)
+    assert m.ms_scaled == pytest.approx(m.ms, rel=1e-9)
     assert m.radius == pytest.approx(max(radii), rel=1e-9) and m.stable
 
 
@@ -88,7 +90,8 @@ def test_stability_agrees_with_the_closed_loop_simulation(wc, stable):
     assert bool(r.metrics.diverged) is (not stable)
     w = worst_case(a)
     if stable:
-        assert 1.0 < a.ms <= w["ms"] < 3.0 and w["phase_margin"] > 45.0
+        assert 1.0 < a.ms_scaled <= w["ms"] < 3.0 and w["phase_margin"] > 45.0
+        assert a.ms_scaled <= a.ms * (1 + 1e-12)
 
 
 def test_robustness_report_and_tuning_constraint_of_a_ddc():
@@ -100,7 +103,8 @@ def test_robustness_report_and_tuning_constraint_of_a_ddc():
     spec = parse_spec(raw)
     info = robustness_report(spec.controller, spec.plant)
     assert info["available"] and info["mimo"] and info["stable"]
-    assert info["ms"] >= info["multivariable"]["ms"] > 1.0
+    mv = info["multivariable"]
+    assert info["ms"] >= mv["ms_scaled"] > 1.0 and mv["ms_scaled"] <= mv["ms"] * (1 + 1e-12)
     assert len(info["loops"]) == 2 and info["phase_margin"] == min(
         lo["phase_margin"] for lo in info["loops"])
     from jadrc.tune.objective import Problem
@@ -119,7 +123,7 @@ def test_mimo_analysis_refuses_what_it_cannot_analyse():
     ddc = DDC([1, 1], [1.0, 1.0], 1.0, 5.0, dt=0.01)
     with pytest.raises(ValueError, match="must be discrete"):
         ddc_loop_analysis(DDC([1, 1], [1.0, 1.0], 1.0, 5.0), WoodBerry())
-    with pytest.raises(ValueError, match="covers WoodBerry and LTIPlant"):
+    with pytest.raises(ValueError, match="covers WoodBerry, ProcessMatrix and LTIPlant"):
         plant_elements(jadrc.plants.Nonlinear37(), 0.01)
     with pytest.raises(ValueError, match="2 loops"):
         ddc_loop_analysis(ddc, LTIPlant([[-1.0]], [[1.0]], [[1.0]]))

@@ -56,3 +56,21 @@ def test_motion_control_figs_4_5(tmp_path):
     assert max(s["fig5_peak_abs_u"].values()) < 4.0
     assert abs(d["y_nominal"][-1] - 1) < 1e-3 and abs(d["y_perturbed"][-1] - 1) < 1e-3
     assert not any(s["diverged"])
+
+
+def test_ogunnaike_ray_open_loop_numbers_and_hand_ddc(tmp_path):
+    s = _run("ogunnaike_ray.py", tmp_path)
+    ol = s["open_loop"]
+    # the simulated plant's step responses read back as the published gains and dead times
+    np.testing.assert_allclose(ol["gain"], ol["published_gain"], rtol=1e-6)
+    np.testing.assert_allclose(ol["dead_time_min"], ol["published_dead_time_min"], atol=1e-9)
+    hand = s["closed_loop"]["hand"]
+    assert not hand["diverged"] and hand["stable"]
+    # slow hand tuning: every loop's own Ms is small, the scaled multivariable one larger
+    assert max(hand["loop_ms"]) < 1.6 < hand["ms"] < 2.5
+    d = np.load(tmp_path / "ogunnaike_ray.npz")
+    assert d["y_open"].shape == (4000, 3, 3) and d["y_hand"].shape[1] == 3
+    # slowly: at 300 min y1 and y2 are within 10 % of their 0.01 steps, y3 within 15 % of 0.5
+    assert np.all(np.abs(d["y_hand"][-1] - d["r"][-1]) < [1e-3, 1e-3, 0.075])
+    for f in ("open_loop.png", "closed_loop.png"):
+        assert (tmp_path / f).stat().st_size > 1000

@@ -5,7 +5,15 @@ from __future__ import annotations
 import numpy as np
 
 from .._schema import BOOL, MATRIX, NONNEG, NUM, NUMLIST, POS, SpecError, check_table
-from ..plants import CSTR, LTIPlant, MotionStage, Nonlinear37, ProcessPlant, WoodBerry
+from ..plants import (
+    CSTR,
+    LTIPlant,
+    MotionStage,
+    Nonlinear37,
+    ProcessMatrix,
+    ProcessPlant,
+    WoodBerry,
+)
 from ._build import construct
 
 __all__ = ["build_plant", "parse_plant"]
@@ -58,6 +66,22 @@ PLANT_KEYS = {
                                         "batch uses)"),
         "integrating": (BOOL, False, "an integrator in series (G(s) / s)"),
     },
+    "process_matrix": {
+        "K": (MATRIX, None, "n x m gains K_ij of y_i <- u_j (required, each nonzero)"),
+        "tau1": (MATRIX, None, "n x m lag time constants (required, each > 0)"),
+        "tau2": (MATRIX, None, "n x m second lags (0: a first-order element; default all 0)"),
+        "tz": (MATRIX, None, "n x m zero time constants, numerator (1 + tz s) (second-order "
+                             "elements only; default all 0)"),
+        "dead_time": (MATRIX, None, "n x m dead times (multiples of the controller's dt; "
+                                    "default all 0)"),
+        "gain_scale": (POS, 1.0, "multiplies every gain (robustness studies)"),
+        "tau_scale": (POS, 1.0, "multiplies every time constant"),
+    },
+    "ogunnaike_ray": {
+        "gain_scale": (POS, 1.0, "multiplies every gain of the Ogunnaike-Ray column (time in "
+                                 "minutes; dead times 1-9.4 min: dt a divisor of 0.1 min)"),
+        "tau_scale": (POS, 1.0, "multiplies every time constant"),
+    },
     "lti": {
         "num": (NUMLIST, None, "SISO transfer function numerator, highest power first"),
         "den": (NUMLIST, None, "SISO transfer function denominator, highest power first"),
@@ -92,6 +116,10 @@ def build_plant(kind: str, params: dict, dt=None):
         return WoodBerry(**kw, delays=delays, dt=dt if delays else None)
     if kind == "cstr":
         return CSTR(**params)
+    if kind == "ogunnaike_ray":
+        return ProcessMatrix.ogunnaike_ray(dt=dt, **params)
+    if kind == "process_matrix":
+        return ProcessMatrix(**params, dt=dt)
     if kind == "process":
         return ProcessPlant(**params, dt=dt)
     if "num" in params:
@@ -122,6 +150,11 @@ def parse_plant(data, dt=None):
                                              kw.get("max_dead_time", 0.0)):
         raise SpecError("plant.dead_time: needs a discrete controller (continuous = false): the "
                         "delay line runs in the sampled loop")
+    if kind == "process_matrix" and not all(k in kw for k in ("K", "tau1")):
+        raise SpecError("plant: a 'process_matrix' plant needs K and tau1 (n x m matrices)")
+    if kind in ("process_matrix", "ogunnaike_ray") and dt is None:
+        raise SpecError(f"plant.type: a {kind!r} plant needs a discrete controller (continuous = "
+                        "false): its dead times are delay lines of the sampled loop")
     if kind == "wood_berry":
         for k, shape in (("K", (2, 2)), ("T", (2, 2)), ("Kd", (2,)), ("Td", (2,))):
             if k in kw and np.shape(kw[k]) != shape:

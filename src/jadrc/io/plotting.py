@@ -33,18 +33,19 @@ def _divergence(res, t):
     return t <= t_div, t_div
 
 
-def _mark_divergence(axes, t_div, color, name):
+def _mark_divergence(axes, t_div, color, name, time_unit="s"):
     for ax in axes:
         ax.axvline(t_div, color=color, ls=":", lw=1.5)
-    axes[0].annotate(f"{name} DIVERGED at t = {t_div:.4g} s", xy=(t_div, 0.5),
+    axes[0].annotate(f"{name} DIVERGED at t = {t_div:.4g} {time_unit}", xy=(t_div, 0.5),
                      xycoords=("data", "axes fraction"), color=color, rotation=90, ha="right",
                      va="center", fontsize=8)
 
 
-def plot_response(results: dict, title: str = ""):
+def plot_response(results: dict, title: str = "", time_unit: str = "s"):
     """Output with reference, tracking error and control of one or more named runs (one column
-    per loop for MIMO runs).  A run named ``"final"`` (a tuning's answer) is drawn last in a
-    heavier black line, labelled as the tuned controller, the others lighter.  A diverged run is
+    per loop for MIMO runs; ``time_unit``: the plant's ``time_unit``).  A run named ``"final"``
+    (a tuning's answer) is drawn last in a heavier black line, labelled as the tuned
+    controller, the others lighter.  A diverged run is
     drawn up to its divergence, marked by a dotted vertical line and a label."""
     first = next(iter(results.values()))
     m = np.asarray(first.y).shape[1]
@@ -67,12 +68,12 @@ def plot_response(results: dict, title: str = ""):
             ax[1].plot(t[keep], r - y, color=color, label=label, **style)
             ax[2].plot(t[keep], u, color=color, label=label, **style)
             if t_div is not None:
-                _mark_divergence(ax, t_div, color, name)
+                _mark_divergence(ax, t_div, color, name, time_unit)
         sfx = f" {j + 1}" if m > 1 else ""
         ax[0].set_ylabel("output" + sfx + " (plant units)")
         ax[1].set_ylabel("error r - y" + sfx + " (plant units)")
         ax[2].set_ylabel("control signal" + sfx + " (input units)")
-        ax[2].set_xlabel("time (s)")
+        ax[2].set_xlabel(f"time ({time_unit})")
     return _finish(fig, list(axes.T.ravel()), title, legend_size=8)
 
 
@@ -86,7 +87,7 @@ def estimate_labels(orders):
     return out
 
 
-def plot_estimation_errors(results: dict, title: str = "", orders=None):
+def plot_estimation_errors(results: dict, title: str = "", orders=None, time_unit: str = "s"):
     """Errors of the ESO's estimates of y, its derivatives and f (Fig. 1 style); ``orders``:
     the loop orders of a multi-loop controller (its estimates are concatenated per loop)."""
     first = next(iter(results.values()))
@@ -101,12 +102,12 @@ def plot_estimation_errors(results: dict, title: str = "", orders=None):
             axes[i].plot(t[keep], ext[:, i] - xhat[:, i], color=f"C{k}",
                          label=name if t_div is None else f"{name} (diverged)")
         if t_div is not None:
-            _mark_divergence(list(axes), t_div, f"C{k}", name)
+            _mark_divergence(list(axes), t_div, f"C{k}", name, time_unit)
     for i, ax in enumerate(axes):
         ax.set_ylabel(f"error of {labels[i]}")
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
-    axes[-1].set_xlabel("time (s)")
+    axes[-1].set_xlabel(f"time ({time_unit})")
     if title:
         fig.suptitle(_wrap(title, fig))
     fig.tight_layout()

@@ -249,8 +249,10 @@ def robustness_md(rows) -> list:
              f"{first['operating_point']['r']:g}, disturbance 0)" if first["linearized"]
              else "the nominal plant (exact sampled-data loop)")
     if first.get("mimo"):
-        where += (" (MIMO: Ms, Mt and the noise gain are the larger of the multivariable peak "
-                  "(largest singular value) and every loop's own with the other loops closed; "
+        where += (" (MIMO: Ms and Mt are the larger of the multivariable peak (largest "
+                  "singular value, diagonally scaled so that it reads the same in any output "
+                  "units) and every loop's own with the other loops closed, the noise gain the "
+                  "larger of the unscaled peak and every loop's; "
                   "the margins are the smallest loop's; each loop in result.json)")
     out = ["", f"Robustness of each tuning with {where}; practice asks for Ms <= 2, gain "
            "margin >= 2 and phase margin >= 45 deg:", "",

@@ -6,6 +6,7 @@ from .cstr import CSTR as CSTR
 from .delay import InputDelay as InputDelay
 from .distillation import WoodBerry as WoodBerry
 from .lti import LTIPlant as LTIPlant
+from .matrix import ProcessMatrix as ProcessMatrix
 from .mems import MEMSGyro as MEMSGyro
 from .motion import MotionStage as MotionStage
 from .nonlinear import ChainPlant as ChainPlant
@@ -15,7 +16,7 @@ from .process import ProcessPlant as ProcessPlant
 
 __all__ = ["AbstractPlant", "AbstractSampledPlant",
            "CSTR", "InputDelay", "LTIPlant", "MEMSGyro", "MotionStage", "ChainPlant",
-           "Nonlinear37", "Nonlinear37Model", "ProcessPlant", "WoodBerry"]
+           "Nonlinear37", "Nonlinear37Model", "ProcessMatrix", "ProcessPlant", "WoodBerry"]
 
 from .._deprecated import aliases  # noqa: E402
 

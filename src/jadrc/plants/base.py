@@ -29,6 +29,8 @@ class AbstractPlant(eqx.Module):
 
     divergence_bound = 1e6
     dt = None
+    #: the unit of its time (and of ``dt``, dead times and time constants): figures' axes
+    time_unit = "s"
 
     # the sizes n_states, n_inputs, n_outputs, n_disturbances: class attributes, static fields
     # or properties of the subclass (not declared here: a declared field would make a plain

@@ -38,6 +38,10 @@ class InputDelay(AbstractSampledPlant):
         self.plant = plant
 
     @property
+    def time_unit(self):
+        return self.plant.time_unit
+
+    @property
     def divergence_bound(self):
         return self.plant.divergence_bound
 

@@ -50,6 +50,7 @@ class WoodBerry(AbstractSampledPlant):
     n_outputs = 2
     n_disturbances = 1
     divergence_bound = 1e4
+    time_unit = "min"
 
     def __init__(self, K=K, T=T, Kd=KD, Td=TD, gain_scale=1.0, tau_scale=1.0, k_scale=1.0,
                  t_scale=1.0, delays=False, dt=None, theta=THETA):

@@ -63,12 +63,14 @@ def write_simulation(out, spec, res, wall_s: float, *, figures: bool = True) -> 
 
         pid = isinstance(spec.controller, PID)
         runs = {("PID" if pid else "LADRC") if orders is None else "DDC": res}
-        figs = [("response.png", plotting.plot_response(runs, title=title))]
+        unit = spec.plant.time_unit
+        figs = [("response.png", plotting.plot_response(runs, title=title, time_unit=unit))]
         # the error-based form estimates y - r, the transfer-function form and a PID have none
         if not pid and getattr(spec.controller, "form", "positional") in ("positional",
                                                                           "incremental"):
             figs.append(("estimation_errors.png",
-                         plotting.plot_estimation_errors(runs, title=title, orders=orders)))
+                         plotting.plot_estimation_errors(runs, title=title, orders=orders,
+                                                        time_unit=unit)))
         for name, fig in figs:
             files.atomic_savefig(fig, out / name, dpi=110)
     return m

@@ -237,10 +237,11 @@ def on_bounds(problem, params, rel=1e-6) -> dict:
     z = problem.z_of(params)
     for i, n in enumerate(problem.names):
         w = max(problem.hi[i] - problem.lo[i], 1e-300)
+        small, large = ("upper", "lower") if problem.sign[i] < 0 else ("lower", "upper")
         if z[i] <= problem.lo[i] + rel * w:
-            out[n] = "lower"
+            out[n] = small  # the smallest magnitude
         elif z[i] >= problem.hi[i] - rel * w:
-            out[n] = "upper"
+            out[n] = large
     return out
 
 

@@ -115,7 +115,9 @@ class BaselineConfig:
             if not isinstance(hand, dict) or not hand:
                 raise SpecError("tune.baselines.hand: must be a table of parameter values")
             for k, v in hand.items():
-                check_value(f"tune.baselines.hand.{k}", POS, _plain(v))
+                if check_value(f"tune.baselines.hand.{k}", NUM, _plain(v)) == 0:
+                    raise SpecError(f"tune.baselines.hand.{k}: must be nonzero (with the sign "
+                                    f"of tune.bounds.{k}), got 0")
             object.__setattr__(self, "hand", {k: float(v) for k, v in hand.items()})
         for k in self.rule_k:
             if k <= 0:
@@ -248,13 +250,17 @@ class TuneConfig:
         bounds = {}
         for n, b in self.bounds.items():
             b = check_value(f"tune.bounds.{n}", NUMLIST, _plain(b))
-            if len(b) != 2 or not (0 < b[0] < b[1]) or not all(map(math.isfinite, b)):
-                raise SpecError(f"tune.bounds.{n}: must be [low, high] with 0 < low < high, "
+            if len(b) != 2 or not (0 < b[0] < b[1] or b[0] < b[1] < 0) or \
+                    not all(map(math.isfinite, b)):
+                raise SpecError(f"tune.bounds.{n}: must be [low, high] with 0 < low < high, or "
+                                f"low < high < 0 for a negative parameter (a b0 of a loop "
+                                f"whose input gain is negative; tuning runs in log |value|), "
                                 f"got {_plain(self.bounds[n])!r}")
             bounds[n] = (b[0], b[1])
         for n, v in init.items():
-            if n in bounds and v <= 0:
-                raise SpecError(f"tune.init.{n}: must be > 0 for log-space tuning, got {v}")
+            if n in bounds and (v <= 0) != (bounds[n][1] < 0) or v == 0:
+                raise SpecError(f"tune.init.{n}: must be nonzero with the sign of "
+                                f"tune.bounds.{n} (log |value| tuning), got {v}")
             if n in bounds:
                 v = init[n] = _snap(v, bounds[n])
             if n in bounds and not (bounds[n][0] <= v <= bounds[n][1]):
@@ -263,9 +269,12 @@ class TuneConfig:
         object.__setattr__(self, "init", init)
         object.__setattr__(self, "bounds", bounds)
         object.__setattr__(self, "constraints", _constraints(self.constraints, names))
-        for k in (self.baselines.hand or {}):
+        for k, v in (self.baselines.hand or {}).items():
             if k not in names:
                 raise SpecError(f"tune.baselines.hand.{k}: not a tuned parameter")
+            if k in bounds and (v < 0) != (bounds[k][1] < 0):
+                raise SpecError(f"tune.baselines.hand.{k}: {v} has not the sign of "
+                                f"tune.bounds.{k} = {list(bounds[k])}")
 
     def for_spec(self, spec) -> TuneConfig:
         """:meth:`resolved` against a spec's plant, controller and scenarios."""
@@ -326,11 +335,17 @@ _SNAP = 1e-9
 
 
 def _snap(v, b):
-    """``v`` onto the bound of ``b = (low, high)`` it misses by a rounding (:data:`_SNAP`)."""
-    if b[0] * (1 - _SNAP) <= v < b[0]:
-        return b[0]
-    if b[1] < v <= b[1] * (1 + _SNAP):
-        return b[1]
+    """``v`` onto the bound of ``b = (low, high)`` it misses by a rounding (:data:`_SNAP`; in
+    magnitude: a negative box is ``low < high < 0``)."""
+    sign = -1.0 if b[1] < 0 else 1.0
+    lo, hi = sorted((abs(b[0]), abs(b[1])))
+    a = abs(v) if (v < 0) == (sign < 0) else None
+    if a is None:
+        return v
+    if lo * (1 - _SNAP) <= a < lo:
+        return sign * lo
+    if hi < a <= hi * (1 + _SNAP):
+        return sign * hi
     return v
 
 
@@ -343,12 +358,13 @@ def _init_and_bounds(bt, it, names, controller):
         if n in bt:
             b = list(bt[n])
         else:
-            if init[n] <= 0:
-                raise SpecError(f"tune.bounds.{n}: required (log-space tuning needs a positive "
-                                f"value; the initial value is {init[n]})")
-            b = [init[n] / 10.0, init[n] * 10.0]
-        if init[n] <= 0:
-            raise SpecError(f"tune.init.{n}: must be > 0 for log-space tuning, got {init[n]}")
+            if init[n] == 0:
+                raise SpecError(f"tune.bounds.{n}: required (log |value| tuning needs a nonzero "
+                                f"value; the initial value is 0)")
+            b = sorted([init[n] / 10.0, init[n] * 10.0])
+        if init[n] == 0 or (init[n] < 0) != (b[1] < 0):
+            raise SpecError(f"tune.init.{n}: must be nonzero with the sign of tune.bounds.{n} "
+                            f"(log |value| tuning), got {init[n]}")
         init[n] = _snap(init[n], b)
         if not (b[0] <= init[n] <= b[1]):
             raise SpecError(f"tune.init.{n}: {init[n]} is outside tune.bounds.{n} = {b}")

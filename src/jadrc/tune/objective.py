@@ -76,9 +76,13 @@ class Problem:
             cfg = cfg.for_spec(spec)  # built by hand: its defaults from the controller
         self.spec, self.cfg = spec, cfg
         self.names = list(cfg.params)
-        self.lo = np.log([cfg.bounds[n][0] for n in self.names])
-        self.hi = np.log([cfg.bounds[n][1] for n in self.names])
-        self.z0 = np.log([cfg.init[n] for n in self.names])
+        #: +1 or -1 per parameter: a negative box (a b0 of negative input gain) is tuned in
+        #: ``z = log |theta|``, the sign fixed (every z <-> theta map goes through it)
+        self.sign = np.array([-1.0 if cfg.bounds[n][1] < 0 else 1.0 for n in self.names])
+        mags = [sorted((abs(cfg.bounds[n][0]), abs(cfg.bounds[n][1]))) for n in self.names]
+        self.lo = np.log([m[0] for m in mags])
+        self.hi = np.log([m[1] for m in mags])
+        self.z0 = np.log([abs(cfg.init[n]) for n in self.names])
         self.S, vals = sample_variations(cfg)
         for name, v in vals.items():  # normal draws can leave a structural range
             v = np.asarray(v)
@@ -149,8 +153,11 @@ class Problem:
 
     # -- pieces
     def controller(self, theta):
+        """The spec's controller with the tuned leaves set to ``sign * theta`` (``theta =
+        exp(z)``, the magnitudes)."""
         c = self.spec.controller
-        return set_params(c, self.names, [theta[i] for i in range(len(self.names))])
+        return set_params(c, self.names, [float(self.sign[i]) * theta[i]
+                                          for i in range(len(self.names))])
 
     def per_plant(self, theta, plant, keys, scale):
         """The cost of ``theta`` on one plant: the sum over the scenarios of each one's
@@ -414,7 +421,12 @@ class Problem:
         return float(J), np.asarray(g, dtype=float), float(Jp), summarize_aux(auxp)
 
     def params(self, z):
-        return {n: float(math.exp(v)) for n, v in zip(self.names, np.asarray(z))}
+        return {n: float(sg * math.exp(v)) for n, v, sg in zip(self.names, np.asarray(z),
+                                                                 self.sign)}
 
     def z_of(self, params):
-        return np.log([params.get(n, self.cfg.init[n]) for n in self.names])
+        vals = [params.get(n, self.cfg.init[n]) for n in self.names]
+        for n, v, sg in zip(self.names, vals, self.sign):
+            if v == 0 or (v < 0) != (sg < 0):
+                raise ValueError(f"{n} = {v}: must be nonzero with the sign of tune.bounds.{n}")
+        return np.log(np.abs(vals))

@@ -75,7 +75,7 @@ def write_tuning(out, spec, res, problem, *, figures: bool = True, tag: str = ""
             if len(scenarios) > 1:
                 title = f"scenario {sc.name!r}: {title}"
                 fname = "responses.png" if j == 0 else f"responses.{sc.name}.png"
-            fig = plotting.plot_response(sims, title=title)
+            fig = plotting.plot_response(sims, title=title, time_unit=spec.plant.time_unit)
             files.atomic_savefig(fig, out / named(fname), dpi=110)
         if loops:
             fig = plotting.plot_robustness(loops, title="robustness (nominal plant"

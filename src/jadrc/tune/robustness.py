@@ -4,7 +4,8 @@ Each constraint becomes a relative violation ``g`` (``g <= 0``: met): ``Ms / ms 
 upper bound, ``1 - GM / gain_margin`` for a lower one, worst case over the plant batch (each
 plant linearized at the equilibrium of the scenario's final reference, of every scenario of a
 ``[[scenario]]`` list; LTI plants exactly, a dead time as ``z^-d``; a DDC over a MIMO plant
-by :func:`jadrc.analysis.mimo.worst_case`: the larger of the multivariable peak and each loop's,
+by :func:`jadrc.analysis.mimo.worst_case`: the larger of the scaled multivariable peak (the same
+in any output units) and each loop's,
 the smallest loop margin).  An unstable loop
 violates every constraint by ``1 + (spectral radius of its closed-loop poles - 1)``, which still
 points the way back to stability.
@@ -78,11 +79,11 @@ class RobustnessConstraints:
                 from ..analysis.mimo import plant_elements
 
                 try:
-                    plant_elements(plant, self.dt)
+                    elems = plant_elements(plant, self.dt)
                 except ValueError as e:
                     raise ValueError(f"tune.robustness: the loop of plant {i} of the batch "
                                      f"cannot be analysed ({e})") from None
-                self.plants.append(plant)
+                self.plants.append((plant, elems))
                 continue
             for r_op in r_ops:
                 try:
@@ -111,7 +112,7 @@ class RobustnessConstraints:
         from .._params import set_params
         from ..analysis.linear import controller_polynomials, frequency_scale, loop_quantities
 
-        theta = np.exp(np.asarray(z, dtype=np.float64))
+        theta = self.problem.sign * np.exp(np.asarray(z, dtype=np.float64))
         with jax.enable_x64(True):  # float64 leaves: a float32 theta would spoil the differences
             ctrl = set_params(self._ctrl64, self.problem.names, list(theta))
             if not self.mimo:
@@ -120,7 +121,9 @@ class RobustnessConstraints:
         if self.mimo:
             from ..analysis.mimo import ddc_loop_analysis, worst_case
 
-            return [worst_case(ddc_loop_analysis(ctrl, plant)) for plant in self.plants]
+            want = {_MEASURE[n][0] for n in self.names}
+            return [worst_case(ddc_loop_analysis(ctrl, plant, want=want, elements=elems))
+                    for plant, elems in self.plants]
         want = {_MEASURE[n][0] for n in self.names}
         out = []
         for (npl, dpl), grids in zip(self.plants, self._grids):
