@@ -154,3 +154,88 @@ def test_a_negative_b0_is_tuned_in_log_magnitude():
     raw["tune"]["init"] = {"b0.2": 1.0}
     with pytest.raises(SpecError, match="tune.init.b0.2: must be nonzero with the sign"):
         parse_spec(raw)
+
+
+# a point `jadrc autotune tuning/ogunnaike_ray.toml` ended at under [tune.robustness] ms = 2
+# (with narrower b0 and wo bounds than the shipped spec's)
+TUNED = {"wc": [0.208052345454284, 0.36439288070228515, 0.1869336394193278],
+         "wo": [1.5391393954677877, 3.0, 2.9377629925707263],
+         "b0": [0.3, -1.5, 0.14098041860945654]}
+
+
+def _controller_ss(d):
+    """The exported loop (``jadrc.controller/1``, current observer, delay ``m``) as a discrete
+    state space from ``y`` to ``u`` (reference 0): state ``[xhat, u_(k-1), ..., u_(k-1-m)]``."""
+    N, m = d["order"] + 1, d["delay_steps"]
+    Ad, Bd, L = (np.asarray(d[k], float) for k in ("Ad", "Bd", "L"))
+    M = np.eye(N) - np.outer(L, np.eye(N)[0])
+    Kv = np.concatenate([d["k"], [1.0]]) / d["b0"]  # u = -Kv . xhat_new
+    n = N + m + 1
+    A, B = np.zeros((n, n)), np.zeros((n, 1))
+    A[:N, :N] = M @ Ad
+    A[:N, N + m] = M @ Bd  # the observer sees u_(k-1-m)
+    B[:N, 0] = L
+    C = -Kv @ A[:N]
+    D = -Kv @ B[:N]
+    A[N] = C  # the register: u_k enters first
+    B[N] = D
+    for i in range(m):
+        A[N + 1 + i, N + i] = 1.0
+    return ct.ss(A, B, C.reshape(1, -1), D.reshape(1, 1), d["dt"])
+
+
+def test_tuned_ddc_rechecked_by_python_control_from_the_exported_loops():
+    from jadrc.export.model import describe
+
+    p = ProcessMatrix.ogunnaike_ray(dt=DT)
+    ddc = jadrc.DDC([1, 1, 1], TUNED["b0"], TUNED["wc"], TUNED["wo"], dt=DT,
+                    input_delays=(2.6, 3.0, 1.0))
+    a = ddc_loop_analysis(ddc, p)
+    ctrls = [_controller_ss(describe(ddc.loop(i))) for i in range(3)]
+    w = np.geomspace(1e-4, 0.999 * np.pi / DT, 3000)
+    z = np.exp(1j * w * DT)
+    P = np.empty((w.size, 3, 3), complex)
+    for i in range(3):
+        for j in range(3):
+            g = ct.c2d(ct.tf(*p.element_polynomials(i, j)), DT, "zoh")
+            P[:, i, j] = g(z) * z ** (-p.delay_steps[i][j])
+    Kd = np.zeros((w.size, 3, 3), complex)
+    for i, c in enumerate(ctrls):  # u_i = C_i(z) y_i with C_i the exported loop
+        Kd[:, i, i] = ct.frequency_response(c, w).complex.reshape(-1)
+    S = np.linalg.inv(np.eye(3) + P @ (-Kd))
+    sv = np.linalg.svd(S, compute_uv=False)[:, 0]
+    assert sv.max() == pytest.approx(a.ms, rel=2e-3)  # the unscaled peak (grid vs refined)
+
+    # the Perron scaling of |S| by power iteration (independent of jadrc's eig)
+    A = np.abs(S)
+    v = np.ones((w.size, 3))
+    u = np.ones((w.size, 3))
+    for _ in range(200):
+        v = np.einsum("kij,kj->ki", A, v)
+        v /= v.sum(1, keepdims=True)
+        u = np.einsum("kji,kj->ki", A, u)
+        u /= u.sum(1, keepdims=True)
+    dsc = np.sqrt(u / v)
+    scaled = np.linalg.svd(dsc[:, :, None] * S / dsc[:, None, :], compute_uv=False)[:, 0]
+    ms_scaled = np.minimum(scaled, sv).max()
+    assert ms_scaled == pytest.approx(a.ms_scaled, rel=2e-3)
+    assert ms_scaled <= 2.0 * (1 + 2e-3)  # the bound the tuning was held to
+    for i in range(3):  # loop i with the other two closed, from python-control's loop
+        Kp = -Kd.copy()
+        Kp[:, i, i] = 0.0
+        G = np.linalg.solve(np.eye(3) + P @ Kp, P)
+        li = -Kd[:, i, i] * G[:, i, i]
+        assert np.abs(1 / (1 + li)).max() == pytest.approx(a.loops[i]["ms"], rel=2e-3)
+        assert a.loops[i]["ms"] <= 2.0 * (1 + 1e-3)
+    # closed-loop stability from python-control's poles of the whole sampled loop: the nine
+    # elements (each ZOH'd and delayed) side by side, fed by their inputs, summed per output
+    els = [ct.ss(ct.c2d(ct.tf(*p.element_polynomials(i, j)), DT, "zoh") *
+                 ct.tf([1.0], [1.0] + [0.0] * p.delay_steps[i][j], DT))
+           for i in range(3) for j in range(3)]
+    blk = ct.append(*els)
+    feed = np.tile(np.eye(3), (3, 1))  # element (i, j) reads u_j
+    total = np.kron(np.eye(3), np.ones((1, 3)))  # y_i sums row i
+    plant = ct.ss(blk.A, blk.B @ feed, total @ blk.C, total @ blk.D @ feed, DT)
+    cl = ct.feedback(plant, -ct.append(*ctrls), sign=-1)  # u = C(z) y
+    radius = np.max(np.abs(cl.poles()))
+    assert a.stable and radius < 1.0 and radius == pytest.approx(a.radius, abs=1e-6)

@@ -268,7 +268,7 @@ def test_the_constraints_compute_only_their_measures_with_the_full_analysis_valu
     assert m["radius"] == float(np.max(np.abs(la.poles)))
     # what is not asked for is not computed: no margins and no |T| for an Ms bound
     (nc, dc), _ = jadrc.analysis.controller_polynomials(pr.controller(np.exp(z)))
-    npl, dpl = pr.robustness.plants[0]
+    _, (npl, dpl) = pr.robustness.plants[0]  # (operating point, polynomials)
     q = loop_quantities(nc, dc, npl, dpl, 0.005, wc=8.0, wo=20.0, want=("Ms",))
     assert set(q) == {"Ms", "stable", "poles"}
     with pytest.raises(ValueError, match="unknown measures.*'margin'"):
@@ -293,7 +293,7 @@ def test_the_grid_cache_serves_the_plant_response_with_the_same_values():
     assert len(grids) == 1  # the same wc: one grid (the sampled loop's ends at Nyquist)
     (omega, zz, c, d), = grids.values()
     assert not c.flags.writeable
-    npl, dpl = rc.plants[0]
+    _, (npl, dpl) = rc.plants[0]  # (operating point, polynomials)
     with jax.enable_x64(True):
         ctrl = pr.controller(np.exp(z))
         (nc, dc), _ = jadrc.analysis.controller_polynomials(ctrl)

@@ -405,3 +405,27 @@ def test_lbfgs_stops_after_a_line_search_that_found_no_decrease():
     p = Fake([1.0, 0.5, 0.4, 0.3, 0.2], [1, MAX, MAX, 1, 1])
     run(p)
     assert p.calls == 5  # failed searches while the cost falls: it ran all its iterations
+
+
+def test_a_diverged_run_never_scores_below_a_healthy_start():
+    """A cost scaled so that the healthy start costs more than diverged_penalty (10): the
+    penalty is raised above it (a program input: nothing recompiles), with a note, and a
+    diverged point then costs more than the start."""
+    data = _short_default(iterations=2, population=8, polish_iterations=1)
+    data["tune"]["cost"]["tracking_weight"] = 1e5
+    data["tune"]["cost"]["noise_keys"] = 1
+    p = Problem(parse_spec(data))
+    J0, s0 = p.value(p.z0)
+    pen = p.cfg.cost.diverged_penalty
+    assert s0["diverged"] == 0 and J0 > pen
+    z_bad = p.z_of({"wc": 6.0, "wo": 20.0})  # diverges on eq. 3.7 (see the rescue test)
+    Jb, sb = p.value(z_bad)
+    assert sb["diverged"] == 1 and Jb == pytest.approx(pen) and Jb < J0  # the defect
+    note = p.raise_penalty_above(J0)
+    assert "raised to" in note and p.penalty > 10 * J0
+    Jb2, _ = p.value(z_bad)
+    assert Jb2 == pytest.approx(p.penalty) and Jb2 > J0
+    assert p.raise_penalty_above(J0) == ""  # already above: unchanged
+    res = autotune(parse_spec(data), baselines=False, progress=False)
+    assert res.problem.penalty > res.initial["cost"] and res.problem.notes
+    assert all(h["cost"] <= res.problem.penalty for h in res.history)

@@ -34,31 +34,41 @@ ROBUSTNESS_UNITS = {"ms": "peak |S|", "mt": "peak |T|", "gain_margin": "factor",
                    "w_gain_crossover": "rad/s", "stable": "closed-loop poles"}
 
 
-def linearize(plant, r: float = 0.0, *, iters: int = 50):
-    """``(lti, x_op, u_op)``: the plant linearized at the equilibrium with output ``r`` (SISO;
-    disturbance 0).  Raises ValueError when Newton finds no such equilibrium."""
-    from ..plants import InputDelay, LTIPlant, ProcessPlant
+def linearize(plant, r=0.0, *, iters: int = 50):
+    """``(lti, x_op, u_op)``: the plant linearized at the equilibrium with output ``r``
+    (disturbance 0): SISO, or a square MIMO plant with ``r`` one value per output (Newton from
+    the plant's ``operating_guess(r)`` where it has one).  Raises ValueError when Newton finds
+    no such equilibrium."""
+    from ..plants import InputDelay, LTIPlant, ProcessMatrix, ProcessPlant, WoodBerry
 
-    if isinstance(plant, (LTIPlant, ProcessPlant)):
+    if isinstance(plant, (LTIPlant, ProcessPlant, ProcessMatrix, WoodBerry)):
         return plant, None, None
     if isinstance(plant, InputDelay):
         lti, x_op, u_op = linearize(plant.plant, r, iters=iters)
         return InputDelay(lti, plant.delay, plant.dt), x_op, u_op
-    if plant.n_inputs != 1 or plant.n_outputs != 1:
-        raise ValueError(f"linearize: a SISO plant is needed, this one has {plant.n_inputs} "
-                         f"inputs and {plant.n_outputs} outputs")
+    m = plant.n_outputs
+    if plant.n_inputs != m:
+        raise ValueError(f"linearize: a SISO or square plant is needed, this one has "
+                         f"{plant.n_inputs} inputs and {m} outputs")
+    rv = np.broadcast_to(np.asarray(r, np.float64).reshape(-1), (m,)).copy()
     with jax.enable_x64(True):
         p = to_float64(plant)
-        v = jnp.concatenate([jnp.asarray(p.initial_state(), jnp.float64), jnp.zeros(1)])
-        v = np.asarray(v.at[0].set(r) if p.n_states else v)
-        v, F = _newton(p, np.float64(r), v, iters)
+        guess = getattr(p, "operating_guess", None)
+        if guess is not None:
+            v = np.concatenate([np.asarray(a, np.float64).reshape(-1) for a in guess(rv)])
+        else:
+            v = jnp.concatenate([jnp.asarray(p.initial_state(), jnp.float64), jnp.zeros(m)])
+            v = np.asarray(v.at[0].set(rv[0]) if p.n_states and m == 1 else v)
+        v, F = _newton(p, rv if m > 1 else np.float64(rv[0]), v, iters)
         A, B, C = (np.asarray(a) for a in _jacobians(p, v))
     n = plant.n_states
-    if not np.all(np.isfinite(F)) or float(np.max(np.abs(F))) > 1e-8 * max(1.0, abs(r)):
-        raise ValueError(f"linearize: no equilibrium with output {r:g} found (residual "
+    scale = max(1.0, float(np.max(np.abs(rv))))
+    if not np.all(np.isfinite(F)) or float(np.max(np.abs(F))) > 1e-8 * scale:
+        rs = f"{rv[0]:g}" if m == 1 else "[" + ", ".join(f"{x:g}" for x in rv) + "]"
+        raise ValueError(f"linearize: no equilibrium with output {rs} found (residual "
                          f"{float(np.max(np.abs(F))):.3g})")
     x_op, u_op = v[:n], v[n:]
-    lti = LTIPlant(A, B.reshape(n, 1), C.reshape(1, n))
+    lti = LTIPlant(A, B.reshape(n, m), C.reshape(m, n))
     return lti, x_op, u_op
 
 
@@ -68,7 +78,7 @@ def _newton(p, r, v, iters):
     The residual and its Jacobian are one compiled program per step; the least-squares step is
     numpy's (LAPACK inside a compiled program would import scipy.linalg to lower it: 0.5 s of
     every tuning run with robustness constraints, on its critical path)."""
-    tol = 1e-12 * max(1.0, abs(float(r)))
+    tol = 1e-12 * max(1.0, float(np.max(np.abs(r))))
     F, Jm = (np.asarray(a) for a in _residual(p, r, v))
     for _ in range(iters):
         if np.max(np.abs(F)) < tol:
@@ -197,19 +207,30 @@ def analyse(ctrl, plant, r_op: float = 0.0):
     nonlinear controller options, no equilibrium).  Margins that do not exist (the phase never
     crosses -180 deg) are None; a margin of an unstable loop is meaningless and also None."""
     from ..control.ddc import DDC
+    from ..control.schedule import Scheduled
     from ..plants import InputDelay, ProcessPlant
     from .linear import plant_polynomials
 
+    if isinstance(ctrl, Scheduled):  # the frozen-parameter view at the operating point
+        loop, info = analyse(ctrl.at(np.asarray(r_op, float)), plant, r_op)
+        if info.get("available", True):
+            info = {**info, "scheduled": True, "frozen_at": np.asarray(r_op, float).tolist()}
+        return loop, info
     if isinstance(ctrl, DDC):  # the MIMO loop (jadrc.analysis.mimo); no figure of L
         from . import mimo
 
         try:
-            a = mimo.ddc_loop_analysis(ctrl, plant)  # float64 on the host
-            Ap = mimo._plant_ss(plant, mimo.plant_elements(plant, ctrl.dt), ctrl.dt)[0]
+            lti = linearize(plant, r_op)[0]  # a nonlinear plant at the operating point
+            a = mimo.ddc_loop_analysis(ctrl, lti)  # float64 on the host
+            Ap = mimo._plant_ss(lti, mimo.plant_elements(lti, ctrl.dt), ctrl.dt)[0]
         except (ValueError, AttributeError, TypeError) as e:
             return None, {"available": False, "reason": str(e)}
         plant_stable = bool(np.all(np.abs(np.linalg.eigvals(Ap)) < 1)) if Ap.size else True
-        return None, mimo.report(a, plant_stable)
+        rep = mimo.report(a, plant_stable)
+        if lti is not plant:
+            rep.update(linearized=True,
+                       operating_point={"r": np.asarray(r_op, float).reshape(-1).tolist()})
+        return None, rep
     try:
         lti, x_op, u_op = linearize(plant, r_op)
         inner = lti.plant if isinstance(lti, InputDelay) else lti

@@ -153,6 +153,8 @@ def run(args) -> int:
     if f.get("adopted_from"):
         print(f"jadrc autotune: note: the baseline {f['adopted_from']} beat every point the "
               "tuner evaluated: it is the final point", file=sys.stderr)
+    for note in problem.notes:
+        print(f"jadrc autotune: warning: {note}", file=sys.stderr)
     for n, side in f.get("on_bound", {}).items():
         print(f"jadrc autotune: warning: {n} ended at its {side} bound "
               f"{f['params'][n]:.4g}: widen [tune.bounds]", file=sys.stderr)

@@ -37,6 +37,7 @@ from ..tune.parse import parse_tune_table
 from ._build import construct
 from .controller import CONTROLLER_KEYS, DDC_KEYS, ddc_controller, siso_controller
 from .plant import INPUT_DELAY_KEY, PLANT_KEYS, parse_plant
+from .schedule import SCHEDULE_KEYS, parse_schedule
 
 __all__ = ["SpecError", "Spec", "load_spec", "parse_spec", "default_spec_text", "SCHEMA",
            "describe_schema"]
@@ -75,10 +76,16 @@ def parse_spec(data: dict, source: str = "<spec>", *, tables=("tune", "sweep")) 
     plant, plant_kind, plant_params = parse_plant(data["plant"], dt_hint)
     if "controller" not in data:
         raise SpecError("controller: missing table [controller]")
+    schedule = None
+    if isinstance(data["controller"], dict) and "schedule" in data["controller"]:
+        data = {**data, "controller": dict(data["controller"])}
+        schedule = data["controller"].pop("schedule")
     if plant.n_outputs > 1:
         controller, dt = ddc_controller(data["controller"], plant)
     else:
         controller, dt = siso_controller(data, plant)
+    if schedule is not None:
+        controller = parse_schedule(schedule, controller)
     delay = data["plant"].get("input_delay", 0.0)
     if delay:
         if dt is None:
@@ -150,8 +157,10 @@ def schema_tables() -> list[tuple[str, dict]]:
     tables += [
         ("[plant] (any type)", INPUT_DELAY_KEY),
         ("[controller]", CONTROLLER_KEYS),
-        ("[controller] of a MIMO plant (wood_berry, cstr, lti with several outputs): DDC",
+        ("[controller] of a MIMO plant (wood_berry, cstr, process_matrix, ogunnaike_ray, lti "
+         "with several outputs): DDC",
          DDC_KEYS),
+        ("[controller.schedule] (gain scheduling of the LADRC or DDC)", SCHEDULE_KEYS),
         ("[scenario], or each [[scenario]] of a weighted list (name = \"...\" names it)",
          SCENARIO_KEYS)]
     tables += [(f'[scenario.reference] or [scenario.disturbance] type = "{kind}"', keys)

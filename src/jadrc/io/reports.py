@@ -69,10 +69,11 @@ def tune_report_md(spec, res, problem) -> str:
              f"{problem.cfg.cost.tracking_weight:g} + noise-induced control "
              f"{problem.cfg.cost.noise_measure} x {problem.cfg.cost.noise_weight:g} + effort x "
              f"{problem.cfg.cost.effort_weight:g}; aggregate {problem.cfg.robust.aggregate} over "
-             f"{problem.S} plant(s); diverged runs cost {problem.cfg.cost.diverged_penalty:g}.",
+             f"{problem.S} plant(s); diverged runs cost {problem.penalty:g}.",
              f"Gradient mode: {res.mode}; wall time {res.wall_s:.1f} s; "
              f"{'INTERRUPTED, best so far; ' if res.interrupted else ''}"
              f"{len(res.history)} iterations.", "",
+             *[f"Note: {n}." for n in problem.notes], *([""] if problem.notes else []),
              "| method | " + " | ".join(names) + " | objective | tracking | noise | diverged runs "
              "| simulations |",
              "|---" * (len(names) + 6) + "|"]
@@ -245,9 +246,14 @@ def robustness_md(rows) -> list:
                     if "robustness" in d), None)
         return ["", "Robustness: not available" + (f" ({why})." if why else ".")]
     first = have[0][1]
-    where = ("the nominal plant linearized at the final reference's equilibrium (r = "
-             f"{first['operating_point']['r']:g}, disturbance 0)" if first["linearized"]
+    r = first["operating_point"]["r"] if first["linearized"] else 0.0
+    r = f"{r:g}" if not isinstance(r, list) else "[" + ", ".join(f"{v:g}" for v in r) + "]"
+    where = (f"the nominal plant linearized at the final reference's equilibrium (r = {r}, "
+             "disturbance 0)" if first["linearized"]
              else "the nominal plant (exact sampled-data loop)")
+    if first.get("scheduled"):
+        where += (" with the schedule frozen there (the frozen-parameter view: the fixed "
+                  "controller the schedule gives at that operating point)")
     if first.get("mimo"):
         where += (" (MIMO: Ms and Mt are the larger of the multivariable peak (largest "
                   "singular value, diagonally scaled so that it reads the same in any output "

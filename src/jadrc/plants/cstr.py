@@ -62,6 +62,14 @@ class CSTR(AbstractPlant):
                             MH=MH, Vj=Vj, rho_w=rho_w, Cp_w=Cp_w, Tw=Tw).items():
             setattr(self, name, jnp.asarray(v, dtype))
 
+    def operating_guess(self, y):
+        """``(x, u)`` to start the search for the equilibrium with outputs ``y`` from: the
+        concentration and temperature that ``y`` fixes, the jacket at the reactor's temperature,
+        mid-range flows (Fin 0.0075 m^3/s, Fw 6 kg/s)."""
+        y = jnp.asarray(y)
+        x = jnp.stack([self.CA_in * (1 - y[0]), y[1], y[1] - 1.0])
+        return x, jnp.asarray([0.0075, 6.0], x.dtype)
+
     def rate(self, T):
         return self.k0 * jnp.exp(-self.E / (self.R * T))
 

@@ -140,6 +140,9 @@ def autotune_spec(spec, cfg: TuneConfig | None = None, *, progress: bool = False
         1 + cfg.generations + cfg.polish_iterations + 1 if auto else 0)
     tr = Tracker(problem, Progress("autotune", progress), total, len(starts) > 1)
     J0, s0 = problem.value(starts[0])
+    note = "" if s0.get("diverged") else problem.raise_penalty_above(J0)
+    if note:  # every later evaluation sees the raised penalty (J0 is healthy: unchanged)
+        problem.notes.append(note)
     tr.sims += spe
     tr.offer(J0, starts[0], s0)
     initial = entry(problem, starts[0], J0, s0)

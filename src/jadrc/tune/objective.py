@@ -125,6 +125,9 @@ class Problem:
             else np.ones(len(self.scenarios))
         self._scale_note = "" if self._scale is None else "raw"
         self._scale_lock = threading.Lock()
+        self._diverged_cost = float(cfg.cost.diverged_penalty)
+        #: what a run changed on its own and the user should read (printed and in the report)
+        self.notes = []
         # kept across runs where the command line keeps programs (jadrc.io.programs), by the
         # value of everything they are traced from: every attribute _objective reads is here
         def context():
@@ -173,8 +176,8 @@ class Problem:
             total = total + wi * track + rest
             diverged = diverged | d
             per.append(aux)
-        pen = self.cfg.cost.diverged_penalty
-        total = jnp.where(diverged | ~jnp.isfinite(total), pen, total)
+        pen = scale[-1]  # the diverged penalty (a program input: see penalty)
+        total = jnp.where(diverged | ~jnp.isfinite(total), pen.astype(total.dtype), total)
         # the tracking term as the cost counts it (weighted and normalized), the others summed
         aux = {"tracking": sum(wi * a["tracking"] for wi, a in zip(w, per))}
         aux.update({k: sum(a[k] for a in per) for k in ("noise", "effort")})
@@ -309,12 +312,35 @@ class Problem:
         return self._penalized(z, J, aux, g, penalty=pen)
 
     def _scale_arg(self):
-        """The divisors ``T_s`` as the programs' argument (fixed at the first call)."""
-        return jnp.asarray(self.tracking_scale())
+        """The divisors ``T_s`` (fixed at the first call) and the diverged penalty, as the
+        programs' argument."""
+        return jnp.asarray(np.append(self.tracking_scale(), self.penalty))
 
     def scale_struct(self):
         """The shape and type of the programs' ``scale`` argument (for a trace)."""
-        return jax.ShapeDtypeStruct((len(self.scenarios),), jnp.result_type(float))
+        return jax.ShapeDtypeStruct((len(self.scenarios) + 1,), jnp.result_type(float))
+
+    @property
+    def penalty(self) -> float:
+        """The cost of a diverged run: ``tune.cost.diverged_penalty``, or what
+        :meth:`raise_penalty_above` raised it to."""
+        return self._diverged_cost
+
+    def raise_penalty_above(self, cost) -> str:
+        """Make a diverged run cost more than a healthy run of cost ``cost`` (the start's):
+        where the penalty is not above it, raise it to the power of ten above ``10 cost`` (and
+        the robustness constraints' weight with it, unless given).  Returns a note saying so,
+        or "" where nothing changed.  A program input: nothing is compiled again."""
+        pen = self._diverged_cost
+        if not (math.isfinite(cost) and cost >= pen):
+            return ""
+        new = 10.0 ** math.ceil(math.log10(10.0 * cost))
+        self._diverged_cost = new
+        if self.robustness is not None and self.cfg.robustness.penalty is None:
+            self.robustness.rho = 10.0 * new
+        return (f"tune.cost.diverged_penalty = {pen:g} is not above the start's cost "
+                f"{cost:.6g}, so a diverged run would have scored better than a healthy one: "
+                f"raised to {new:g} for this run (set it in [tune.cost] to choose)")
 
     def tracking_scale(self):
         """``T_s`` of each scenario (numpy; see the module and
@@ -323,7 +349,7 @@ class Problem:
             return self._scale
         with self._scale_lock:
             if self._scale is None:
-                one = np.ones(len(self.scenarios))
+                one = np.append(np.ones(len(self.scenarios)), self.penalty)  # divisors 1
                 Z = np.repeat(self.project(self.z0)[None], self.block, axis=0)
                 _, aux = jax.tree.map(np.asarray,
                                       self._value_batch(jnp.asarray(Z), jnp.asarray(one)))

@@ -66,7 +66,7 @@ def write_tuning(out, spec, res, problem, *, figures: bool = True, tag: str = ""
             work = pool.submit(lambda: (_responses(spec, res, problem, scenarios),
                                         _loops(spec, res, problem)))
             files.atomic_savefig(plotting.plot_loss(res), out / named("loss.png"), dpi=110)
-            fig = plotting.plot_tradeoff(res, skip_cost=problem.cfg.cost.diverged_penalty)
+            fig = plotting.plot_tradeoff(res, skip_cost=problem.penalty)
             files.atomic_savefig(fig, out / named("tradeoff.png"), dpi=110)
             runs, loops = work.result()  # its exception, if any, raised here
         for j, (sc, sims) in enumerate(zip(scenarios, runs)):  # one figure per scenario

@@ -182,6 +182,22 @@ def operating_reference(spec, kw=None) -> float:
     return float(np.ravel(np.asarray(r(t_end)))[0])
 
 
+def operating_point(spec, kw=None):
+    """The scenario's final reference: a float for one loop, a tuple of one value per loop for
+    a MIMO loop (the operating point a nonlinear plant is linearized at, and a schedule frozen
+    at)."""
+    import numpy as np
+
+    kw = spec.sim_kwargs if kw is None else kw
+    m = spec.controller.n_outputs
+    r = kw.get("reference")
+    if r is None:
+        return 0.0 if m == 1 else (0.0,) * m
+    t_end = kw["t_final"] - (spec.controller.dt or kw.get("dt", 0.0))
+    v = np.asarray(r(t_end), dtype=float).reshape(m, -1)[:, 0]
+    return float(v[0]) if m == 1 else tuple(float(x) for x in v)
+
+
 def add_robustness(problem, entries) -> None:
     """Give every entry (``{params, ...}``) a ``robustness`` object: Ms, Mt, margins, noise gain
     and stability of its controller with the spec's nominal plant (exact for LTI plants, at the
@@ -191,7 +207,7 @@ def add_robustness(problem, entries) -> None:
     from ..analysis.robustness import robustness_report
 
     spec = problem.spec
-    r_op = operating_reference(spec)
+    r_op = operating_point(spec)
     for e in entries:
         ctrl = problem.controller(np.exp(np.asarray(problem.z_of(e["params"]))))
         e["robustness"] = robustness_report(ctrl, spec.plant, r_op)

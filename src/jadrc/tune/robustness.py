@@ -54,47 +54,51 @@ class RobustnessConstraints:
     def __init__(self, problem):
         from ..analysis.linear import plant_polynomials, to_float64
         from ..analysis.robustness import linearize
-        from .result import operating_reference
+        from ..control.ddc import DDC
+        from ..control.schedule import Scheduled
+        from .result import operating_point
 
         rc = problem.cfg.robustness
         self.active = rc.active
         self.names = list(self.active)
         self.tolerance = rc.tolerance
-        self.rho = rc.penalty if rc.penalty is not None else 10.0 * \
-            problem.cfg.cost.diverged_penalty
+        self.rho = rc.penalty if rc.penalty is not None else 10.0 * problem.penalty
         self.problem = problem
         self.dt = problem.spec.controller.dt
         spec = problem.spec
-        # every scenario's operating point (a nonlinear plant linearizes differently at each)
-        r_ops = sorted({operating_reference(spec, sc.sim_kwargs) for sc in spec.scenarios}
-                       or {operating_reference(spec)})
+        # every scenario's operating point (a nonlinear plant linearizes differently at each,
+        # a schedule is frozen at each)
+        r_ops = sorted({operating_point(spec, sc.sim_kwargs) for sc in spec.scenarios}
+                       or {operating_point(spec)})
+        self.sched = isinstance(spec.controller, Scheduled)
+        base = spec.controller.base if self.sched else spec.controller
+        self.mimo = isinstance(base, DDC)
+        #: ``(r_op, loop data)``: the plant's polynomials (SISO) or its linearization and
+        #: elements (MIMO) at each operating point, once per distinct loop
         self.plants = []
-        from ..control.ddc import DDC
-
-        self.mimo = isinstance(spec.controller, DDC)
         for i in range(problem.S):
             plant = jax.tree.map(lambda a, i=i: a[i] if isinstance(a, jax.Array) and a.ndim
                                  else a, problem.plants)
-            if self.mimo:  # the sampled MIMO loop (jadrc.analysis.mimo): no linearization
-                from ..analysis.mimo import plant_elements
-
-                try:
-                    elems = plant_elements(plant, self.dt)
-                except ValueError as e:
-                    raise ValueError(f"tune.robustness: the loop of plant {i} of the batch "
-                                     f"cannot be analysed ({e})") from None
-                self.plants.append((plant, elems))
-                continue
             for r_op in r_ops:
                 try:
                     lti, _, _ = linearize(plant, r_op)
-                    polys = plant_polynomials(lti, self.dt)
+                    if self.mimo:  # the sampled MIMO loop (jadrc.analysis.mimo)
+                        from ..analysis.mimo import plant_elements
+
+                        data = (lti, plant_elements(lti, self.dt))
+                    else:
+                        data = plant_polynomials(lti, self.dt)
                 except (ValueError, AttributeError, TypeError) as e:
                     raise ValueError(f"tune.robustness: the loop of plant {i} of the batch "
                                      f"cannot be analysed ({e})") from None
-                if not any(all(np.array_equal(a, b) for a, b in zip(polys, q))
-                           for q in self.plants):  # an LTI plant: the same at every r
-                    self.plants.append(polys)
+                if lti is plant and not self.sched and any(d[1][0] is plant for d in
+                                                           self.plants if self.mimo):
+                    continue  # an LTI plant: the same loop at every r
+                if not self.mimo and not self.sched and any(
+                        all(np.array_equal(a, b) for a, b in zip(data, q[1]))
+                        for q in self.plants):
+                    continue
+                self.plants.append((r_op, data))
         self.h = 1e-5  # central-difference step in the tuner's log coordinates
         self._memo = {}  # point -> violations (see violations)
         self._grids = [{} for _ in self.plants]  # each plant's response on recent grids
@@ -113,20 +117,26 @@ class RobustnessConstraints:
         from ..analysis.linear import controller_polynomials, frequency_scale, loop_quantities
 
         theta = self.problem.sign * np.exp(np.asarray(z, dtype=np.float64))
+        want = {_MEASURE[n][0] for n in self.names}
+        polys = {}
         with jax.enable_x64(True):  # float64 leaves: a float32 theta would spoil the differences
             ctrl = set_params(self._ctrl64, self.problem.names, list(theta))
-            if not self.mimo:
-                (nc, dc), _ = controller_polynomials(ctrl)
-                wc, wo = frequency_scale(ctrl)
+            for r_op, _ in self.plants:  # the schedule frozen at each operating point
+                if r_op not in polys:
+                    c = ctrl.at(np.asarray(r_op)) if self.sched else ctrl
+                    polys[r_op] = c if self.mimo else (controller_polynomials(c)[0],
+                                                       frequency_scale(c))
+                if not self.sched:
+                    break
+        at = (lambda r: polys[r]) if self.sched else (lambda r: next(iter(polys.values())))
         if self.mimo:
             from ..analysis.mimo import ddc_loop_analysis, worst_case
 
-            want = {_MEASURE[n][0] for n in self.names}
-            return [worst_case(ddc_loop_analysis(ctrl, plant, want=want, elements=elems))
-                    for plant, elems in self.plants]
-        want = {_MEASURE[n][0] for n in self.names}
+            return [worst_case(ddc_loop_analysis(at(r_op), lti, want=want, elements=elems))
+                    for r_op, (lti, elems) in self.plants]
         out = []
-        for (npl, dpl), grids in zip(self.plants, self._grids):
+        for (r_op, (npl, dpl)), grids in zip(self.plants, self._grids):
+            (nc, dc), (wc, wo) = at(r_op)
             m = loop_quantities(nc, dc, npl, dpl, self.dt, wc=wc, wo=wo, want=want,
                                 cache=grids)
             poles = np.asarray(m["poles"])
