@@ -70,7 +70,13 @@ def describe(ctrl, *, tuning: dict | None = None, source: str = "") -> dict:
     whatever the JAX default.  ``tuning`` / ``source`` are recorded for the generated comments.
     Raises :class:`ExportError` for what has no exact linear export."""
     from ..control import DDC, LADRC, PID
+    from ..control.schedule import Scheduled
 
+    if isinstance(ctrl, Scheduled):
+        raise ExportError("a gain-scheduled controller ([controller.schedule]) is not exported "
+                          "yet: its gains change with the operating point, and an export of "
+                          "one frozen point would not be the tuned loop (export "
+                          "ctrl.at(operating_point) deliberately for one point)")
     if isinstance(ctrl, DDC):
         raise ExportError("a DDC (MIMO) controller: export each loop's LADRC separately "
                           "(ctrl.loops[i]); a multi-loop export is not supported yet")
