@@ -76,6 +76,7 @@ nav:
       - Sweeps and stability maps: how-to/sweeps.md
       - A sweep over several hosts: how-to/distributed-sweep.md
       - MIMO loops (DDC): how-to/mimo.md
+      - Gain scheduling: how-to/gain-scheduling.md
       - The MEMS gyroscope: how-to/mems.md
       - "MEMS: the six runs": mems/metrics.md
   - Reference:

@@ -13,7 +13,10 @@ function; the baselines off):
 * ``wood_berry_b0``: the same with both loops' b0 tuned too (6; loop 2's is negative: tuned in
   log |b0|);
 * ``ogunnaike_ray``: ``tuning/ogunnaike_ray.toml`` (DDC, 3 loops, dead times): wc, wo and b0
-  per loop (9).
+  per loop (9);
+* ``cstr_sched3``: ``tuning/cstr_scheduled.toml`` (gain-scheduled DDC, three scenarios): wc and
+  wo at 3 knots per loop (12);
+* ``cstr_sched5``: the same at 5 knots (two more, midway) with b0 scheduled too (30).
 
 Methods: ``auto`` (the default tuner: global stage, batched polish, local stage), ``lbfgs``
 (L-BFGS alone from the start), ``cmaes`` (the CMA-ES baseline, each generation one batch),
@@ -56,9 +59,25 @@ def _problem_data(name):
         data = tomllib.loads((ROOT / "tuning" / "ogunnaike_ray.toml").read_text())
     elif name in ("wood_berry", "wood_berry_b0"):
         data = tomllib.loads((ROOT / "tuning" / "wood_berry.toml").read_text())
+    elif name in ("cstr_sched3", "cstr_sched5"):
+        data = tomllib.loads((ROOT / "tuning" / "cstr_scheduled.toml").read_text())
+        if name == "cstr_sched5":
+            sch = data["controller"]["schedule"]
+            for row in range(2):
+                k = sch["knots"][row]
+                sch["knots"][row] = [k[0], (k[0] + k[1]) / 2, k[1], (k[1] + k[2]) / 2, k[2]]
+                for leaf in ("wc", "wo"):
+                    sch[leaf][row] = [sch[leaf][row][0]] * 5
+            sch["b0"] = [[data["controller"]["b0"][row]] * 5 for row in range(2)]
+            data["tune"]["params"] = [f"{n}.{loop}.{k}" for n in ("wc", "wo", "b0")
+                                      for loop in (1, 2) for k in range(1, 6)]
+            b0 = data["controller"]["b0"]
+            data["tune"]["bounds"] = {f"b0.{loop}.{k}": sorted([b0[loop - 1] * 4,
+                                                               b0[loop - 1] / 4])
+                                      for loop in (1, 2) for k in range(1, 6)}
     else:
         raise SystemExit(f"unknown problem {name!r}; known: default, wood_berry, wood_berry_b0, "
-                         "ogunnaike_ray")
+                         "ogunnaike_ray, cstr_sched3, cstr_sched5")
     data["tune"].pop("robustness", None)
     data["tune"].pop("optimizer", None)
     data["tune"]["baselines"] = {"rule_k": [], "random_search": False, "nelder_mead": False,
