@@ -6,14 +6,14 @@ asserted).
 
 Both are tuned by ``jadrc.tune.autotune`` with its defaults (global stage, polish, SLSQP; the
 baselines on) on ``tuning/cstr_scheduled.toml``'s objective: the three setpoint scenarios
-across the operating range, the summed start-normalized IAE, ``[tune.robustness] ms = 2`` at
-each scenario's operating point. Fixed: the spec without its ``[controller.schedule]``, tuning
-each loop's wc and wo (4 parameters). Scheduled: each loop's wc and wo at ``--knots`` knots
-(3: the spec's; 5: two more, midway), 4 x knots parameters. Both start from the same gains
-(the schedule flat), so their objectives are normalized by the same divisors and compare.
-Reported per variant: the objective, every scenario's IAE per loop, the Ms (the worst of the
-scaled multivariable peak and every loop's) at each operating point with the schedule frozen
-there, simulations and wall seconds.
+across the operating range with measurement noise, the weighted IAE plus the noise-induced
+control variance, ``[tune.robustness] ms = 2`` at each scenario's operating point. Fixed: the
+spec without its ``[controller.schedule]``, tuning each loop's wc and wo (4 parameters).
+Scheduled: each loop's wc and wo at ``--knots`` knots (3: the spec's; 5: two more, midway),
+4 x knots parameters. The schedule starts flat at the fixed answer; both objectives are the
+raw sums of the scenarios' terms (``normalize = "none"``), so that they compare. Reported per
+variant: the objective, the Ms (the worst of the scaled multivariable peak and every loop's)
+at each operating point with the schedule frozen there, simulations and wall seconds.
 """
 
 from __future__ import annotations
@@ -26,8 +26,6 @@ import time
 import tomllib
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -38,6 +36,8 @@ def spec_data(knots: int | None):
     if knots is None:
         del data["controller"]["schedule"]
         data["tune"]["params"] = ["wc.1", "wc.2", "wo.1", "wo.2"]
+        data["tune"]["bounds"] = {f"{n}.{loop}": data["tune"]["bounds"][f"{n}.{loop}.1"]
+                                  for n in ("wc", "wo") for loop in (1, 2)}
         return data
     sch = data["controller"]["schedule"]
     if knots != len(sch["knots"][0]):
@@ -50,6 +50,19 @@ def spec_data(knots: int | None):
                 sch[name][row] = [sch[name][row][0]] * 5
     data["tune"]["params"] = [f"{n}.{loop}.{k + 1}" for n in ("wc", "wo") for loop in (1, 2)
                               for k in range(knots)]
+    b = data["tune"]["bounds"]
+    data["tune"]["bounds"] = {p: b[p.rsplit(".", 1)[0] + ".1"] for p in data["tune"]["params"]}
+    return data
+
+
+def warm(data, fixed_params):
+    """The scheduled spec started flat at the fixed-gain answer (its hand baseline too)."""
+    sch = data["controller"]["schedule"]
+    for name in ("wc", "wo"):
+        for loop in (1, 2):
+            sch[name][loop - 1] = [fixed_params[f"{name}.{loop}"]] * len(sch["knots"][0])
+    data["tune"]["baselines"] = {"hand": {p: fixed_params[p.rsplit(".", 1)[0]]
+                                          for p in data["tune"]["params"]}}
     return data
 
 
@@ -58,6 +71,9 @@ def run(data, iterations):
     from jadrc.tune import autotune
 
     data["tune"]["iterations"] = iterations
+    # raw sums of the scenarios' terms (no start divisors): the two variants' objectives then
+    # compare whatever their starts
+    data["tune"]["cost"]["normalize"] = "none"
     t0 = time.perf_counter()
     res = autotune(parse_spec(data), progress=False)
     return res, time.perf_counter() - t0
@@ -87,10 +103,9 @@ def main(argv=None):
 
     print(f"jax {jax.__version__}, {jax.devices()}")
     fixed, wall_f = run(spec_data(None), a.iterations)
-    sched, wall_s = run(spec_data(a.knots), a.iterations)
-    # the same start (the schedule starts flat at the fixed gains): the same divisors T_s
-    np.testing.assert_allclose(sched.problem.tracking_scale(), fixed.problem.tracking_scale(),
-                               rtol=1e-6)
+    # the schedule starts flat at the fixed answer (an engineer's order: the best fixed gains,
+    # then a schedule around them)
+    sched, wall_s = run(warm(spec_data(a.knots), fixed.final["params"]), a.iterations)
     out = {}
     for name, res, wall in (("fixed", fixed, wall_f), (f"scheduled ({a.knots} knots)", sched,
                                                         wall_s)):

@@ -187,18 +187,20 @@ class Scheduled(AbstractController):
         return v[0] if self.n_outputs == 1 else v
 
     # -- state --
-    def init(self, y0=0.0, u0=0.0, t0=0.0, *, r0=0.0):
+    def init(self, y0=0.0, u0=0.0, t0=0.0, *, r0=None):
         dtype = jnp.result_type(float)
         m = self.n_outputs
-        if self.variable == "reference":
-            r = jnp.asarray(r0, dtype)
-            s0 = (r.reshape(-1)[0] if r.ndim else r) if m == 1 else jnp.reshape(r, (m, -1))[:, 0]
+        r = jnp.asarray(0.0 if r0 is None else r0, dtype)
+        if self.variable == "reference":  # r0: a scalar, [r, r', ...] or one row per loop
+            if m == 1:
+                s0 = r.reshape(-1)[0]
+            else:
+                s0 = jnp.broadcast_to(r, (m,)) if r.ndim == 0 else jnp.reshape(r, (m, -1))[:, 0]
         else:
             s0 = jnp.reshape(jnp.asarray(y0, dtype), ()) if m == 1 else jnp.broadcast_to(
                 jnp.asarray(y0, dtype), (m,))
-        ctrl = self.at(s0)
-        inner = ctrl.init(y0, u0, t0, r0=r0) if m > 1 or r0 is not None else ctrl.init(y0, u0,
-                                                                                           t0)
+        inner = self.at(s0).init(y0, u0, t0, r0=(0.0 if m == 1 else None) if r0 is None
+                                 else r0)
         return ScheduledState(inner=inner, s=jnp.asarray(s0, dtype))
 
     def init_bumpless(self, y, u, r=None):
