@@ -228,8 +228,8 @@ def main(argv=None):
 
 def _plot(out, methods, path):
     """Median simulations to within 1 % of the best against the number of parameters, one line
-    per method (a problem a method never got within 1 % on is left out of its line and marked
-    with an x at the top)."""
+    per method, broken where the method did not get within 1 % on every seed there (an x in
+    the method's colour above the data marks each such problem)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -237,33 +237,33 @@ def _plot(out, methods, path):
 
     from jadrc.io import files
 
-    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    fig, ax = plt.subplots(figsize=(7, 4.8))
     top = 1.0
     pts = {}
-    for d in out.values():
+    for d in sorted(out.values(), key=lambda d: d["parameters"]):
         target = d["best"] * 1.01
         for m in methods:
             hits = [_to_within(r, target)[0] for r in d["runs"][m]]
             ns = [h * d["sims_per_eval"] for h in hits if h is not None]
             pts.setdefault(m, []).append((d["parameters"], float(np.median(ns)) if
-                                          len(ns) == len(hits) else None))
+                                          len(ns) == len(hits) else np.nan))
             top = max([top, *ns])
     for i, m in enumerate(methods):
-        xy = sorted(pts[m])
-        good = [(x, y) for x, y in xy if y is not None]
-        if good:
-            ax.plot(*zip(*good), "o-", color=f"C{i}", label=m)
-        miss = [x for x, y in xy if y is None]
-        if miss:
-            ax.plot(miss, [top * 1.6] * len(miss), "x", color=f"C{i}", ms=9,
-                    label=f"{m}: not within 1 %" if not good else None)
+        x, y = (np.array(v, float) for v in zip(*pts[m]))
+        ax.plot(x, y, "o-", color=f"C{i}", label=m)  # NaN breaks the line
+        miss = x[np.isnan(y)]
+        if miss.size:
+            ax.plot(miss, np.full(miss.size, top * 1.5 * 1.25 ** i), "x", color=f"C{i}", ms=8,
+                    mew=2)
+    ax.plot([], [], "kx", ms=8, mew=2, label="not within 1 % on every seed")
     ax.set(xscale="log", yscale="log", xlabel="tuned parameters",
            ylabel="simulations to within 1 % of the best (median)",
            title="Simulations to reach the best objective, per method")
     ax.set_xticks(sorted({d["parameters"] for d in out.values()}))
-    ax.get_xaxis().set_major_formatter(matplotlib.ticker.ScalarFormatter())
+    ax.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="lower left")
     fig.tight_layout()
     files.atomic_savefig(fig, Path(path), dpi=110)
     plt.close(fig)
