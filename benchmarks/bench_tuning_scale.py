@@ -237,7 +237,7 @@ def _plot(out, methods, path):
 
     from jadrc.io import files
 
-    fig, ax = plt.subplots(figsize=(7, 4.8))
+    fig, ax = plt.subplots(figsize=(8.5, 4.8))
     top = 1.0
     pts = {}
     for d in sorted(out.values(), key=lambda d: d["parameters"]):
@@ -263,7 +263,7 @@ def _plot(out, methods, path):
     ax.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
     ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8, loc="lower left")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     files.atomic_savefig(fig, Path(path), dpi=110)
     plt.close(fig)
