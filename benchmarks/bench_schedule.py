@@ -19,7 +19,6 @@ at each operating point with the schedule frozen there, simulations and wall sec
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import sys
 import time
@@ -32,7 +31,6 @@ ROOT = Path(__file__).resolve().parents[1]
 def spec_data(knots: int | None):
     """The spec's data: ``knots`` None for the fixed-gain variant."""
     data = tomllib.loads((ROOT / "tuning" / "cstr_scheduled.toml").read_text())
-    data = copy.deepcopy(data)
     if knots is None:
         del data["controller"]["schedule"]
         data["tune"]["params"] = ["wc.1", "wc.2", "wo.1", "wo.2"]

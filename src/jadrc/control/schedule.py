@@ -152,10 +152,6 @@ class Scheduled(AbstractController):
     def reference_order(self):
         return self.base.reference_order
 
-    @property
-    def n_knots(self):
-        return int(self.knots.shape[-1])
-
     # -- the schedule --
     def values(self, s):
         """``{name: value}`` of the scheduled parameters at ``s`` (a scalar, or (m,))."""

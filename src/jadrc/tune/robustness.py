@@ -91,19 +91,21 @@ class RobustnessConstraints:
                 except (ValueError, AttributeError, TypeError) as e:
                     raise ValueError(f"tune.robustness: the loop of plant {i} of the batch "
                                      f"cannot be analysed ({e})") from None
-                if lti is plant and not self.sched and any(d[1][0] is plant for d in
-                                                           self.plants if self.mimo):
-                    continue  # an LTI plant: the same loop at every r
-                if not self.mimo and not self.sched and any(
-                        all(np.array_equal(a, b) for a, b in zip(data, q[1]))
-                        for q in self.plants):
-                    continue
+                if not self.sched and any(self._same(data, q) for _, q in self.plants):
+                    continue  # an LTI plant: the same loop at every r (a schedule is not)
                 self.plants.append((r_op, data))
         self.h = 1e-5  # central-difference step in the tuner's log coordinates
         self._memo = {}  # point -> violations (see violations)
         self._grids = [{} for _ in self.plants]  # each plant's response on recent grids
         with jax.enable_x64(True):  # the spec's controller in float64, converted once
             self._ctrl64 = to_float64(spec.controller)
+
+    def _same(self, a, b) -> bool:
+        """Two entries' plant data describe the same loop: the same linear plant (MIMO) or
+        the same polynomials (SISO)."""
+        if self.mimo:
+            return a[0] is b[0]
+        return all(np.array_equal(x, y) for x, y in zip(a, b))
 
     # -- host side (float64)
     def measures(self, z) -> list[dict]:
@@ -118,17 +120,17 @@ class RobustnessConstraints:
 
         theta = self.problem.sign * np.exp(np.asarray(z, dtype=np.float64))
         want = {_MEASURE[n][0] for n in self.names}
-        polys = {}
         with jax.enable_x64(True):  # float64 leaves: a float32 theta would spoil the differences
             ctrl = set_params(self._ctrl64, self.problem.names, list(theta))
-            for r_op, _ in self.plants:  # the schedule frozen at each operating point
-                if r_op not in polys:
-                    c = ctrl.at(np.asarray(r_op)) if self.sched else ctrl
-                    polys[r_op] = c if self.mimo else (controller_polynomials(c)[0],
-                                                       frequency_scale(c))
-                if not self.sched:
-                    break
-        at = (lambda r: polys[r]) if self.sched else (lambda r: next(iter(polys.values())))
+
+            def loop_of(c):  # what the analysis reads of a controller
+                return c if self.mimo else (controller_polynomials(c)[0], frequency_scale(c))
+
+            if self.sched:  # the schedule frozen at each operating point
+                frozen = {r: loop_of(ctrl.at(np.asarray(r))) for r, _ in self.plants}
+            else:
+                fixed = loop_of(ctrl)
+        at = frozen.__getitem__ if self.sched else (lambda r: fixed)
         if self.mimo:
             from ..analysis.mimo import ddc_loop_analysis, worst_case
 
