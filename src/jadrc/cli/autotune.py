@@ -49,10 +49,10 @@ def _b0_sign(spec, ctrl):
     import jax
 
     from ..analysis.robustness import b0_sign_problem
-    from ..tune.result import operating_reference
+    from ..tune.result import operating_point
 
     with jax.enable_x64(True):
-        return b0_sign_problem(ctrl, spec.plant, operating_reference(spec))
+        return b0_sign_problem(ctrl, spec.plant, operating_point(spec))
 
 
 def _quick_b0_check(spec):

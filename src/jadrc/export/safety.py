@@ -31,11 +31,11 @@ def assess(spec, ctrl, entry: dict | None = None) -> tuple[dict, list[str]]:
     import jax
 
     from ..analysis.robustness import b0_sign_problem, robustness_report
-    from ..tune.result import operating_reference
+    from ..tune.result import operating_point
 
     problems = []
     with jax.enable_x64(True):
-        r_op = operating_reference(spec)
+        r_op = operating_point(spec)
         loop = robustness_report(ctrl, spec.plant, r_op)
         sign = b0_sign_problem(ctrl, spec.plant, r_op)
     if sign:
@@ -59,7 +59,10 @@ def assess(spec, ctrl, entry: dict | None = None) -> tuple[dict, list[str]]:
 
 
 def _where(loop, r_op):
-    return f" (linearized at r = {r_op:g})" if loop.get("linearized") else ""
+    if not loop.get("linearized"):
+        return ""
+    r = f"{r_op:g}" if isinstance(r_op, float) else "[" + ", ".join(f"{v:g}" for v in r_op) + "]"
+    return f" (linearized at r = {r})"
 
 
 def loop_line(loop: dict) -> str:

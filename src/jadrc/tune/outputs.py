@@ -114,7 +114,7 @@ def _responses(spec, res, problem, scenarios) -> list:
 def _loops(spec, res, problem) -> dict:
     """The loops of the initial point, the best baseline and the final point (drawn last)."""
     from ..analysis.robustness import analyse
-    from .result import operating_reference
+    from .result import operating_point
 
     pick = [("initial", res.initial)]
     base = {k: v for k, v in res.baselines.items() if k != "initial"
@@ -128,7 +128,7 @@ def _loops(spec, res, problem) -> dict:
             pick.append((k, e))
     pick.append(("final", res.final))
     loops = {}
-    r_op = operating_reference(spec)
+    r_op = operating_point(spec)
     for name, e in pick:
         if not e.get("robustness", {}).get("available"):
             continue

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-__all__ = ["TuneResult", "Point", "entry", "operating_reference", "add_robustness"]
+__all__ = ["TuneResult", "Point", "entry", "operating_point", "operating_reference",
+           "add_robustness"]
 
 #: the keys of a point that are not its summary
 _NOT_SUMMARY = ("params", "cost", "robustness", "constraints")
@@ -168,24 +169,11 @@ def entry(problem, z, J, summ, sims=None):
 
 
 
-def operating_reference(spec, kw=None) -> float:
-    """The scenario's final reference value (the operating point of the robustness analysis;
-    the first scenario's, with a ``[[scenario]]`` list, unless ``kw`` gives a scenario's
-    simulate keywords)."""
-    import numpy as np
-
-    kw = spec.sim_kwargs if kw is None else kw
-    r = kw.get("reference")
-    if r is None:
-        return 0.0
-    t_end = kw["t_final"] - (spec.controller.dt or kw.get("dt", 0.0))
-    return float(np.ravel(np.asarray(r(t_end)))[0])
-
-
 def operating_point(spec, kw=None):
     """The scenario's final reference: a float for one loop, a tuple of one value per loop for
-    a MIMO loop (the operating point a nonlinear plant is linearized at, and a schedule frozen
-    at)."""
+    a MIMO loop (the operating point of the robustness analysis: a nonlinear plant is
+    linearized there, a schedule frozen there; the first scenario's, with a ``[[scenario]]``
+    list, unless ``kw`` gives a scenario's simulate keywords)."""
     import numpy as np
 
     kw = spec.sim_kwargs if kw is None else kw
@@ -196,6 +184,12 @@ def operating_point(spec, kw=None):
     t_end = kw["t_final"] - (spec.controller.dt or kw.get("dt", 0.0))
     v = np.asarray(r(t_end), dtype=float).reshape(m, -1)[:, 0]
     return float(v[0]) if m == 1 else tuple(float(x) for x in v)
+
+
+def operating_reference(spec, kw=None) -> float:
+    """The first loop's value of :func:`operating_point` (one number for one loop)."""
+    p = operating_point(spec, kw)
+    return p if isinstance(p, float) else p[0]
 
 
 def add_robustness(problem, entries) -> None:
