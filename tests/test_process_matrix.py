@@ -191,7 +191,9 @@ def test_tuned_ddc_rechecked_by_python_control_from_the_exported_loops():
     ddc = jadrc.DDC([1, 1, 1], TUNED["b0"], TUNED["wc"], TUNED["wo"], dt=DT,
                     input_delays=(2.6, 3.0, 1.0))
     a = ddc_loop_analysis(ddc, p)
-    ctrls = [_controller_ss(describe(ddc.loop(i))) for i in range(3)]
+    exported = describe(ddc)  # the DDC's export: one loop description per loop
+    assert exported["type"] == "ddc" and exported["pairing"] == [0, 1, 2]
+    ctrls = [_controller_ss(d) for d in exported["loops"]]
     w = np.geomspace(1e-4, 0.999 * np.pi / DT, 3000)
     z = np.exp(1j * w * DT)
     P = np.empty((w.size, 3, 3), complex)

@@ -156,9 +156,10 @@ def test_constraints_freeze_the_schedule_at_every_operating_point():
     assert rep["available"] and rep["scheduled"] and rep["linearized"]
 
 
-def test_export_refuses_a_schedule_with_the_reason():
-    from jadrc.export.model import ExportError, describe
+def test_export_describes_the_schedule_and_a_frozen_point():
+    from jadrc.export.model import describe
 
-    with pytest.raises(ExportError, match="gain-scheduled controller"):
-        describe(_siso())
-    describe(_siso().at(1.0))  # one frozen point, deliberately: a plain LADRC
+    d = describe(_siso())  # replayed in tests/test_export_multi.py
+    assert d["type"] == "scheduled" and d["schedule"]["loops"][0]["knots"] == pytest.approx(
+        np.asarray(_siso().knots).tolist())
+    assert describe(_siso().at(1.0))["type"] == "ladrc"  # one frozen point, deliberately

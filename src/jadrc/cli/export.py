@@ -18,8 +18,7 @@ def run(args) -> int:
         return EXIT_FAILED
     d["checks"] = checks
     paths = write_export(d, args.format, args.out, precision=args.precision, prefix=args.prefix)
-    what = (f"order-{d['order']} LADRC ({d['form']}, {d['discretization']})"
-            if d["type"] == "ladrc" else f"PID ({d['anti_windup']})")
+    what = _what(d)
     print(f"jadrc export: {what}, dt = {d['dt']:g} s, from {source}")
     print(f"  {checks['loop']}")
     if checks["unsafe"]:
@@ -28,3 +27,18 @@ def run(args) -> int:
     for p in paths:
         print(f"  wrote {p}")
     return 0
+
+
+def _what(d: dict) -> str:
+    if d["type"] == "ladrc":
+        return f"order-{d['order']} LADRC ({d['form']}, {d['discretization']})"
+    if d["type"] == "pid":
+        return f"PID ({d['anti_windup']})"
+    orders = ", ".join(str(lp["order"]) for lp in d["loops"])
+    out = (f"DDC of {d['n_loops']} loops (orders {orders}, pairing {d['pairing']})"
+           if d["base"] == "ddc" else f"order-{orders} LADRC")
+    if d["type"] == "scheduled":
+        sch = d["schedule"]
+        out += (f", scheduled: {', '.join(sch['scheduled'])} at "
+                f"{len(sch['loops'][0]['knots'])} knots of the {sch['variable']}")
+    return out

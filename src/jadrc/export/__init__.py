@@ -29,7 +29,12 @@ def export_sources(d: dict, fmt: str, *, precision: str = "double",
     if fmt not in FORMATS:
         raise ValueError(f"format must be one of {', '.join(FORMATS)}, got {fmt!r}")
     prefix = check_prefix(prefix)
+    multi = d["type"] in ("ddc", "scheduled")
     if fmt == "c":
+        if multi:
+            from .multi import c_sources_multi
+
+            return c_sources_multi(d, precision, prefix)
         return c_sources(d, precision=precision, prefix=prefix)
     if precision != "double":
         raise ValueError(f"--precision {precision} applies to the C export only (JSON and "
@@ -38,6 +43,10 @@ def export_sources(d: dict, fmt: str, *, precision: str = "double",
         from ..io.files import json_text
 
         return {f"{prefix}_controller.json": json_text(d)}
+    if multi:
+        from .multi import python_multi
+
+        return {f"{prefix}_controller.py": python_multi(d)}
     return {f"{prefix}_controller.py": python_source(d)}
 
 

@@ -83,6 +83,9 @@ def c_sources(d: dict, *, precision: str = "double", prefix: str = "jadrc") -> d
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
     p = check_prefix(prefix)
+    if d["type"] not in ("ladrc", "pid"):
+        raise ValueError(f"c_sources writes one LADRC or PID loop; a {d['type']!r} description "
+                         "is written by jadrc.export.export_sources")
     guard = f"{p.upper()}_CONTROLLER_H"
     if d["type"] == "ladrc":
         fields, body = _ladrc(d, p)
@@ -105,34 +108,50 @@ def c_sources(d: dict, *, precision: str = "double", prefix: str = "jadrc") -> d
     return {f"{p}_controller.h": header, f"{p}_controller.c": source}
 
 
-def _limits(d: dict, R: str, lines: list, prev: str):
+def _limits(d: dict, R: str, lines: list, prev: str, q: str = ""):
     """Append the rate and magnitude limits of ``v`` (in place) to ``lines``."""
     if d.get("rate_limit") is not None:
-        lines += [f"    {{ const {R} du = RATE_DT;",
+        lines += [f"    {{ const {R} du = RATE_DT{q};",
                   f"      if (v < {prev} - du) v = {prev} - du;",
                   f"      if (v > {prev} + du) v = {prev} + du; }}"]
     if d["u_min"] is not None:
-        lines.append("    if (v < U_MIN) v = U_MIN;")
+        lines.append(f"    if (v < U_MIN{q}) v = U_MIN{q};")
     if d["u_max"] is not None:
-        lines.append("    if (v > U_MAX) v = U_MAX;")
+        lines.append(f"    if (v > U_MAX{q}) v = U_MAX{q};")
 
 
-def _consts(d: dict, R: str) -> list:
+def _consts(d: dict, R: str, q: str = "") -> list:
     out = []
     if d.get("rate_limit") is not None:
-        out.append(f"static const {R} RATE_DT = {_num(d['rate_limit'] * d['dt'])};"
+        out.append(f"static const {R} RATE_DT{q} = {_num(d['rate_limit'] * d['dt'])};"
                    f"  /* rate_limit * dt */")
     if d["u_min"] is not None:
-        out.append(f"static const {R} U_MIN = {_num(d['u_min'])};")
+        out.append(f"static const {R} U_MIN{q} = {_num(d['u_min'])};")
     if d["u_max"] is not None:
-        out.append(f"static const {R} U_MAX = {_num(d['u_max'])};")
+        out.append(f"static const {R} U_MAX{q} = {_num(d['u_max'])};")
     return out
 
 
 def _ladrc(d: dict, p: str):
+    """The SISO export: one loop and its public functions."""
     R = f"{p}_real"
+    fields, body = loop_code(d, R, "", f"{p}_state")
+    body += (f"\nvoid {p}_init({p}_state *s, {R} y0)\n{{\n    loop_init(s, y0, 0);\n}}\n\n"
+             f"void {p}_init_bumpless({p}_state *s, {R} y, {R} u, {R} r)\n{{\n"
+             f"    loop_bumpless(s, y, u, r);\n}}\n\n"
+             f"{R} {p}_step({p}_state *s, {R} y, {R} r)\n{{\n    return loop_step(s, y, r);\n}}\n")
+    return fields, body
+
+
+def loop_code(d: dict, R: str, q: str, S: str, sched: bool = False):
+    """``(fields, body)`` of one LADRC loop (the description ``d``): its state struct's fields
+    and its static constants and functions ``loop_init{q}(S *s, y0, r0)``,
+    ``loop_bumpless{q}(S *s, y, u, r)`` and ``loop_step{q}(S *s, y, r)``, every name suffixed
+    with ``q``.  ``sched``: the gains ``K``, ``L``, ``BD``, ``B0`` are fields of the state (set
+    by the schedule before each use) instead of constants."""
     n = d["order"]
     N = n + 1
+    Nq = f"N{q}"
     m = d["delay_steps"]
     fields = [f"{R} x[{N}];  /* ESO estimate [y, y', ..., y^(n-1), f] */",
               f"{R} u;     /* the last applied control */"]
@@ -141,90 +160,91 @@ def _ladrc(d: dict, p: str):
     pf = d.get("prefilter")
     if pf is not None:
         fields.append(f"{R} rs[{n}];  /* reference prefilter stages s_1..s_n */")
-    consts = [f"#define N {N}",
-              f"static const {R} AD[N][N] = {{"
-              + ", ".join(_arr(row) for row in d["Ad"]) + "};",
-              f"static const {R} BD[N] = {_arr(d['Bd'])};",
-              f"static const {R} L[N] = {_arr(d['L'])};",
-              f"static const {R} K[{n}] = {_arr(d['k'])};  /* feedback gains k_1..k_n */",
-              f"static const {R} B0 = {_num(d['b0'])};"] + _consts(d, R)
+    consts = [f"#define {Nq} {N}",
+              f"static const {R} AD{q}[{Nq}][{Nq}] = {{"
+              + ", ".join(_arr(row) for row in d["Ad"]) + "};"]
+    if sched:
+        fields += [f"{R} K[{n}];   /* the scheduled gains at the current operating point */",
+                   f"{R} L[{N}];", f"{R} BD[{N}];", f"{R} B0;"]
+        K, L, BD, B0 = "s->K", "s->L", "s->BD", "s->B0"
+    else:
+        consts += [f"static const {R} BD{q}[{Nq}] = {_arr(d['Bd'])};",
+                   f"static const {R} L{q}[{Nq}] = {_arr(d['L'])};",
+                   f"static const {R} K{q}[{n}] = {_arr(d['k'])};  /* feedback gains k_1..k_n */",
+                   f"static const {R} B0{q} = {_num(d['b0'])};"]
+        K, L, BD, B0 = f"K{q}", f"L{q}", f"BD{q}", f"B0{q}"
+    consts += _consts(d, R, q)
     if pf is not None:
-        consts += [f"static const {R} RA = {_num(pf['a'])};  /* prefilter: exp(-dt / r_tau) */",
-                   f"static const {R} RG = {_num(pf['gain'])};  /* 1 - RA */",
-                   f"static const {R} RW[{n + 1}] = {_arr(pf['weights'])};"
+        consts += [f"static const {R} RA{q} = {_num(pf['a'])};  /* prefilter: exp(-dt / r_tau) */",
+                   f"static const {R} RG{q} = {_num(pf['gain'])};  /* 1 - RA */",
+                   f"static const {R} RW{q}[{n + 1}] = {_arr(pf['weights'])};"
                    "  /* weights of r, s_1..s_n */"]
     err = d["error_form"]
     ym = "y - r" if err else "y"
-    law = [f"static {R} law(const {R} *x, {R} r)", "{"]
+    law = [f"static {R} law{q}(const {S} *s, {R} r)", "{", f"    const {R} *x = s->x;"]
     if err:
-        law += [f"    {R} acc = K[0] * (-x[0]);", "    int i;", "    (void)r;"]
+        law += [f"    {R} acc = {K}[0] * (-x[0]);", "    int i;", "    (void)r;"]
     elif pf is not None:  # r is the prefilter's reference term here
-        law += [f"    {R} acc = r - K[0] * x[0];", "    int i;"]
+        law += [f"    {R} acc = r - {K}[0] * x[0];", "    int i;"]
     else:
-        law += [f"    {R} acc = K[0] * (r - x[0]);", "    int i;"]
-    law += ["    for (i = 1; i < N - 1; ++i) acc += K[i] * (-x[i]);",
-            "    return (acc - x[N - 1]) / B0;", "}"]
-    upd = [f"static void observe({R} *x, {R} ud, {R} ym)", "{",
-           f"    {R} xb[N];", f"    {R} e;", "    int i, j;",
-           "    for (i = 0; i < N; ++i) {", f"        {R} a = 0;",
-           "        for (j = 0; j < N; ++j) a += AD[i][j] * x[j];",
-           "        xb[i] = a + BD[i] * ud;", "    }"]
-    if d["observer"] == "current":
-        upd += ["    e = ym - xb[0];", "    for (i = 0; i < N; ++i) x[i] = xb[i] + L[i] * e;"]
-    else:
-        upd += ["    e = ym - x[0];", "    for (i = 0; i < N; ++i) x[i] = xb[i] + L[i] * e;"]
-    upd.append("}")
-    step = [f"{R} {p}_step({p}_state *s, {R} y, {R} r)", "{", f"    {R} v, u;"]
+        law += [f"    {R} acc = {K}[0] * (r - x[0]);", "    int i;"]
+    law += [f"    for (i = 1; i < {Nq} - 1; ++i) acc += {K}[i] * (-x[i]);",
+            f"    return (acc - x[{Nq} - 1]) / {B0};", "}"]
+    e0 = "xb[0]" if d["observer"] == "current" else "s->x[0]"
+    upd = [f"static void observe{q}({S} *s, {R} ud, {R} ym)", "{",
+           f"    {R} xb[{Nq}];", f"    {R} e;", "    int i, j;",
+           f"    for (i = 0; i < {Nq}; ++i) {{", f"        {R} a = 0;",
+           f"        for (j = 0; j < {Nq}; ++j) a += AD{q}[i][j] * s->x[j];",
+           f"        xb[i] = a + {BD}[i] * ud;", "    }",
+           f"    e = ym - {e0};", f"    for (i = 0; i < {Nq}; ++i) s->x[i] = xb[i] + {L}[i] * e;",
+           "}"]
+    step = [f"static {R} loop_step{q}({S} *s, {R} y, {R} r)", "{", f"    {R} v, u;"]
     if m or pf is not None:
         step.append("    int i;")
     rt = "r"
     if pf is not None:  # the stages first, then the law's reference term from them
-        step += [f"    {R} rt = RW[0] * r;", f"    {R} prev = r;",
+        step += [f"    {R} rt = RW{q}[0] * r;", f"    {R} prev = r;",
                  f"    for (i = 0; i < {n}; ++i) {{",
-                 "        s->rs[i] = RA * s->rs[i] + RG * prev;",
-                 "        prev = s->rs[i];", "        rt += RW[i + 1] * s->rs[i];", "    }"]
+                 f"        s->rs[i] = RA{q} * s->rs[i] + RG{q} * prev;",
+                 "        prev = s->rs[i];", f"        rt += RW{q}[i + 1] * s->rs[i];", "    }"]
         rt = "rt"
     ud = "s->ubuf[0]" if m else "s->u"
+    shift = [f"    for (i = 0; i < {m - 1}; ++i) s->ubuf[i] = s->ubuf[i + 1];",
+             f"    s->ubuf[{m - 1}] = s->u;"] if m else []
     if d["observer"] == "current":
-        step += [f"    observe(s->x, {ud}, {ym});", f"    v = law(s->x, {rt});"]
-        _limits(d, R, step, "s->u")
-        step.append("    u = v;")
-        if m:
-            step += [f"    for (i = 0; i < {m - 1}; ++i) s->ubuf[i] = s->ubuf[i + 1];",
-                     f"    s->ubuf[{m - 1}] = s->u;"]
+        step += [f"    observe{q}(s, {ud}, {ym});", f"    v = law{q}(s, {rt});"]
+        _limits(d, R, step, "s->u", q)
+        step += ["    u = v;"] + shift
     else:
-        step.append(f"    v = law(s->x, {rt});")
-        _limits(d, R, step, "s->u")
-        step.append("    u = v;")
-        if m:
-            step += [f"    for (i = 0; i < {m - 1}; ++i) s->ubuf[i] = s->ubuf[i + 1];",
-                     f"    s->ubuf[{m - 1}] = s->u;",
-                     f"    observe(s->x, s->ubuf[0], {ym});"]
-        else:
-            step.append(f"    observe(s->x, u, {ym});")
+        step.append(f"    v = law{q}(s, {rt});")
+        _limits(d, R, step, "s->u", q)
+        step += ["    u = v;"] + shift
+        step.append(f"    observe{q}(s, {'s->ubuf[0]' if m else 'u'}, {ym});")
     step += ["    s->u = u;", "    return u;", "}"]
-    init = [f"void {p}_init({p}_state *s, {R} y0)", "{", "    int i;",
-            "    for (i = 0; i < N; ++i) s->x[i] = 0;", "    s->x[0] = y0;", "    s->u = 0;"]
+    init = [f"static void loop_init{q}({S} *s, {R} y0, {R} r0)", "{", "    int i;",
+            f"    for (i = 0; i < {Nq}; ++i) s->x[i] = 0;",
+            "    s->x[0] = y0 - r0;" if err else "    s->x[0] = y0;", "    s->u = 0;"]
+    if not err:
+        init.append("    (void)r0;")
     if m:
         init.append(f"    for (i = 0; i < {m}; ++i) s->ubuf[i] = 0;")
     if pf is not None:
         init.append(f"    for (i = 0; i < {n}; ++i) s->rs[i] = y0;")
     init.append("}")
-    bump = [f"void {p}_init_bumpless({p}_state *s, {R} y, {R} u, {R} r)", "{", "    int i;",
-            "    for (i = 0; i < N; ++i) s->x[i] = 0;"]
+    bump = [f"static void loop_bumpless{q}({S} *s, {R} y, {R} u, {R} r)", "{", "    int i;",
+            f"    for (i = 0; i < {Nq}; ++i) s->x[i] = 0;"]
     if err:
-        bump += ["    s->x[0] = y - r;", "    s->x[N - 1] = K[0] * (-(y - r)) - B0 * u;"]
-    elif pf is not None:  # the prefilter at rest at r: the law's reference term k_1 r
-        bump += ["    s->x[0] = y;", "    s->x[N - 1] = K[0] * (r - y) - B0 * u;",
-                 f"    for (i = 0; i < {n}; ++i) s->rs[i] = r;"]
-    else:
-        bump += ["    s->x[0] = y;", "    s->x[N - 1] = K[0] * (r - y) - B0 * u;"]
+        bump += ["    s->x[0] = y - r;", f"    s->x[{Nq} - 1] = {K}[0] * (-(y - r)) - {B0} * u;"]
+    else:  # with a prefilter at rest at r, too: the law's reference term k_1 r
+        bump += ["    s->x[0] = y;", f"    s->x[{Nq} - 1] = {K}[0] * (r - y) - {B0} * u;"]
+        if pf is not None:
+            bump.append(f"    for (i = 0; i < {n}; ++i) s->rs[i] = r;")
     bump.append("    s->u = u;")
     if m:
         bump.append(f"    for (i = 0; i < {m}; ++i) s->ubuf[i] = u;")
     bump.append("}")
-    body = "\n".join(consts) + "\n\n" + "\n".join(law) + "\n\n" + "\n".join(upd) + "\n\n" + \
-        "\n".join(init) + "\n\n" + "\n".join(bump) + "\n\n" + "\n".join(step) + "\n"
+    body = "\n".join(consts) + "\n\n" + "\n\n".join(
+        "\n".join(f) for f in (law, upd, init, bump, step)) + "\n"
     return fields, body
 
 

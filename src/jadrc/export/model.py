@@ -73,19 +73,16 @@ def describe(ctrl, *, tuning: dict | None = None, source: str = "") -> dict:
     from ..control.schedule import Scheduled
 
     if isinstance(ctrl, Scheduled):
-        raise ExportError("a gain-scheduled controller ([controller.schedule]) is not exported "
-                          "yet: its gains change with the operating point, and an export of "
-                          "one frozen point would not be the tuned loop (export "
-                          "ctrl.at(operating_point) deliberately for one point)")
-    if isinstance(ctrl, DDC):
-        raise ExportError("a DDC (MIMO) controller: export each loop's LADRC separately "
-                          "(ctrl.loops[i]); a multi-loop export is not supported yet")
-    if isinstance(ctrl, PID):
+        d = _scheduled(ctrl)
+    elif isinstance(ctrl, DDC):
+        d = _ddc(ctrl)
+    elif isinstance(ctrl, PID):
         d = _pid(ctrl)
     elif isinstance(ctrl, LADRC):
         d = _ladrc(ctrl)
     else:
-        raise ExportError(f"cannot export a {type(ctrl).__name__}: LADRC and PID are supported")
+        raise ExportError(f"cannot export a {type(ctrl).__name__}: LADRC, DDC, their gain "
+                          f"schedules and PID are supported")
     d["tuning"] = dict(tuning or {})
     d["source"] = str(source)
     from .. import __version__
@@ -162,6 +159,105 @@ def _prefilter(c64, n, dt) -> dict:
         for j in range(i + 1):
             w[n - i + j] += k[i] * (-1) ** j * math.comb(i, j) / T**i
     return {"r_tau": T, "a": a, "gain": 1.0 - a, "weights": w}
+
+
+def _ddc(ctrl) -> dict:
+    if ctrl.dt is None:
+        raise ExportError("a continuous DDC (dt = None) has no discrete step to export; give "
+                          "[controller] dt (continuous = false)")
+    loops = [_ladrc(ctrl.loop(i)) for i in range(ctrl.n_outputs)]
+    return {"schema": SCHEMA, "type": "ddc", "base": "ddc", "dt": float(ctrl.dt),
+            "n_loops": len(loops), "pairing": list(ctrl.pairing), "loops": loops,
+            "parameters": {"orders": list(ctrl.orders), "pairing": list(ctrl.pairing),
+                           **{k: [lp["parameters"][k] for lp in loops]
+                              for k in ("b0", "wc", "wo", "input_delay")}}}
+
+
+def _scheduled(ctrl) -> dict:
+    from ..analysis.linear import to_float64
+    from ..control import LADRC
+
+    base = ctrl.base
+    siso = isinstance(base, LADRC)
+    if siso and base.form == "incremental":
+        raise ExportError("a gain-scheduled incremental-form LADRC is not exported: with gains "
+                          "that change every sample its increments are not those of the "
+                          "positional law, so no positional realization replays it; schedule "
+                          "the positional form (form = \"positional\")")
+    d = {"schema": SCHEMA, "type": "ladrc", "dt": float(base.dt), "n_loops": 1,
+         "pairing": [0], "loops": [_ladrc(base)]} if siso else _ddc(base)
+    m = d["n_loops"]
+    with jax.enable_x64(True):
+        c64 = to_float64(ctrl)
+        knots = np.asarray(c64.knots, np.float64).reshape(m, -1)
+        vals = {k: np.asarray(getattr(c64, k), np.float64).reshape(m, -1)
+                for k in ("wc", "wo", "b0")}
+        tau = _f(c64.tau)
+    entries = []
+    for i, dl in enumerate(d["loops"]):
+        e = {"knots": knots[i].tolist(), **_gain_forms(dl)}
+        for k in ("wc", "wo", "b0"):
+            v = vals[k][i]
+            e[k] = ({"scheduled": True, "values": v.tolist(),
+                     "log_abs": np.log(np.abs(v)).tolist(), "sign": float(np.sign(v[0]))}
+                    if k in ctrl.scheduled else {"scheduled": False, "value": float(v[0])})
+        entries.append(e)
+    params = dict(d.get("parameters") or d["loops"][0]["parameters"])
+    params.update(scheduled=list(ctrl.scheduled), variable=ctrl.variable, tau=tau)
+    return {**d, "type": "scheduled", "base": "ladrc" if siso else "ddc",
+            "parameters": params,
+            "schedule": {"variable": ctrl.variable, "tau": tau,
+                         "filter_gain": -math.expm1(-d["dt"] / tau) if tau > 0 else 1.0,
+                         "scheduled": list(ctrl.scheduled), "loops": entries}}
+
+
+def _gain_forms(dl: dict) -> dict:
+    """The closed forms of one loop's gains in its ``wc``, ``wo`` and ``b0`` (see the module):
+    ``k_i = kc_i wc^(n+1-i)``, ``L_j = sum_p lc_(j,p) g^p`` (``g = 1 - exp(-wo dt)`` for the zoh
+    observer, ``wo`` for euler), ``Bd = bd1 b0``; checked against the loop's own gains."""
+    from ..control import gains as _gains
+
+    n, dt = dl["order"], dl["dt"]
+    N = n + 1
+    hk, hl = (0.5 if h else 1.0 for h in dl["parameters"]["half_gain"])
+    kc = [hk * math.comb(n, i) for i in range(n)]
+    if dl["discretization"] == "zoh":
+        basis = _gains._current_observer_basis(n)
+        lc = [[hl * dt ** -j * math.comb(N, N - p) * float(basis[N - p][j])
+               for p in range(1, N + 1)] for j in range(N)]
+        bd1 = np.asarray(_gains.zoh_extended_model(n, dt)[1], np.float64).tolist()
+        g = "zoh"
+    else:
+        lc = [[dt * hl * math.comb(N, p) if p == j + 1 else 0.0 for p in range(1, N + 1)]
+              for j in range(N)]
+        bd1 = [dt if j == n - 1 else 0.0 for j in range(N)]
+        g = "euler"
+    out = {"kc": kc, "lc": lc, "g": g, "bd1": bd1}
+    k, L, bd = evaluate_gains(out, dl["parameters"]["wc"], dl["parameters"]["wo"], dl["b0"],
+                              dt)
+    for mine, ref in ((k, dl["k"]), (L, dl["L"]), (bd, dl["Bd"])):
+        if not np.allclose(mine, ref, rtol=1e-10, atol=0.0):
+            raise ExportError(f"internal: the schedule's gain forms give {mine}, the loop's own "
+                              f"gains are {ref}")
+    return out
+
+
+def evaluate_gains(forms: dict, wc: float, wo: float, b0: float, dt: float):
+    """``(k, L, Bd)`` of :func:`_gain_forms` at ``wc``, ``wo``, ``b0`` (the generated code's
+    arithmetic, in Python floats)."""
+    n = len(forms["kc"])
+    k, w = [0.0] * n, 1.0
+    for i in range(n - 1, -1, -1):
+        w *= wc
+        k[i] = forms["kc"][i] * w
+    g = -math.expm1(-wo * dt) if forms["g"] == "zoh" else wo
+    L = []
+    for row in forms["lc"]:
+        a = 0.0
+        for c in reversed(row):
+            a = (a + c) * g
+        L.append(a)
+    return k, L, [v * b0 for v in forms["bd1"]]
 
 
 def _pid(ctrl) -> dict:

@@ -22,16 +22,23 @@ def _lines_comment(d: dict) -> list:
     if d["type"] == "ladrc" and d["form"] != d["exported_as"]:
         out.append(f"form = {d['form']!r} is written as its {d['exported_as']} realization (an "
                    "exact change of coordinates: the same u to rounding).")
-    out += ["", "Usage::", "", "    c = Controller()", "    c.init(y0)",
+    init = "c.init(y0, r0)" if d["type"] in ("ddc", "scheduled") else "c.init(y0)"
+    out += ["", "Usage::", "", "    c = Controller()", f"    {init}",
             "    u = c.step(y, r)          # once per sample, every DT seconds",
             "    c.init_bumpless(y, u, r)  # take over a running loop"]
     return out
 
 
-def python_source(d: dict) -> str:
-    """The module text of the Python export of the description ``d``."""
+def module_head(d: dict) -> list:
+    """The module docstring and ``DT`` lines."""
     doc = "\n".join(_lines_comment(d))
-    head = [f'"""{doc}\n"""', "", f"DT = {d['dt']!r}  # sample time, s", ""]
+    return [f'"""{doc}\n"""', "", f"DT = {d['dt']!r}  # sample time, s", ""]
+
+
+def python_source(d: dict) -> str:
+    """The module text of the Python export of the description ``d`` (one LADRC or PID loop;
+    :func:`jadrc.export.export_sources` writes every type)."""
+    head = module_head(d)
     if d["type"] == "ladrc":
         body = _ladrc(d)
     else:
@@ -39,79 +46,88 @@ def python_source(d: dict) -> str:
     return "\n".join(head + body) + "\n"
 
 
-def _limit_lines(d, prev, ind="        "):
+def _limit_lines(d, prev, ind="        ", cls="self."):
     out = []
     if d.get("rate_limit") is not None:
-        out += [f"{ind}du = RATE_DT", f"{ind}if v < {prev} - du:", f"{ind}    v = {prev} - du",
+        out += [f"{ind}du = {cls}RATE_DT", f"{ind}if v < {prev} - du:", f"{ind}    v = {prev} - du",
                 f"{ind}if v > {prev} + du:", f"{ind}    v = {prev} + du"]
     if d["u_min"] is not None:
-        out += [f"{ind}if v < U_MIN:", f"{ind}    v = U_MIN"]
+        out += [f"{ind}if v < {cls}U_MIN:", f"{ind}    v = {cls}U_MIN"]
     if d["u_max"] is not None:
-        out += [f"{ind}if v > U_MAX:", f"{ind}    v = U_MAX"]
+        out += [f"{ind}if v > {cls}U_MAX:", f"{ind}    v = {cls}U_MAX"]
     return out
 
 
-def _consts(d):
+def _consts(d, ind=""):
     out = []
     if d.get("rate_limit") is not None:
-        out.append(f"RATE_DT = {d['rate_limit'] * d['dt']!r}  # rate_limit * dt")
-    out.append(f"U_MIN = {d['u_min']!r}" if d["u_min"] is not None else "U_MIN = None")
-    out.append(f"U_MAX = {d['u_max']!r}" if d["u_max"] is not None else "U_MAX = None")
+        out.append(f"{ind}RATE_DT = {d['rate_limit'] * d['dt']!r}  # rate_limit * dt")
+    out.append(f"{ind}U_MIN = {d['u_min']!r}" if d["u_min"] is not None else f"{ind}U_MIN = None")
+    out.append(f"{ind}U_MAX = {d['u_max']!r}" if d["u_max"] is not None else f"{ind}U_MAX = None")
     return out
 
 
 def _ladrc(d):
+    return loop_class(d, "Controller")
+
+
+def loop_class(d, name):
+    """The lines of the class ``name`` of one LADRC loop (the description ``d``): its
+    constants as class attributes (a schedule's ``set_gains`` replaces ``K``, ``L``, ``BD`` and
+    ``B0`` on the instance)."""
     n = d["order"]
     N = n + 1
     m = d["delay_steps"]
     err = d["error_form"]
-    out = [f"N = {N}", f"AD = {d['Ad']!r}", f"BD = {d['Bd']!r}", f"L = {d['L']!r}",
-           f"K = {d['k']!r}  # feedback gains k_1..k_n", f"B0 = {d['b0']!r}",
-           f"DELAY = {m}  # samples of input delay seen by the observer"] + _consts(d)
+    i4 = "    "
+    out = [f"class {name}:", '    """Linear ADRC (see the module doc)."""', "",
+           f"{i4}N = {N}", f"{i4}AD = {d['Ad']!r}", f"{i4}BD = {d['Bd']!r}", f"{i4}L = {d['L']!r}",
+           f"{i4}K = {d['k']!r}  # feedback gains k_1..k_n", f"{i4}B0 = {d['b0']!r}",
+           f"{i4}DELAY = {m}  # samples of input delay seen by the observer"] + _consts(d, i4)
     pf = d.get("prefilter")
     if pf is not None:
-        out += [f"RA = {pf['a']!r}  # reference prefilter: exp(-dt / r_tau)",
-                f"RG = {pf['gain']!r}  # 1 - RA", f"RW = {pf['weights']!r}  # r, s_1..s_n"]
-    out += ["", ""]
-    out += ["class Controller:", '    """Linear ADRC (see the module doc)."""', "",
-            "    def __init__(self, y0=0.0):", "        self.init(y0)", "",
-            "    def init(self, y0):", '        """At rest with the output ``y0``."""',
-            "        self.x = [0.0] * N", "        self.x[0] = float(y0)", "        self.u = 0.0",
-            "        self.ubuf = [0.0] * DELAY"]
+        out += [f"{i4}RA = {pf['a']!r}  # reference prefilter: exp(-dt / r_tau)",
+                f"{i4}RG = {pf['gain']!r}  # 1 - RA", f"{i4}RW = {pf['weights']!r}  # r, s_1..s_n"]
+    out += ["", "    def __init__(self, y0=0.0, r0=0.0):", "        self.init(y0, r0)", "",
+            "    def init(self, y0, r0=0.0):", '        """At rest with the output ``y0``."""',
+            "        self.x = [0.0] * self.N",
+            "        self.x[0] = float(y0) - float(r0)" if err else "        self.x[0] = float(y0)",
+            "        self.u = 0.0", "        self.ubuf = [0.0] * self.DELAY"]
     if pf is not None:
         out.append(f"        self.rs = [float(y0)] * {n}")
     out += ["",
             "    def init_bumpless(self, y, u, r):",
             '        """Take over a running loop without a bump in ``u``."""',
-            "        self.x = [0.0] * N"]
+            "        self.x = [0.0] * self.N", "        K, B0 = self.K, self.B0"]
     if pf is not None:
-        out += ["        self.x[0] = y", "        self.x[N - 1] = K[0] * (r - y) - B0 * u",
+        out += ["        self.x[0] = y", "        self.x[-1] = K[0] * (r - y) - B0 * u",
                 f"        self.rs = [float(r)] * {n}"]
     elif err:
-        out += ["        self.x[0] = y - r", "        self.x[N - 1] = K[0] * (-(y - r)) - B0 * u"]
+        out += ["        self.x[0] = y - r", "        self.x[-1] = K[0] * (-(y - r)) - B0 * u"]
     else:
-        out += ["        self.x[0] = y", "        self.x[N - 1] = K[0] * (r - y) - B0 * u"]
-    out += ["        self.u = float(u)", "        self.ubuf = [float(u)] * DELAY", "",
-            "    def _law(self, r):", "        x = self.x"]
+        out += ["        self.x[0] = y", "        self.x[-1] = K[0] * (r - y) - B0 * u"]
+    out += ["        self.u = float(u)", "        self.ubuf = [float(u)] * self.DELAY", "",
+            "    def _law(self, r):", "        x, K = self.x, self.K"]
     out.append("        acc = K[0] * (-x[0])" if err else "        acc = r - K[0] * x[0]"
                if pf is not None else "        acc = K[0] * (r - x[0])")
-    out += ["        for i in range(1, N - 1):", "            acc += K[i] * (-x[i])",
-            "        return (acc - x[N - 1]) / B0", "",
-            "    def _observe(self, ud, ym):", "        x = self.x",
+    out += ["        for i in range(1, self.N - 1):", "            acc += K[i] * (-x[i])",
+            "        return (acc - x[-1]) / self.B0", "",
+            "    def _observe(self, ud, ym):",
+            "        x, AD, BD, N = self.x, self.AD, self.BD, self.N",
             "        xb = [sum(AD[i][j] * x[j] for j in range(N)) + BD[i] * ud for i in range(N)]"]
     if d["observer"] == "current":
         out.append("        e = ym - xb[0]")
     else:
         out.append("        e = ym - x[0]")
-    out += ["        self.x = [xb[i] + L[i] * e for i in range(N)]", "",
+    out += ["        self.x = [xb[i] + self.L[i] * e for i in range(N)]", "",
             "    def step(self, y, r):",
             '        """One sample: the measurement ``y`` and reference ``r`` -> the control."""',
             f"        ym = {'y - r' if err else 'y'}"]
     rt = "r"
     if pf is not None:  # the stages first, then the law's reference term from them
-        out += ["        rt, prev = RW[0] * r, r", f"        for i in range({n}):",
-                "            self.rs[i] = RA * self.rs[i] + RG * prev",
-                "            prev = self.rs[i]", "            rt += RW[i + 1] * self.rs[i]"]
+        out += ["        rt, prev = self.RW[0] * r, r", f"        for i in range({n}):",
+                "            self.rs[i] = self.RA * self.rs[i] + self.RG * prev",
+                "            prev = self.rs[i]", "            rt += self.RW[i + 1] * self.rs[i]"]
         rt = "rt"
     ud = "self.ubuf[0]" if m else "self.u"
     if d["observer"] == "current":
@@ -145,7 +161,7 @@ def _pid(d):
             "    def step(self, y, r):", "        ed = PC * r - y",
             "        d = AD * self.d + BD * (ed - self.ed)", "        e = r - y",
             "        v = SIGN * (KP * (PB * r - y) + self.i + d)", "        vraw = v"]
-    out += _limit_lines(d, "self.u")
+    out += _limit_lines(d, "self.u", cls="")
     out.append("        inc = KIDT * e")
     if d["anti_windup"] == "back_calculation":
         out.append("        inc = inc + SIGN * AW * (v - vraw)")
