@@ -32,6 +32,14 @@ form, else ``y``; ``u_prev`` the last applied control; ``u_d`` the control the o
 derivative), ``sign``, ``aw`` (``dt / T_t``, back-calculation), ``anti_windup``, limits;
 the step of :class:`jadrc.control.PID`.
 
+``type = "ddc"``: ``loops`` (one ``ladrc`` description per loop, output ``i``), ``pairing``
+(the plant input loop ``i`` drives), ``n_loops``.  ``type = "scheduled"``: the same fields
+(``base``: ``"ladrc"`` or ``"ddc"``; ``loops`` the base's loops at its own values) and
+``schedule = {variable, tau, filter_gain, scheduled, loops}``: per loop the ``knots``, for each
+of ``wc``, ``wo``, ``b0`` either ``{scheduled: false, value}`` or ``{scheduled: true, values,
+log_abs, sign}``, and the closed forms of its gains ``kc``, ``lc``, ``g``, ``bd1``
+(:func:`evaluate_gains`; :mod:`jadrc.export.multi` has the sample's order of operations).
+
 The incremental and transfer-function forms of LADRC are exact changes of coordinates of the
 positional one (limits included): they are exported as the positional realization, which gives
 the same ``u`` to rounding (the tests check it against jadrc's own step of each form).
