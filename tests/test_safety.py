@@ -372,3 +372,20 @@ def test_loss_plot_gives_baselines_of_one_cost_one_labelled_line():
     labels = ax.get_legend_handles_labels()[1]
     assert "initial = hand_tuned" in labels and "random_search" in labels
     assert "initial" not in labels and "hand_tuned" not in labels and "nelder_mead" not in labels
+
+
+def test_export_checks_a_schedule_at_every_scenario_operating_point(tmp_path):
+    """A schedule stable at the first scenario's operating point and unstable at the second's
+    (wc = 60 there against a 0.2 s dead time) is refused, naming that point."""
+    spec = tmp_path / "s.toml"
+    spec.write_text(PROCESS.format(b0=2.0).replace(
+        "[scenario]\nt_final = 5.0\nreference = { type = \"step\" }\n",
+        "[controller.schedule]\nknots = [0.0, 1.0]\nwc = [1.0, 60.0]\n"
+        "[[scenario]]\nt_final = 5.0\nreference = { type = \"step\", amplitude = 0.0 }\n"
+        "[[scenario]]\nt_final = 5.0\nreference = { type = \"step\", amplitude = 1.0 }\n"))
+    ctrl, _, _, checks = load_checked(spec)
+    assert len(checks["unsafe"]) == 1 and "UNSTABLE" in checks["unsafe"][0]
+    assert "at r = 1" in checks["unsafe"][0] and "2 operating points" in checks["loop"]
+    p = subprocess.run([sys.executable, "-m", "jadrc.cli", "export", str(spec), "--out",
+                        str(tmp_path / "o")], capture_output=True, text=True)
+    assert p.returncode == 4 and "UNSTABLE" in p.stderr and not (tmp_path / "o").exists()

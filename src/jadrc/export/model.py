@@ -173,7 +173,8 @@ def _ddc(ctrl) -> dict:
     if ctrl.dt is None:
         raise ExportError("a continuous DDC (dt = None) has no discrete step to export; give "
                           "[controller] dt (continuous = false)")
-    loops = [_ladrc(ctrl.loop(i)) for i in range(ctrl.n_outputs)]
+    with jax.enable_x64(True):  # the loops keep the leaves' float64
+        loops = [_ladrc(ctrl.loop(i)) for i in range(ctrl.n_outputs)]
     return {"schema": SCHEMA, "type": "ddc", "base": "ddc", "dt": float(ctrl.dt),
             "n_loops": len(loops), "pairing": list(ctrl.pairing), "loops": loops,
             "parameters": {"orders": list(ctrl.orders), "pairing": list(ctrl.pairing),
@@ -211,7 +212,12 @@ def _scheduled(ctrl) -> dict:
                     if k in ctrl.scheduled else {"scheduled": False, "value": float(v[0])})
         entries.append(e)
     params = dict(d.get("parameters") or d["loops"][0]["parameters"])
-    params.update(scheduled=list(ctrl.scheduled), variable=ctrl.variable, tau=tau)
+    for k in ctrl.scheduled:  # the base's own value is not used
+        params[k] = "scheduled"
+    params.update(variable=ctrl.variable, tau=tau,
+                  knots=[e["knots"] for e in entries] if m > 1 else entries[0]["knots"],
+                  **{f"{k}_knots": [e[k]["values"] for e in entries] if m > 1
+                     else entries[0][k]["values"] for k in ctrl.scheduled})
     return {**d, "type": "scheduled", "base": "ladrc" if siso else "ddc",
             "parameters": params,
             "schedule": {"variable": ctrl.variable, "tau": tau,

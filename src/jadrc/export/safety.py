@@ -34,15 +34,24 @@ def assess(spec, ctrl, entry: dict | None = None) -> tuple[dict, list[str]]:
     from ..tune.result import operating_point
 
     problems = []
+    # every scenario's operating point: a schedule (and a nonlinear plant's linearization)
+    # differs between them
     with jax.enable_x64(True):
-        r_op = operating_point(spec)
-        loop = robustness_report(ctrl, spec.plant, r_op)
-        sign = b0_sign_problem(ctrl, spec.plant, r_op)
+        r_ops = list(dict.fromkeys([operating_point(spec)] + [
+            operating_point(spec, sc.sim_kwargs) for sc in spec.scenarios]))
+        loops = [robustness_report(ctrl, spec.plant, r_op) for r_op in r_ops]
+        sign = b0_sign_problem(ctrl, spec.plant, r_ops[0])
     if sign:
         problems.append(sign)
-    if loop.get("available") and not loop["stable"]:
-        problems.append(f"the closed loop with the spec's nominal plant is UNSTABLE by the "
-                        f"linear analysis{_where(loop, r_op)}")
+    for lp, r_op in zip(loops, r_ops):
+        if lp.get("available") and not lp["stable"]:
+            problems.append(f"the closed loop with the spec's nominal plant is UNSTABLE by the "
+                            f"linear analysis{_where(lp, r_op, len(r_ops) > 1)}")
+    ok = [(lp["ms"], i) for i, lp in enumerate(loops) if lp.get("available") and lp["stable"]]
+    bad = [i for i, lp in enumerate(loops) if lp.get("available") and not lp["stable"]]
+    loop = loops[bad[0] if bad else max(ok)[1] if ok else 0]  # the worst point
+    if len(r_ops) > 1 and loop.get("available"):
+        loop = {**loop, "points": len(r_ops)}
     e = entry or {}
     div = e.get("diverged_runs")
     if div:
@@ -58,23 +67,34 @@ def assess(spec, ctrl, entry: dict | None = None) -> tuple[dict, list[str]]:
     return loop, problems
 
 
-def _where(loop, r_op):
-    if not loop.get("linearized"):
+def _where(loop, r_op, always=False):
+    if not (loop.get("linearized") or always):
         return ""
     r = f"{r_op:g}" if isinstance(r_op, float) else "[" + ", ".join(f"{v:g}" for v in r_op) + "]"
-    return f" (linearized at r = {r})"
+    return f" ({'linearized ' if loop.get('linearized') else ''}at r = {r})"
 
 
 def loop_line(loop: dict) -> str:
     """The closed loop in one line for the generated header."""
     if not loop.get("available"):
         return f"Closed loop: no linear analysis ({loop.get('reason', 'not available')})."
+    at = ""
+    if loop.get("points"):
+        r = (loop.get("frozen_at") or (loop.get("operating_point") or {}).get("r"))
+        at = f" (the worst of {loop['points']} operating points{_at(r)})"
     if not loop["stable"]:
-        return "Closed loop with the nominal plant: UNSTABLE (linear analysis)."
+        return f"Closed loop with the nominal plant: UNSTABLE (linear analysis){at}."
     parts = [f"Ms = {loop['ms']:.4g}"]
     gm, pm = loop.get("gain_margin"), loop.get("phase_margin")
     parts.append("gain margin " + ("none (never crosses -180 deg)" if gm is None else
                                    f"{gm:.4g} ({20 * math.log10(gm):.3g} dB)" if gm > 0 else
                                    f"{gm:.4g}"))
     parts.append("phase margin " + ("none" if pm is None else f"{pm:.4g} deg"))
-    return "Closed loop with the nominal plant: stable, " + ", ".join(parts) + "."
+    return "Closed loop with the nominal plant: stable, " + ", ".join(parts) + at + "."
+
+
+def _at(r) -> str:
+    if r is None:
+        return ""
+    v = r if isinstance(r, (list, tuple)) else [r]
+    return ": r = " + (f"{v[0]:g}" if len(v) == 1 else "[" + ", ".join(f"{x:g}" for x in v) + "]")
