@@ -2,7 +2,8 @@
 method found, per tuning method and number of tuned parameters (printed, not asserted).
 
     python benchmarks/bench_tuning_scale.py [--problems default,wood_berry,wood_berry_b0,
-                                            ogunnaike_ray] [--seeds 2] [--budget 300]
+                                            ogunnaike_ray,cstr_sched3,cstr_sched5]
+                                            [--seeds 2] [--budget 300] [--cmaes-budget N]
                                             [--json PATH] [--plot PATH]
 
 Problems (the objective without ``[tune.robustness]``, so that every method minimizes the same
@@ -19,17 +20,20 @@ function; the baselines off):
 * ``cstr_sched5``: the same at 5 knots (two more, midway) with b0 scheduled too (30).
 
 Methods: ``auto`` (the default tuner: global stage, batched polish, local stage), ``lbfgs``
-(L-BFGS alone from the start), ``cmaes`` (the CMA-ES baseline, each generation one batch),
-``nelder_mead`` and ``random`` (random search in the log box, one batch), the last three with
-``--budget`` evaluations. An evaluation is one point's cost (or cost and gradient) over the
+(L-BFGS alone from the start), ``cmaes`` (the CMA-ES baseline, each generation one batch;
+``--cmaes-budget`` evaluations, by default 100 per parameter and at least ``--budget``, so that
+its evaluations to 1 % are measured where it gets there at all), ``nelder_mead`` and
+``random`` (random search in the log box, one batch) with ``--budget`` evaluations; every
+method's best after ``--budget`` evaluations is printed too (the fixed-budget comparison). An evaluation is one point's cost (or cost and gradient) over the
 plant batch and noise keys; simulations are evaluations x the problem's simulations per
 evaluation, counted the way every jadrc baseline counts them.
 
 Every evaluation is logged by wrapping the objective's evaluation methods (its compiled
 programs are not changed): its time since the method's start, the evaluations so far and the
-best cost so far. Each method first runs once with another seed, untimed, so that the timed
-runs find their programs compiled (a user's second run, with the persistent cache, is the
-same); the wall times are then the methods' own. Reported per problem and method: the median
+best cost so far. Each method first runs once with another seed, untimed and short (the
+tuners' stages with 2 iterations, 30 gradient-free evaluations: the same programs), so that
+the timed runs find their programs compiled (a user's second run, with the persistent cache,
+is the same); the wall times are then the methods' own. Reported per problem and method: the median
 over the seeds (and the range) of the evaluations and seconds to come within 1 % of the best
 cost any method reached on that problem, or "-" when a run never did, and the best cost at the
 end. No result is asserted; the benchmark is not tuned to any method.
@@ -132,7 +136,9 @@ def _instrument():
     wrap("value_and_grad_unpenalized", lambda out, z: [out[2]])
 
 
-def run_method(method, name, seed, budget):
+def run_method(method, name, seed, budget, warm_up=False):
+    """One run; ``warm_up``: a short run that compiles the same programs (the same batch
+    shapes: the tuner's stages with 2 iterations, a few gradient-free evaluations)."""
     from jadrc.config.spec import parse_spec
     from jadrc.tune import Problem, autotune
     from jadrc.tune import baselines as bl
@@ -141,6 +147,10 @@ def run_method(method, name, seed, budget):
     data["tune"]["seed"] = seed
     if method == "lbfgs":
         data["tune"]["optimizer"] = "lbfgs"
+    if warm_up:
+        data["tune"].update(iterations=2, polish_iterations=1)
+        if method in ("cmaes", "nelder_mead"):
+            budget = 30
     spec = parse_spec(data)
     if method in ("auto", "lbfgs"):
         LOG.start()
@@ -169,11 +179,17 @@ def _to_within(rows, target):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--problems", default="default,wood_berry,wood_berry_b0,ogunnaike_ray")
+    ap.add_argument("--problems", default="default,wood_berry,wood_berry_b0,ogunnaike_ray,"
+                    "cstr_sched3,cstr_sched5")
     ap.add_argument("--methods", default="auto,lbfgs,cmaes,nelder_mead,random")
     ap.add_argument("--seeds", type=int, default=2, help="timed seeds per method (default 2)")
     ap.add_argument("--budget", type=int, default=300,
-                    help="evaluations of cmaes, nelder_mead and random (default 300)")
+                    help="evaluations of nelder_mead and random, and the fixed budget at which "
+                    "every method's best is compared (default 300)")
+    ap.add_argument("--cmaes-budget", type=int, default=0,
+                    help="evaluations of CMA-ES, the baseline of the issue's goals (default 0: "
+                    "100 per parameter, at least --budget, so that its evaluations to 1 %% are "
+                    "measured rather than cut off)")
     ap.add_argument("--json", default=None, help="also write the traces as JSON here")
     ap.add_argument("--plot", default=None, help="also draw simulations to 1 %% against the "
                     "number of parameters (log-log, one line per method) here (PNG)")
@@ -183,28 +199,34 @@ def main(argv=None):
     _instrument()
     problems, methods = a.problems.split(","), a.methods.split(",")
     print(f"jax {jax.__version__}, {jax.devices()}, {os.cpu_count()} cores; budget "
-          f"{a.budget} evaluations, {a.seeds} timed seeds (a warm-up seed first, untimed)")
+          f"{a.budget} evaluations (CMA-ES: {a.cmaes_budget or '100 per parameter'}), "
+          f"{a.seeds} timed seeds (a short warm-up run first, untimed)")
     out = {}
     for name in problems:
         runs = {}
+        n_par = len(_problem_data(name)["tune"]["params"])
+        t_problem = time.perf_counter()
         for m in methods:
-            run_method(m, name, 1000, a.budget)  # warm-up: compiles this method's programs
+            budget = (a.cmaes_budget or max(a.budget, 100 * n_par)) if m == "cmaes" \
+                else a.budget
+            run_method(m, name, 1000, budget, warm_up=True)  # compiles its programs
             runs[m] = []
             for s in range(a.seeds):
-                spe = run_method(m, name, s, a.budget)
+                spe = run_method(m, name, s, budget)
                 runs[m].append(list(LOG.rows))
         best = min(r[-1][2] for rs in runs.values() for r in rs if r)
-        n_par = len(_problem_data(name)["tune"]["params"])
         print(f"\n{name}: {n_par} parameters, {spe} simulations per evaluation; best cost "
-              f"found {best:.6g}; to within 1 %: evaluations (simulations), seconds")
+              f"found {best:.6g}; to within 1 %: evaluations (simulations), seconds; "
+              f"{time.perf_counter() - t_problem:.0f} s for the problem")
         print(f"  {'method':<12} {'evals to 1 %':>16} {'sims to 1 %':>12} {'s to 1 %':>14} "
-              f"{'evals':>7} {'best at end':>12}")
+              f"{'evals':>7} {'best at end':>12} {f'best at {a.budget}':>12}")
         for m, rs in runs.items():
             hits = [_to_within(r, best * 1.01) for r in rs]
             ns = [h[0] for h in hits if h[0] is not None]
             ts = [h[1] for h in hits if h[1] is not None]
             ends = [r[-1][2] for r in rs]
             total = [r[-1][1] for r in rs]
+            at_budget = [[row for row in r if row[1] <= a.budget][-1][2] for r in rs]
 
             k = len(rs)
 
@@ -216,7 +238,7 @@ def main(argv=None):
             print(f"  {m:<12} {rng(ns, lambda x: f'{x:.0f}'):>16} "
                   f"{rng([n * spe for n in ns], lambda x: f'{x:.0f}'):>12} "
                   f"{rng(ts, lambda x: f'{x:.1f}'):>14} {np.median(total):7.0f} "
-                  f"{np.median(ends):12.6g}")
+                  f"{np.median(ends):12.6g} {np.median(at_budget):12.6g}")
         out[name] = {"parameters": n_par, "sims_per_eval": spe, "best": best,
                      "runs": {m: [[list(row) for row in r] for r in rs] for m, rs in runs.items()}}
     if a.json:

@@ -120,11 +120,11 @@ def run(args) -> int:
         print(f"jadrc autotune: warning: the start's {low}", file=sys.stderr, flush=True)
     if not args.quiet:
         t = spec.tune
-        how = (f"auto: {population_size(t)} candidates"
+        local = "slsqp" if t.robustness.active else "lbfgs"
+        how = (f"auto: {local} from the start, {population_size(t)} candidates"
                + (f" + {t.generations} CMA-ES generations" if t.generations else "")
-               + f", polish {t.polish_starts} x {t.polish_iterations}, then "
-               + ("slsqp" if t.robustness.active else "lbfgs")
-               + f" ({t.iterations} iterations)") if t.optimizer == "auto" else \
+               + f", polish {t.polish_starts} x {t.polish_iterations}, then {local} from the "
+               f"best ({t.iterations} iterations each)") if t.optimizer == "auto" else \
             f"{t.optimizer}, {t.iterations} iterations"
         print(f"jadrc autotune: {spec.source}: tuning {', '.join(spec.tune.params)} "
               f"({how}); Ctrl-C stops and keeps the best so far", file=sys.stderr, flush=True)

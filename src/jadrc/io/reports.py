@@ -143,6 +143,13 @@ def stages_md(res) -> list:
     if not st:
         return []
     lines = ["", "Stages of the auto tuner:", ""]
+    if "start" in st:
+        s = st["start"]
+        fin = s.get("final_cost")
+        lines.append(f"- local stage from the start: {s['method']}"
+                     + (f" from {s['start_cost']:.6g}" if s.get("start_cost") is not None else "")
+                     + (f" to {fin:.6g}" if fin is not None else "")
+                     + f" ({s['simulations']} simulations, {s['seconds']:.2f} s)")
     if "search" in st:
         s = st["search"]
         lines.append(f"- global stage: {s['evaluated']} candidates ({s['population']} "
@@ -156,8 +163,10 @@ def stages_md(res) -> list:
                      f"{s['seconds']:.2f} s)")
     if "local" in st:
         s = st["local"]
-        lines.append(f"- local stage: {s['method']} from {s['start_cost']:.6g} "
-                     f"({s['simulations']} simulations, {s['seconds']:.2f} s)")
+        fin = s.get("final_cost")
+        lines.append(f"- local stage from the best polished point: {s['method']} from "
+                     f"{s['start_cost']:.6g}" + (f" to {fin:.6g}" if fin is not None else "")
+                     + f" ({s['simulations']} simulations, {s['seconds']:.2f} s)")
     return lines
 
 

@@ -70,6 +70,18 @@ class Tracker:
         self.stages = {}  # each stage's numbers (jadrc.tune.search.run_auto)
         # the context a batched stage runs in: autotune pauses the baselines' thread there
         self.exclusive = contextlib.nullcontext
+        self._scopes = []
+
+    @contextlib.contextmanager
+    def scope(self):
+        """Within: the best point offered is also kept in the yielded list's only entry
+        (``[(J, z, summary)]``, ``[None]`` until one is): a stage's own best."""
+        best = [None]
+        self._scopes.append(best)
+        try:
+            yield best
+        finally:
+            self._scopes.remove(best)
 
     def _rank(self, J, summ):
         """Feasible (every [tune.robustness] constraint met within its tolerance) before
@@ -80,6 +92,9 @@ class Tracker:
         return (bad, v if bad else 0.0, J)
 
     def offer(self, J, z, summ):
+        for b in self._scopes:
+            if b[0] is None or self._rank(J, summ) < self._rank(b[0][0], b[0][2]):
+                b[0] = (J, np.array(z, dtype=float), summ)
         if self.best is None or self._rank(J, summ) < self._rank(self.best[0], self.best[2]):
             self.best = (J, z, summ)
 

@@ -306,25 +306,56 @@ SAME_BASIN = 0.01
 
 
 def run_auto(problem, tr, si, z, J, summ, g=None):
-    """The default tuner (``tune.optimizer = "auto"``) from the start ``z``: the global stage
-    (:class:`GlobalSearch`, :func:`~jadrc.tune.config.population_size` candidates and
-    ``tune.generations`` CMA-ES
-    generations), the batched polish of its ``tune.polish_starts`` best distinct candidates
-    (:class:`BatchedPolish`, ``tune.polish_iterations``), then the best polished point refined
-    by SLSQP with the ``[tune.robustness]`` constraints as constraints where any is set, by
-    L-BFGS where none is (``tune.iterations``).  Each stage's numbers land in
-    ``tr.stages``."""
+    """The default tuner (``tune.optimizer = "auto"``) from the start ``z``:
+
+    1. the local stage from the start itself (SLSQP with the ``[tune.robustness]`` constraints
+       as constraints where any is set, L-BFGS where none is; ``tune.iterations``): a
+       gradient run costs tens of evaluations at any number of parameters, and the start is
+       where the engineer's knowledge is, so the answer is never worse than the gradient
+       run's from it;
+    2. the global stage (:class:`GlobalSearch`, :func:`~jadrc.tune.config.population_size`
+       candidates and ``tune.generations`` CMA-ES generations), the locally refined start its
+       first candidate;
+    3. the batched polish of its ``tune.polish_starts`` best distinct candidates
+       (:class:`BatchedPolish`, ``tune.polish_iterations``);
+    4. the local stage again from the best polished point outside the refined start's basin
+       (farther than :data:`SAME_BASIN`).
+
+    Each stage's numbers land in ``tr.stages`` (``start``, ``search``, ``polish``,
+    ``local``)."""
     import time
 
     from .config import population_size
 
     cfg = problem.cfg
-    t0 = time.perf_counter()
-    s0 = tr.sims
+    local = run_slsqp if problem.robustness is not None else run_lbfgs
+    name = "slsqp" if problem.robustness is not None else "lbfgs"
+
+    def local_stage(key, z, J, summ):
+        t, s = time.perf_counter(), tr.sims
+        tr.stage = name
+        try:
+            with tr.scope() as best:
+                if cfg.iterations:
+                    local(problem, tr, si, np.asarray(z, float), J, summ, None,
+                          min_delta=LOCAL_MIN_DELTA * cfg.min_delta)
+        finally:
+            tr.stage = None
+            tr.stages[key] = {"method": name, "start": problem.params(z),
+                              "start_cost": float(J) if J is not None else None,
+                              "simulations": tr.sims - s, "seconds": time.perf_counter() - t}
+        out = best[0]
+        if out is not None:
+            tr.stages[key]["final_cost"] = float(out[0])
+        return out
+
+    refined = local_stage("start", z, J, summ)
+    z_start = np.asarray(problem.project(z if refined is None else refined[1]), float)
+    t0, s0 = time.perf_counter(), tr.sims
     search = GlobalSearch(population_size(cfg), cfg.generations, keep=cfg.polish_starts,
                           seed=cfg.seed)
     with tr.exclusive():  # the batched stages use every core
-        chosen = search.run(problem, tr, z)
+        chosen = search.run(problem, tr, z_start)
     tr.stages["search"] = dict(search.info, simulations=tr.sims - s0,
                                seconds=time.perf_counter() - t0)
     t1, s1 = time.perf_counter(), tr.sims
@@ -334,24 +365,10 @@ def run_auto(problem, tr, si, z, J, summ, g=None):
             chosen = polish.run(problem, tr, chosen)
         tr.stages["polish"] = dict(polish.info, simulations=tr.sims - s1,
                                    seconds=time.perf_counter() - t1)
-    ranked = sorted(chosen, key=lambda c: tr._rank(c.J, c.summary))
-    best = ranked[0]
-    # the local stage from the best polished point and from the polished start (the start's
-    # basin, where the engineer's start was chosen with care, e.g. from a process model),
-    # unless the polish took the start to the best point already (within SAME_BASIN)
-    ranked = [best] + [c for c in ranked[1:] if c.start and np.isfinite(c.J)
-                       and np.max(np.abs(np.asarray(c.z) - best.z)) > SAME_BASIN][:1]
-    t2, s2 = time.perf_counter(), tr.sims
-    local = run_slsqp if problem.robustness is not None else run_lbfgs
-    name = "slsqp" if problem.robustness is not None else "lbfgs"
-    tr.stage = name
-    try:
-        for c in ranked if cfg.iterations else ():  # each from its own polished point
-            local(problem, tr, si, np.asarray(c.z, float), c.J, c.summary, None,
-                  min_delta=LOCAL_MIN_DELTA * cfg.min_delta)
-    finally:
-        tr.stage = None
-        tr.stages["local"] = {"method": name, "start": problem.params(best.z),
-                              "start_cost": float(best.J), "starts": len(ranked),
-                              "simulations": tr.sims - s2,
-                              "seconds": time.perf_counter() - t2}
+    # the best polished point of another basin than the refined start's: a candidate of the
+    # global stage is polished only a few iterations, so it would rarely beat a local minimum
+    # yet, however deep its own basin
+    others = [c for c in sorted(chosen, key=lambda c: tr._rank(c.J, c.summary))
+              if np.isfinite(c.J) and np.max(np.abs(np.asarray(c.z) - z_start)) > SAME_BASIN]
+    if others:
+        local_stage("local", others[0].z, others[0].J, others[0].summary)
