@@ -24,7 +24,8 @@ Methods: ``auto`` (the default tuner: global stage, batched polish, local stage)
 ``--cmaes-budget`` evaluations, by default 100 per parameter and at least ``--budget``, so that
 its evaluations to 1 % are measured where it gets there at all), ``nelder_mead`` and
 ``random`` (random search in the log box, one batch) with ``--budget`` evaluations; every
-method's best after ``--budget`` evaluations is printed too (the fixed-budget comparison). An evaluation is one point's cost (or cost and gradient) over the
+method's best after ``--budget`` evaluations is printed too (the fixed-budget comparison).
+An evaluation is one point's cost (or cost and gradient) over the
 plant batch and noise keys; simulations are evaluations x the problem's simulations per
 evaluation, counted the way every jadrc baseline counts them.
 
