@@ -171,6 +171,10 @@ def run_method(method, name, seed, budget, warm_up=False):
     return problem.sims_per_eval
 
 
+#: the methods left out above --gradient-free-max parameters
+SMALL_ONLY = ("nelder_mead", "random")
+
+
 def _to_within(rows, target):
     for t, n, best in rows:
         if best <= target:
@@ -191,6 +195,11 @@ def main(argv=None):
                     help="evaluations of CMA-ES, the baseline of the issue's goals (default 0: "
                     "100 per parameter, at least --budget, so that its evaluations to 1 %% are "
                     "measured rather than cut off)")
+    ap.add_argument("--gradient-free-max", type=int, default=9,
+                    help="run nelder_mead and random only on problems of at most this many "
+                    "parameters (default 9: there they end 150-200 %% above the best at "
+                    "their budget, at 12 55-86 %% (measured once); on the scheduled CSTR "
+                    "they would take the benchmark past 30 minutes)")
     ap.add_argument("--json", default=None, help="also write the traces as JSON here")
     ap.add_argument("--plot", default=None, help="also draw simulations to 1 %% against the "
                     "number of parameters (log-log, one line per method) here (PNG)")
@@ -207,7 +216,10 @@ def main(argv=None):
         runs = {}
         n_par = len(_problem_data(name)["tune"]["params"])
         t_problem = time.perf_counter()
+        jax.clear_caches()  # the last problem's compiled programs (LLVM's mappings run out)
         for m in methods:
+            if m in SMALL_ONLY and n_par > a.gradient_free_max:
+                continue
             budget = (a.cmaes_budget or max(a.budget, 100 * n_par)) if m == "cmaes" \
                 else a.budget
             run_method(m, name, 1000, budget, warm_up=True)  # compiles its programs
@@ -220,7 +232,7 @@ def main(argv=None):
               f"found {best:.6g}; to within 1 %: evaluations (simulations), seconds; "
               f"{time.perf_counter() - t_problem:.0f} s for the problem")
         print(f"  {'method':<12} {'evals to 1 %':>16} {'sims to 1 %':>12} {'s to 1 %':>14} "
-              f"{'evals':>7} {'best at end':>12} {f'best at {a.budget}':>12}")
+              f"{'evals':>7} {'s at end':>9} {'best at end':>12} {f'best at {a.budget}':>12}")
         for m, rs in runs.items():
             hits = [_to_within(r, best * 1.01) for r in rs]
             ns = [h[0] for h in hits if h[0] is not None]
@@ -239,6 +251,7 @@ def main(argv=None):
             print(f"  {m:<12} {rng(ns, lambda x: f'{x:.0f}'):>16} "
                   f"{rng([n * spe for n in ns], lambda x: f'{x:.0f}'):>12} "
                   f"{rng(ts, lambda x: f'{x:.1f}'):>14} {np.median(total):7.0f} "
+                  f"{np.median([r[-1][0] for r in rs]):9.1f} "
                   f"{np.median(ends):12.6g} {np.median(at_budget):12.6g}")
         out[name] = {"parameters": n_par, "sims_per_eval": spe, "best": best,
                      "runs": {m: [[list(row) for row in r] for r in rs] for m, rs in runs.items()}}
@@ -266,12 +279,16 @@ def _plot(out, methods, path):
     for d in sorted(out.values(), key=lambda d: d["parameters"]):
         target = d["best"] * 1.01
         for m in methods:
+            if m not in d["runs"]:  # not run on this problem (--gradient-free-max)
+                continue
             hits = [_to_within(r, target)[0] for r in d["runs"][m]]
             ns = [h * d["sims_per_eval"] for h in hits if h is not None]
             pts.setdefault(m, []).append((d["parameters"], float(np.median(ns)) if
                                           len(ns) == len(hits) else np.nan))
             top = max([top, *ns])
     for i, m in enumerate(methods):
+        if m not in pts:
+            continue
         x, y = (np.array(v, float) for v in zip(*pts[m]))
         ax.plot(x, y, "o-", color=f"C{i}", label=m)  # NaN breaks the line
         miss = x[np.isnan(y)]

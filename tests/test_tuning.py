@@ -429,3 +429,22 @@ def test_a_diverged_run_never_scores_below_a_healthy_start():
     res = autotune(parse_spec(data), baselines=False, progress=False)
     assert res.problem.penalty > res.initial["cost"] and res.problem.notes
     assert all(h["cost"] <= res.problem.penalty for h in res.history)
+
+
+def test_a_solver_run_on_a_problem_directly_raises_the_penalty_too():
+    """The Python API's path (a solver on a Problem, no autotune): the start's evaluation in
+    Start.complete sets the penalty's floor, noted once."""
+    from jadrc.io.progress import Progress
+    from jadrc.tune.optimize import Tracker
+    from jadrc.tune.solvers import LBFGS, Start
+
+    data = _short_default(iterations=2, population=8, polish_iterations=1)
+    data["tune"]["cost"]["tracking_weight"] = 1e5
+    data["tune"]["cost"]["noise_keys"] = 1
+    p = Problem(parse_spec(data))
+    pen = p.penalty
+    tr = Tracker(p, Progress("t", False), 2, False)
+    st = Start(p.z0).complete(p, tr, gradient=True)
+    assert st.cost > pen and p.penalty > 10 * st.cost and len(p.notes) == 1
+    LBFGS().run(p, tr, st)
+    assert len(p.notes) == 1 and tr.best[0] <= st.cost

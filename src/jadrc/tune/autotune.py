@@ -15,7 +15,7 @@ from .objective import Problem
 from .optimize import Tracker
 from .pid_reference import pid_references
 from .result import TuneResult, add_robustness, entry
-from .solvers import Auto, Start, solver_for
+from .solvers import Auto, Start, guard_penalty, solver_for
 
 __all__ = ["autotune", "autotune_spec"]
 
@@ -140,9 +140,7 @@ def autotune_spec(spec, cfg: TuneConfig | None = None, *, progress: bool = False
         1 + cfg.generations + cfg.polish_iterations + 1 if auto else 0)
     tr = Tracker(problem, Progress("autotune", progress), total, len(starts) > 1)
     J0, s0 = problem.value(starts[0])
-    note = "" if s0.get("diverged") else problem.raise_penalty_above(J0)
-    if note:  # every later evaluation sees the raised penalty (J0 is healthy: unchanged)
-        problem.notes.append(note)
+    guard_penalty(problem, J0, s0)  # every later evaluation sees it (J0 healthy: unchanged)
     tr.sims += spe
     tr.offer(J0, starts[0], s0)
     initial = entry(problem, starts[0], J0, s0)

@@ -186,9 +186,10 @@ class TuneConfig:
     iterations: int = key(INT1, 60, "gradient iterations per start")
     learning_rate: float = key(POS, 0.05, "Adam step in log space (0.05 ~ 5 % per step)")
     optimizer: str = key(Choice("auto", "adam", "sgd", "adabelief", "lbfgs", "slsqp"), "auto",
-                         "auto: a global stage (population, generations), a batched polish "
-                         "of its best candidates (polish_starts), then SLSQP with "
-                         "[tune.robustness] as constraints, or L-BFGS without them; a name "
+                         "auto: a local stage from the start (SLSQP with [tune.robustness] as "
+                         "constraints, or L-BFGS without them), a global stage (population, "
+                         "generations), a batched polish of its best candidates "
+                         "(polish_starts), then the local stage from the best; a name "
                          "overrides it with that optimizer alone from the start point(s): "
                          "adam, sgd, adabelief (optax), lbfgs (a zoom line search), slsqp")
     population: int = key(INT0, 0, "auto: candidates of the global stage (shifted Halton "

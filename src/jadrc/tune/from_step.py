@@ -220,8 +220,8 @@ def spec_from_fit(fit, data: str = "", *, ms: float = 1.7, order: int | None = N
              "b0": (abs(start["b0"]) / 10, abs(start["b0"]) * 10),
              "r_tau": (min(dt, r_tau / 30), r_tau * 30)}
     params = params + ["r_tau"]
-    lines += ["", "[tune]   # the default tuner: a global stage, a batched polish, then SLSQP "
-              "with the Ms bound as a constraint",
+    lines += ["", "[tune]   # the default tuner: SLSQP (the Ms bound as a constraint) from "
+              "the start, a global stage, a batched polish, SLSQP from the best",
               "params = [" + ", ".join(f'"{p}"' for p in params) + "]",
               f"iterations = {iterations}", "",
               "[tune.bounds]   # decades around the start; wo up to the sampled loop's 1/dt"]

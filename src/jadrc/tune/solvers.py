@@ -13,7 +13,8 @@ solver                 what it is
                        onto diverging runs and early stopping
 :class:`LBFGS`         optax's L-BFGS with its zoom line search, one jitted step
 :class:`SLSQP`         scipy's SLSQP with the ``[tune.robustness]`` constraints as constraints
-:class:`Auto`          the default: the global stage, the batched polish, then SLSQP or L-BFGS
+:class:`Auto`          the default: SLSQP or L-BFGS from the start, the global stage, the
+                       batched polish, then SLSQP or L-BFGS from the best
 =====================  ==========================================================================
 """
 
@@ -28,7 +29,7 @@ from .optimize import run_first_order, run_lbfgs, run_slsqp
 from .search import run_auto
 
 __all__ = ["TuneProblem", "Solver", "Start", "FirstOrder", "LBFGS", "SLSQP", "Auto",
-           "solver_for", "SOLVER_NAMES"]
+           "solver_for", "guard_penalty", "SOLVER_NAMES"]
 
 
 @runtime_checkable
@@ -83,15 +84,31 @@ class Start(NamedTuple):
 
     def complete(self, problem, tracker, *, gradient: bool) -> Start:
         """This start with its cost and summary (and, ``gradient=True``, its gradient), each
-        computed once and counted in ``tracker.sims`` where missing."""
+        computed once and counted in ``tracker.sims`` where missing.  A healthy start's cost
+        also sets the floor of the diverged penalty (:func:`guard_penalty`)."""
         if self.cost is not None and (self.grad is not None or not gradient):
+            guard_penalty(problem, self.cost, self.summary)
             return self
         if gradient:
             J, summ, g = problem.value_and_grad(self.z)
         else:
             (J, summ), g = problem.value(self.z), None
         tracker.sims += problem.sims_per_eval
+        guard_penalty(problem, J, summ)
         return Start(self.z, J, summ, g)
+
+
+def guard_penalty(problem, J, summary) -> None:
+    """A diverged run must score worse than a healthy start (of cost ``J``): where the
+    problem's penalty is not above it, raise it (``problem.raise_penalty_above``, a program
+    input: nothing recompiles) and add the note to ``problem.notes``.  A no-op for a problem
+    without a diverged penalty, and for a start that diverged."""
+    raise_above = getattr(problem, "raise_penalty_above", None)
+    if raise_above is None or summary is None or summary.get("diverged"):
+        return
+    note = raise_above(J)
+    if note and note not in problem.notes:
+        problem.notes.append(note)
 
 
 @runtime_checkable
@@ -162,15 +179,17 @@ class SLSQP(_Local):
 
 
 class Auto:
-    """The default tuner (:func:`~jadrc.tune.search.run_auto`): the global stage, the batched
-    polish of its best distinct candidates, then SLSQP (with ``[tune.robustness]``) or
-    L-BFGS."""
+    """The default tuner (:func:`~jadrc.tune.search.run_auto`): SLSQP (with
+    ``[tune.robustness]``) or L-BFGS from the start, the global stage, the batched polish of
+    its best distinct candidates, then the local stage again from the best of another
+    basin."""
 
     name = "auto"
     wants_gradient = False
 
     def run(self, problem, tracker, start: Start, index: int = 0) -> None:
-        run_auto(problem, tracker, index, np.asarray(start.z), start.cost, start.summary)
+        s = start.complete(problem, tracker, gradient=False)
+        run_auto(problem, tracker, index, np.asarray(s.z), s.cost, s.summary)
 
 
 #: the solvers ``tune.optimizer`` names (its key's choices)
