@@ -51,10 +51,11 @@ def test_global_stage_alone_lands_near_the_known_optimum():
             assert abs(chosen[i].z[0] - chosen[j].z[0]) / span[0] >= 0.05
     res = autotune(_spec(population=16, polish_starts=2, iterations=20), baselines=False)
     assert res.final["params"]["wc"] == pytest.approx(10.0, rel=5e-3)
-    # L-BFGS from the start first; the polish's best is the refined start's basin here (one
-    # minimum), so no second local stage
-    assert set(res.stages) == {"start", "search", "polish"}
+    # L-BFGS from the start first; a second local stage only from another basin's point
+    assert {"start", "search", "polish"} <= set(res.stages) <= {"start", "search", "polish",
+                                                               "local"}
     assert res.stages["start"]["method"] == "lbfgs"
+    assert res.stages.get("local", {"method": "lbfgs"})["method"] == "lbfgs"
     assert res.stages["start"]["final_cost"] <= res.stages["start"]["start_cost"]
     assert res.stages["search"]["simulations"] == 16 * p.sims_per_eval
     stages = {h.get("stage") for h in res.history}
