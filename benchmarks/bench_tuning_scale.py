@@ -171,6 +171,8 @@ def run_method(method, name, seed, budget, warm_up=False):
     return problem.sims_per_eval
 
 
+LABELS = {"auto": "default tuner (auto)", "lbfgs": "L-BFGS alone", "cmaes": "CMA-ES",
+          "nelder_mead": "Nelder-Mead", "random": "random search"}
 #: the methods left out above --gradient-free-max parameters
 SMALL_ONLY = ("nelder_mead", "random")
 
@@ -290,7 +292,10 @@ def _plot(out, methods, path):
         if m not in pts:
             continue
         x, y = (np.array(v, float) for v in zip(*pts[m]))
-        ax.plot(x, y, "o-", color=f"C{i}", label=m)  # NaN breaks the line
+        # the default tuner wide and pale underneath: where it coincides with L-BFGS alone
+        # (its first stage) both stay visible
+        wide = dict(lw=7, alpha=0.35, ms=12, zorder=1) if m == "auto" else dict(zorder=2)
+        ax.plot(x, y, "o-", color=f"C{i}", label=LABELS.get(m, m), **wide)  # NaN: a gap
         miss = x[np.isnan(y)]
         if miss.size:
             ax.plot(miss, np.full(miss.size, top * 1.5 * 1.25 ** i), "x", color=f"C{i}", ms=8,
