@@ -39,15 +39,15 @@ def _sched_c(e: dict, dl: dict, R: str, q: str, S: str, dt: float) -> str:
            f"static const {R} LC{q}[{N}][{N}] = {{" + ", ".join(_arr(r) for r in e["lc"]) + "};",
            f"static const {R} BD1{q}[{N}] = {_arr(e['bd1'])};"]
     K = len(e["knots"])
+    out.append(f"static const {R} KN{q}[{K}] = {_arr(e['knots'])};  /* the knots */")
     vals = []
     for k in ("wc", "wo", "b0"):
         p = e[k]
         if p["scheduled"]:
-            out += [f"static const {R} KN_{k}{q}[{K}] = {_arr(e['knots'])};",
-                    f"static const {R} LOG_{k}{q}[{K}] = {_arr(p['log_abs'])};"
-                    f"  /* log |{k}| at the knots */"]
+            out.append(f"static const {R} LOG_{k}{q}[{K}] = {_arr(p['log_abs'])};"
+                       f"  /* log |{k}| at the knots */")
             sign = "-" if p["sign"] < 0 else ""
-            vals.append(f"    const {R} {k} = {sign}interp_log(v, KN_{k}{q}, LOG_{k}{q}, {K});")
+            vals.append(f"    const {R} {k} = {sign}interp_log(v, KN{q}, LOG_{k}{q}, {K});")
         else:
             vals.append(f"    const {R} {k} = {_num(p['value'])};")
     g = f"-expm1(-wo * {_num(dt)})" if e["g"] == "zoh" else "wo"

@@ -70,8 +70,7 @@ def assess(spec, ctrl, entry: dict | None = None) -> tuple[dict, list[str]]:
 def _where(loop, r_op, always=False):
     if not (loop.get("linearized") or always):
         return ""
-    r = f"{r_op:g}" if isinstance(r_op, float) else "[" + ", ".join(f"{v:g}" for v in r_op) + "]"
-    return f" ({'linearized ' if loop.get('linearized') else ''}at r = {r})"
+    return f" ({'linearized ' if loop.get('linearized') else ''}at r = {_fmt_r(r_op)})"
 
 
 def loop_line(loop: dict) -> str:
@@ -94,7 +93,10 @@ def loop_line(loop: dict) -> str:
 
 
 def _at(r) -> str:
-    if r is None:
-        return ""
-    v = r if isinstance(r, (list, tuple)) else [r]
-    return ": r = " + (f"{v[0]:g}" if len(v) == 1 else "[" + ", ".join(f"{x:g}" for x in v) + "]")
+    return "" if r is None else f": r = {_fmt_r(r)}"
+
+
+def _fmt_r(r) -> str:
+    """An operating point: one number, or ``[a, b, ...]`` for one per loop."""
+    v = list(r) if isinstance(r, (list, tuple)) else [r]
+    return f"{v[0]:g}" if len(v) == 1 else "[" + ", ".join(f"{x:g}" for x in v) + "]"
