@@ -33,18 +33,27 @@ Every evaluation is logged by wrapping the objective's evaluation methods (its c
 programs are not changed): its time since the method's start, the evaluations so far and the
 best cost so far. Each method first runs once with another seed, untimed and short (the
 tuners' stages with 2 iterations, 30 gradient-free evaluations: the same programs), so that
-the timed runs find their programs compiled (a user's second run, with the persistent cache,
-is the same); the wall times are then the methods' own. Reported per problem and method: the median
-over the seeds (and the range) of the evaluations and seconds to come within 1 % of the best
-cost any method reached on that problem, or "-" when a run never did, and the best cost at the
-end. No result is asserted; the benchmark is not tuned to any method.
+the timed runs find their programs compiled: the benchmark turns on the command line's
+persistent caches (compiled code and traced programs, :func:`jadrc.cli.main.compilation_cache`)
+in a fresh temporary directory, as a user's second ``jadrc autotune`` finds them. Without them
+every run compiles its programs again, on its clock (about 15 s per program at 12 parameters:
+the default tuner compiles more programs than CMA-ES). Every method's clock starts before its
+Problem is built (the objective's divisors, the loading of its programs and the L-BFGS step's
+compilation, which host callbacks keep out of the cache, are on it); the warm-up's seconds
+(the compilations) are printed beside. The wall times are then the methods' own. Reported
+per problem and method: the median over the seeds (and the range) of the evaluations and
+seconds to come within 1 % of the best cost any method reached on that problem, or "-" when a
+run never did, and the best cost at the end. No result is asserted; the benchmark is not
+tuned to any method.
 """
 
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
 import os
+import shutil
 import sys
 import time
 import tomllib
@@ -154,12 +163,12 @@ def run_method(method, name, seed, budget, warm_up=False):
             budget = 30
     spec = parse_spec(data)
     if method in ("auto", "lbfgs"):
-        LOG.start()
+        LOG.start()  # autotune builds its Problem and computes the divisors on this clock
         res = autotune(spec, baselines=False, progress=False)
         return res.problem.sims_per_eval
+    LOG.start()  # every method's clock starts here, before its Problem is built
     problem = Problem(spec)
-    problem.tracking_scale()  # the objective's divisors, computed before the clock starts
-    LOG.start()
+    problem.tracking_scale()  # the objective's divisors (autotune computes them too)
     if method == "cmaes":
         bl._cmaes(problem, budget)
     elif method == "nelder_mead":
@@ -206,16 +215,26 @@ def main(argv=None):
     ap.add_argument("--plot", default=None, help="also draw simulations to 1 %% against the "
                     "number of parameters (log-log, one line per method) here (PNG)")
     a = ap.parse_args(argv)
+    import tempfile
+
     import jax
+
+    from jadrc.cli.main import compilation_cache
+
+    os.environ["JADRC_CACHE_DIR"] = tempfile.mkdtemp(prefix="jadrc-bench-cache-")
+    atexit.register(shutil.rmtree, os.environ["JADRC_CACHE_DIR"], ignore_errors=True)
+    os.environ.pop("JADRC_NO_CACHE", None)
+    cache = compilation_cache()  # the command line's caches, empty at the start
 
     _instrument()
     problems, methods = a.problems.split(","), a.methods.split(",")
     print(f"jax {jax.__version__}, {jax.devices()}, {os.cpu_count()} cores; budget "
           f"{a.budget} evaluations (CMA-ES: {a.cmaes_budget or '100 per parameter'}), "
-          f"{a.seeds} timed seeds (a short warm-up run first, untimed)")
+          f"{a.seeds} timed seeds (a short warm-up run first, untimed); persistent caches in "
+          f"{cache}")
     out = {}
     for name in problems:
-        runs = {}
+        runs, warm = {}, {}
         n_par = len(_problem_data(name)["tune"]["params"])
         t_problem = time.perf_counter()
         jax.clear_caches()  # the last problem's compiled programs (LLVM's mappings run out)
@@ -224,7 +243,9 @@ def main(argv=None):
                 continue
             budget = (a.cmaes_budget or max(a.budget, 100 * n_par)) if m == "cmaes" \
                 else a.budget
+            t_warm = time.perf_counter()
             run_method(m, name, 1000, budget, warm_up=True)  # compiles its programs
+            warm[m] = time.perf_counter() - t_warm
             runs[m] = []
             for s in range(a.seeds):
                 spe = run_method(m, name, s, budget)
@@ -234,7 +255,8 @@ def main(argv=None):
               f"found {best:.6g}; to within 1 %: evaluations (simulations), seconds; "
               f"{time.perf_counter() - t_problem:.0f} s for the problem")
         print(f"  {'method':<12} {'evals to 1 %':>16} {'sims to 1 %':>12} {'s to 1 %':>14} "
-              f"{'evals':>7} {'s at end':>9} {'best at end':>12} {f'best at {a.budget}':>12}")
+              f"{'evals':>7} {'s at end':>9} {'best at end':>12} {f'best at {a.budget}':>12} "
+              f"{'warm-up s':>9}")
         for m, rs in runs.items():
             hits = [_to_within(r, best * 1.01) for r in rs]
             ns = [h[0] for h in hits if h[0] is not None]
@@ -254,9 +276,10 @@ def main(argv=None):
                   f"{rng([n * spe for n in ns], lambda x: f'{x:.0f}'):>12} "
                   f"{rng(ts, lambda x: f'{x:.1f}'):>14} {np.median(total):7.0f} "
                   f"{np.median([r[-1][0] for r in rs]):9.1f} "
-                  f"{np.median(ends):12.6g} {np.median(at_budget):12.6g}")
+                  f"{np.median(ends):12.6g} {np.median(at_budget):12.6g} {warm[m]:9.1f}")
         out[name] = {"parameters": n_par, "sims_per_eval": spe, "best": best,
-                     "runs": {m: [[list(row) for row in r] for r in rs] for m, rs in runs.items()}}
+                     "runs": {m: [[list(row) for row in r] for r in rs] for m, rs in runs.items()},
+                     "warm_up_s": warm}
     if a.json:
         Path(a.json).write_text(json.dumps(out) + "\n")
     if a.plot:
