@@ -34,7 +34,7 @@ programs are not changed): its time since the method's start, the evaluations so
 best cost so far. Each method first runs once with another seed, untimed and short (the
 tuners' stages with 2 iterations, 30 gradient-free evaluations: the same programs), so that
 the timed runs find their programs compiled: the benchmark turns on the command line's
-persistent caches (compiled code and traced programs, :func:`jadrc.cli.main.compilation_cache`)
+persistent caches (compiled code and traced programs, :func:`jadrc.io.enable_cache`)
 in a fresh temporary directory, as a user's second ``jadrc autotune`` finds them. Without them
 every run compiles its programs again, on its clock (about 15 s per program at 12 parameters:
 the default tuner compiles more programs than CMA-ES). Every method's clock starts before its
@@ -219,12 +219,10 @@ def main(argv=None):
 
     import jax
 
-    from jadrc.cli.main import compilation_cache
+    from jadrc.io import enable_cache
 
-    os.environ["JADRC_CACHE_DIR"] = tempfile.mkdtemp(prefix="jadrc-bench-cache-")
-    atexit.register(shutil.rmtree, os.environ["JADRC_CACHE_DIR"], ignore_errors=True)
-    os.environ.pop("JADRC_NO_CACHE", None)
-    cache = compilation_cache()  # the command line's caches, empty at the start
+    cache = enable_cache(tempfile.mkdtemp(prefix="jadrc-bench-cache-"))  # empty at the start
+    atexit.register(shutil.rmtree, cache, ignore_errors=True)
 
     _instrument()
     problems, methods = a.problems.split(","), a.methods.split(",")

@@ -189,6 +189,35 @@ def test_the_command_line_keeps_programs_beside_its_compilation_cache(tmp_path, 
         jax.config.update("jax_persistent_cache_min_compile_time_secs", old_min)
 
 
+def test_enable_cache_from_python_keeps_a_problems_programs_for_the_next_run(tmp_path):
+    from jadrc.io import enable_cache
+
+    old = programs.directory()
+    old_dir = jax.config.jax_compilation_cache_dir
+    old_min = jax.config.jax_persistent_cache_min_compile_time_secs
+    try:
+        with pytest.raises(ValueError, match="min_compile_s must be a number of seconds >= 0"):
+            enable_cache(tmp_path / "c", min_compile_s=-1.0)
+        assert programs.directory() == old  # refused before anything changed
+        assert enable_cache(tmp_path / "c", min_compile_s=0.25) == tmp_path / "c"
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "c")
+        assert jax.config.jax_persistent_cache_min_compile_time_secs == 0.25
+        assert programs.directory() == tmp_path / "c" / "programs"
+        first = _evaluate(Problem(parse_spec(_data())), Z)
+        stored = sorted(q.name for q in (tmp_path / "c" / "programs").iterdir())
+        assert any(n.startswith("value_and_grad") for n in stored), stored
+        again = _evaluate(Problem(parse_spec(_data())), Z)  # a new Problem loads them
+        assert sorted(q.name for q in (tmp_path / "c" / "programs").iterdir()) == stored
+        for a, b in zip(first, again):
+            np.testing.assert_array_equal(a, b)
+        (tmp_path / "ro").write_text("a file, not a directory")
+        assert enable_cache(tmp_path / "ro" / "sub") is None  # cannot be created: off
+    finally:
+        programs.enable(old)
+        jax.config.update("jax_compilation_cache_dir", old_dir)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", old_min)
+
+
 def test_a_sweep_sharded_over_devices_loads_its_programs_per_device_count(kept, monkeypatch):
     from test_sweep import EQ37, SWEEP, spec_of
 

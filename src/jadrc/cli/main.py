@@ -11,7 +11,6 @@ import argparse
 import math
 import os
 import sys
-from pathlib import Path
 
 from ..io.interrupt import requested, sigint_remembered
 from ._common import EXIT_BAD_INPUT
@@ -244,43 +243,17 @@ def build_parser():
     return p
 
 
-def cache_dir() -> Path:
-    """Where the command line keeps JAX's persistent compilation cache: ``$JADRC_CACHE_DIR``,
-    else ``$XDG_CACHE_HOME/jadrc/xla`` (default ``~/.cache/jadrc/xla``)."""
-    if os.environ.get("JADRC_CACHE_DIR"):
-        return Path(os.environ["JADRC_CACHE_DIR"])
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "jadrc" / "xla"
-
-
 def compilation_cache(*, disabled: bool = False):
-    """Turn on JAX's persistent compilation cache for this process (a command run again with
-    the same structure loads its compiled functions instead of compiling them).  Off with
-    ``--no-cache`` or ``JADRC_NO_CACHE=1``; a cache directory that cannot be created is
-    skipped silently (the run is only slower).  Its entries are written whole (temporary file
-    and rename, :func:`jadrc.io.xla_cache.atomic_writes`: JAX's own write is not), so concurrent
-    runs and threads share it safely; no size cap is set (JAX's LRU eviction is off), so delete
-    the directory to reclaim space.  Every compiled program is kept by default
+    """Turn on the persistent caches for this process (:func:`jadrc.io.enable_cache` in
+    :func:`jadrc.io.xla_cache.cache_dir`: a command run again with the same structure loads its
+    compiled functions and traced programs instead of making them).  Off with ``--no-cache`` or
+    ``JADRC_NO_CACHE=1``; a cache directory that cannot be created is skipped silently (the run
+    is only slower).  Every compiled program is kept by default
     (``$JADRC_CACHE_MIN_COMPILE_S``, the least compile time in seconds that JAX keeps, is 0):
     a warm ``jadrc autotune`` still compiled about 50 small programs (1.5-2 s in all) at JAX's
-    threshold of 0.5 s, and loads them in milliseconds.  The traced programs of the tuning
-    objective, the gyro rate tuner and the sweep's chunks are kept beside them, in
-    ``programs/`` (:mod:`jadrc.io.programs`: a run again skips tracing and lowering them)."""
+    threshold of 0.5 s, and loads them in milliseconds."""
     if disabled or os.environ.get("JADRC_NO_CACHE", "") not in ("", "0"):
         return None
-    path = cache_dir()
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        if not os.access(path, os.W_OK):
-            return None
-    except OSError:
-        return None
-    import jax
-
-    from ..io.xla_cache import atomic_writes
-
-    atomic_writes()
-    jax.config.update("jax_compilation_cache_dir", str(path))
     raw = os.environ.get("JADRC_CACHE_MIN_COMPILE_S", "")
     try:
         min_s = float(raw) if raw else 0.0
@@ -288,11 +261,9 @@ def compilation_cache(*, disabled: bool = False):
         min_s = math.nan
     if not 0.0 <= min_s < math.inf:
         raise ValueError(f"JADRC_CACHE_MIN_COMPILE_S must be a number of seconds, got {raw!r}")
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", min_s)
-    from ..io import programs
+    from ..io.xla_cache import cache_dir, enable_cache
 
-    programs.enable(path / "programs")  # the traced programs too (jadrc.io.programs)
-    return path
+    return enable_cache(cache_dir(), min_compile_s=min_s)
 
 
 def _version():

@@ -13,10 +13,12 @@ cache takes its own file lock and is left as it is.
 
 from __future__ import annotations
 
+import math
 import os
 import threading
+from pathlib import Path
 
-__all__ = ["atomic_writes", "serialize_compiles"]
+__all__ = ["atomic_writes", "cache_dir", "enable_cache", "serialize_compiles"]
 
 _done = False
 _serialized = False
@@ -93,3 +95,46 @@ def atomic_writes() -> bool:
         cls.put = put
         _done = True
         return True
+
+
+def cache_dir() -> Path:
+    """Where the command line keeps its caches: ``$JADRC_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/jadrc/xla`` (default ``~/.cache/jadrc/xla``)."""
+    if os.environ.get("JADRC_CACHE_DIR"):
+        return Path(os.environ["JADRC_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "jadrc" / "xla"
+
+
+def enable_cache(path=None, *, min_compile_s: float = 0.0) -> Path | None:
+    """Keep compiled programs on disk from now on, as every ``jadrc`` command does: JAX's
+    persistent compilation cache under ``path`` (default :func:`cache_dir`, the command line's
+    own, so Python and the command line share it) and the tuner's, the gyro rate tuner's and
+    the sweep's traced programs beside it in ``programs/`` (:mod:`jadrc.io.programs`). A
+    second run of the same problem, in this process or another, then loads its programs
+    instead of tracing and compiling them again (at 12 tuned parameters the default tuner
+    compiles for about a minute on 2 cores). ``min_compile_s``: the least compile time, in
+    seconds, of a program JAX keeps (0: every one).  Entries are written whole
+    (:func:`atomic_writes`), so processes and threads share the directory; nothing is evicted
+    (delete the directory to reclaim space). Returns the directory, or ``None`` where it
+    cannot be created or written (the runs are then only slower).  Call it before the first
+    jitted call of the session: JAX reads the setting when it first compiles."""
+    min_s = float(min_compile_s)
+    if not 0.0 <= min_s < math.inf:
+        raise ValueError(f"min_compile_s must be a number of seconds >= 0, got {min_compile_s!r}")
+    path = cache_dir() if path is None else Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        if not os.access(path, os.W_OK):
+            return None
+    except OSError:
+        return None
+    import jax
+
+    from . import programs
+
+    atomic_writes()
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", min_s)
+    programs.enable(path / "programs")
+    return path
