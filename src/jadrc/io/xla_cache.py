@@ -112,8 +112,8 @@ def enable_cache(path=None, *, min_compile_s: float = 0.0) -> Path | None:
     own, so Python and the command line share it) and the tuner's, the gyro rate tuner's and
     the sweep's traced programs beside it in ``programs/`` (:mod:`jadrc.io.programs`). A
     second run of the same problem, in this process or another, then loads its programs
-    instead of tracing and compiling them again (at 12 tuned parameters the default tuner
-    compiles for about a minute on 2 cores). ``min_compile_s``: the least compile time, in
+    instead of tracing and compiling them again (without it, every ``autotune`` call does).
+    ``min_compile_s``: the least compile time, in
     seconds, of a program JAX keeps (0: every one).  Entries are written whole
     (:func:`atomic_writes`), so processes and threads share the directory; nothing is evicted
     (delete the directory to reclaim space). Returns the directory, or ``None`` where it
