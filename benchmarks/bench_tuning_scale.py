@@ -55,6 +55,7 @@ import json
 import os
 import shutil
 import sys
+import tempfile
 import time
 import tomllib
 from pathlib import Path
@@ -215,8 +216,6 @@ def main(argv=None):
     ap.add_argument("--plot", default=None, help="also draw simulations to 1 %% against the "
                     "number of parameters (log-log, one line per method) here (PNG)")
     a = ap.parse_args(argv)
-    import tempfile
-
     import jax
 
     from jadrc.io import enable_cache

@@ -113,12 +113,12 @@ def enable_cache(path=None, *, min_compile_s: float = 0.0) -> Path | None:
     the sweep's traced programs beside it in ``programs/`` (:mod:`jadrc.io.programs`). A
     second run of the same problem, in this process or another, then loads its programs
     instead of tracing and compiling them again (without it, every ``autotune`` call does).
-    ``min_compile_s``: the least compile time, in
-    seconds, of a program JAX keeps (0: every one).  Entries are written whole
-    (:func:`atomic_writes`), so processes and threads share the directory; nothing is evicted
-    (delete the directory to reclaim space). Returns the directory, or ``None`` where it
-    cannot be created or written (the runs are then only slower).  Call it before the first
-    jitted call of the session: JAX reads the setting when it first compiles."""
+    ``min_compile_s``: the least compile time, in seconds, of a program JAX keeps (0: every
+    one).  Entries are written whole (:func:`atomic_writes`), so processes and threads share
+    the directory; nothing is evicted (delete the directory to reclaim space).  Returns the
+    directory, or ``None`` where it cannot be created or written (the runs are then only
+    slower).  Call it before the first jitted call of the session: JAX reads the setting when
+    it first compiles."""
     min_s = float(min_compile_s)
     if not 0.0 <= min_s < math.inf:
         raise ValueError(f"min_compile_s must be a number of seconds >= 0, got {min_compile_s!r}")
